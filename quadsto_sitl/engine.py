@@ -1,0 +1,166 @@
+"""Offline closed-loop engine for the paper's scenarios (reduced model, six channels).
+
+One compiled loop (`run_loop`) integrates eq. 19 with explicit Euler (the paper) or RK4, runs
+the controller every `control_every` physics steps with a zero-order hold, feeds it either the
+true velocities (case 1) or the STO's estimates (cases 2-3), optionally rounds measurements to
+float32 as MAVLink carries them, and accumulates ISE/IAE/sum of squares on the fly. Under
+NUMBA_DISABLE_JIT=1 the same code runs as plain per-step NumPy (the benchmark's baseline).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .controllers import bsmc_accel, paper_inputs, stc_accel
+from .disturbances import evaluate as disturbance_at
+from .model import known_accel, reduced_rhs
+from .observer import IMPLICIT, sto_explicit_step, sto_implicit_step
+from .trajectories import reference
+
+EULER, RK4 = 0, 1
+INTEGRATORS = {"euler": EULER, "rk4": RK4}
+BSMC, STC = 0, 1
+CONTROLLERS = {"bsmc": BSMC, "stc": STC}
+
+
+@njit(cache=True)
+def _accel_total(x, u, table, t, ap, dx, d12):
+    disturbance_at(table, t, d12)
+    reduced_rhs(x, u, d12[:6], ap, dx)
+
+
+@njit(cache=True)
+def _rk4(x, u, table, t, dt, ap):
+    d12 = np.zeros(12)
+    k1 = np.empty(12)
+    k2 = np.empty(12)
+    k3 = np.empty(12)
+    k4 = np.empty(12)
+    _accel_total(x, u, table, t, ap, k1, d12)
+    _accel_total(x + 0.5 * dt * k1, u, table, t + 0.5 * dt, ap, k2, d12)
+    _accel_total(x + 0.5 * dt * k2, u, table, t + 0.5 * dt, ap, k3, d12)
+    _accel_total(x + dt * k3, u, table, t + dt, ap, k4, d12)
+    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@njit(cache=True)
+def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl_kind, gains,
+             use_observer, observer_kind, lam, alpha, offset_pos, offset_vel, table, float32_meas,
+             log_every, x0):
+    """Run the closed loop; return (ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u)."""
+    x = x0.copy()
+    q = np.empty(6)
+    vtrue = np.empty(6)
+    for i in range(6):
+        q[i] = x[2 * i]
+        vtrue[i] = x[2 * i + 1]
+    z1h = q + offset_pos
+    z2h = vtrue + offset_vel
+    w = np.zeros(6)  # STC integral states
+    u = np.zeros(6)
+    u[0] = ap[0] * ap[1]  # hover thrust until the first control update
+    y = np.empty(6)
+    vhat = np.empty(6)
+    acc = np.empty(6)
+    f = np.empty(6)
+    r = np.empty(6)
+    dr = np.empty(6)
+    ddr = np.empty(6)
+    dx = np.empty(12)
+    d12 = np.zeros(12)
+    ise = np.zeros(6)
+    iae = np.zeros(6)
+    sse = np.zeros(6)
+    n_log = (n_steps + log_every - 1) // log_every
+    log_t = np.empty(n_log)
+    log_x = np.empty((n_log, 12))
+    log_r = np.empty((n_log, 6))
+    log_vhat = np.empty((n_log, 6))
+    log_u = np.empty((n_log, 6))
+    h = dt * control_every
+    for k in range(n_steps):
+        t = k * dt
+        reference(traj_kind, traj_p, t, r, dr, ddr)
+        for i in range(6):
+            q[i] = x[2 * i]
+            vtrue[i] = x[2 * i + 1]
+            e = r[i] - q[i]
+            ise[i] += e * e * dt
+            iae[i] += abs(e) * dt
+            sse[i] += e * e
+        if k % control_every == 0:
+            for i in range(6):
+                y[i] = np.float32(q[i]) if float32_meas else q[i]
+            if use_observer:
+                if observer_kind == IMPLICIT and k > 0:
+                    known_accel(y, z2h, u, ap, f)
+                    sto_implicit_step(z1h, z2h, y, f, lam, alpha, h)
+                vhat[:] = z2h
+            else:
+                for i in range(6):
+                    vhat[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            for i in range(6):
+                e = r[i] - y[i]
+                de = dr[i] - vhat[i]
+                if ctrl_kind == 0:
+                    acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+                else:
+                    acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+            paper_inputs(y, vhat, acc, ap, u)
+            if use_observer and observer_kind != IMPLICIT:
+                known_accel(y, z2h, u, ap, f)
+                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h)
+        if k % log_every == 0:
+            j = k // log_every
+            log_t[j] = t
+            log_x[j, :] = x
+            log_r[j, :] = r
+            log_vhat[j, :] = vhat
+            log_u[j, :] = u
+        if integrator == 0:
+            _accel_total(x, u, table, t, ap, dx, d12)
+            for i in range(12):
+                x[i] += dt * dx[i]
+        else:
+            x = _rk4(x, u, table, t, dt, ap)
+    return ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Metrics per state and decimated logs of one offline run."""
+
+    ise: np.ndarray
+    iae: np.ndarray
+    rms: np.ndarray
+    steps: int
+    loop_wall_s: float
+    t: np.ndarray
+    x: np.ndarray
+    r: np.ndarray
+    vhat: np.ndarray
+    u: np.ndarray
+
+
+def run_arrays(n_steps: int, dt: float, control_every: int, integrator: int, ap, traj_kind: int,
+               traj_p, ctrl_kind: int, gains, use_observer: bool, observer_kind: int, lam, alpha,
+               offset_pos, offset_vel, table, float32_meas: bool, log_every: int,
+               x0=None) -> RunResult:
+    """Call the compiled loop with validated arrays and time it (loop only)."""
+    x0 = np.zeros(12) if x0 is None else np.asarray(x0, dtype=np.float64)
+    args = (int(n_steps), float(dt), int(control_every), int(integrator),
+            np.ascontiguousarray(ap, dtype=np.float64), int(traj_kind),
+            np.ascontiguousarray(traj_p, dtype=np.float64), int(ctrl_kind),
+            np.ascontiguousarray(gains, dtype=np.float64), bool(use_observer), int(observer_kind),
+            np.ascontiguousarray(lam, dtype=np.float64), np.ascontiguousarray(alpha, dtype=np.float64),
+            np.ascontiguousarray(offset_pos, dtype=np.float64),
+            np.ascontiguousarray(offset_vel, dtype=np.float64),
+            np.ascontiguousarray(table, dtype=np.float64), bool(float32_meas), int(log_every), x0)
+    t0 = time.perf_counter()
+    ise, iae, sse, lt, lx, lr, lv, lu = run_loop(*args)
+    wall = time.perf_counter() - t0
+    return RunResult(ise, iae, np.sqrt(sse / max(n_steps, 1)), int(n_steps), wall, lt, lx, lr, lv, lu)

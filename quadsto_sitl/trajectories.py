@@ -1,0 +1,105 @@
+"""Reference trajectories: r(t), dr/dt, d2r/dt2 for the six channels [phi theta psi x y z].
+
+Each trajectory is a kind code and a parameter vector evaluated by one compiled function, so
+the offline engine's compiled loop, the offboard daemon and the plots share one definition.
+The paper's scenario (sec. 5.1) is `helix()`: attitude sinusoids plus x = sin t, y = cos t,
+z = 0.1 t. In cascade mode only the yaw and position references are used (roll and pitch
+references come from the position loop).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+HELIX, HOVER, FIGURE8 = 0, 1, 2
+KINDS = {"helix": HELIX, "hover": HOVER, "figure8": FIGURE8}
+
+# Parameter vector layout.
+(T_AMP_PHI, T_W_PHI, T_AMP_THETA, T_W_THETA, T_AMP_PSI, T_W_PSI,
+ T_RADIUS, T_W_XY, T_CLIMB, T_X0, T_Y0, T_Z0) = range(12)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A reference: `kind` in helix|hover|figure8 and its parameters (SI units, rad)."""
+
+    kind: str = "helix"
+    roll_amplitude_rad: float = 0.1
+    roll_omega_rad_s: float = 0.4
+    pitch_amplitude_rad: float = 0.05
+    pitch_omega_rad_s: float = 0.4
+    yaw_amplitude_rad: float = math.pi / 6
+    yaw_omega_rad_s: float = 0.6
+    radius_m: float = 1.0
+    omega_rad_s: float = 1.0
+    climb_rate_mps: float = 0.1
+    center_m: tuple = field(default=(0.0, 0.0, 0.0))
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown trajectory kind {self.kind!r}; known: {', '.join(KINDS)}")
+
+    @property
+    def code(self) -> int:
+        return KINDS[self.kind]
+
+    def as_array(self) -> np.ndarray:
+        c = tuple(float(v) for v in self.center_m)
+        return np.array([self.roll_amplitude_rad, self.roll_omega_rad_s, self.pitch_amplitude_rad,
+                         self.pitch_omega_rad_s, self.yaw_amplitude_rad, self.yaw_omega_rad_s,
+                         self.radius_m, self.omega_rad_s, self.climb_rate_mps, c[0], c[1], c[2]])
+
+    def evaluate(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r, dr, ddr = np.empty(6), np.empty(6), np.empty(6)
+        reference(self.code, self.as_array(), float(t_s), r, dr, ddr)
+        return r, dr, ddr
+
+
+def helix() -> Trajectory:
+    """The paper's scenario (sec. 5.1)."""
+    return Trajectory("helix")
+
+
+def hover(position_m=(0.0, 0.0, 1.0), yaw_rad: float = 0.0) -> Trajectory:
+    return Trajectory("hover", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, tuple(position_m))
+
+
+def figure8(radius_m: float = 1.0, omega_rad_s: float = 0.5, altitude_m: float = 1.0) -> Trajectory:
+    return Trajectory("figure8", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, radius_m, omega_rad_s, 0.0,
+                      (0.0, 0.0, altitude_m))
+
+
+@njit(cache=True)
+def _sin3(a, w, t):
+    s, c = math.sin(w * t), math.cos(w * t)
+    return a * s, a * w * c, -a * w * w * s
+
+
+@njit(cache=True)
+def reference(kind, p, t, r, dr, ddr) -> None:
+    """Fill r, dr, ddr (length 6, channels phi theta psi x y z) at time t."""
+    r[0], dr[0], ddr[0] = _sin3(p[T_AMP_PHI], p[T_W_PHI], t)
+    # theta_d = A cos(w t)
+    w = p[T_W_THETA]
+    a = p[T_AMP_THETA]
+    r[1], dr[1], ddr[1] = a * math.cos(w * t), -a * w * math.sin(w * t), -a * w * w * math.cos(w * t)
+    r[2], dr[2], ddr[2] = _sin3(p[T_AMP_PSI], p[T_W_PSI], t)
+    rad, w = p[T_RADIUS], p[T_W_XY]
+    if kind == HELIX:
+        r[3], dr[3], ddr[3] = _sin3(rad, w, t)
+        r[4], dr[4], ddr[4] = rad * math.cos(w * t), -rad * w * math.sin(w * t), -rad * w * w * math.cos(w * t)
+        r[5], dr[5], ddr[5] = p[T_CLIMB] * t, p[T_CLIMB], 0.0
+    elif kind == FIGURE8:
+        r[3], dr[3], ddr[3] = _sin3(rad, w, t)
+        r[4], dr[4], ddr[4] = _sin3(0.5 * rad, 2.0 * w, t)
+        r[5], dr[5], ddr[5] = p[T_CLIMB] * t, p[T_CLIMB], 0.0
+    else:  # HOVER
+        for i in range(3, 6):
+            r[i], dr[i], ddr[i] = 0.0, 0.0, 0.0
+    r[3] += p[T_X0]
+    r[4] += p[T_Y0]
+    r[5] += p[T_Z0]
