@@ -37,6 +37,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 from numba import njit
 
+from .disturbances import evaluate as evaluate_disturbance
 from .params import (Airframe, P_G, P_IXX, P_IYY, P_IZZ, P_L, P_M)
 
 N_STATE = 17
@@ -272,6 +273,13 @@ def measure(x, out):
         out[9 + i] = x[i]
 
 
+@njit(cache=True)
+def table_rows(table, t0_s, h_s, rows):
+    """rows[i] = disturbances.evaluate(table, t0 + i h): the per-sub-step disturbance."""
+    for i in range(rows.shape[0]):
+        evaluate_disturbance(table, t0_s + i * h_s, rows[i])
+
+
 class Measurement(NamedTuple):
     """Paper-frame measurement (float64 arrays of 3)."""
 
@@ -284,8 +292,7 @@ class Measurement(NamedTuple):
 
 
 # A disturbance source: None, a 12-vector (constant), an (n_substeps, 12) array (one row per
-# sub-step), a DisturbanceSet-style table (2-D, not 12 columns) evaluated with
-# quadsto_sitl.disturbances.evaluate, or a callable f(t_s, out12) -> None.
+# sub-step), or a callable f(t_s, out12) -> None. A DisturbanceSet.table goes in `table=`.
 DisturbanceSource = None | np.ndarray | Callable[[float, np.ndarray], None]
 
 
@@ -365,28 +372,28 @@ class RigidBodyPlant:
             return np.broadcast_to(arr, (n_substeps, 12)).copy()
         if arr.shape == (n_substeps, 12):
             return arr
-        if arr.ndim == 2:
-            from . import disturbances  # the schema owner's compiled evaluation
-            rows = np.zeros((n_substeps, 12))
-            if arr.shape[0] > 0:
-                for i in range(n_substeps):
-                    disturbances.evaluate(arr, t0_s + i * h_s, rows[i])
-            return rows
         raise ValueError(f"disturbance must be None, 12 values, ({n_substeps}, 12) rows, "
                          f"a disturbance table or a callable; got shape {arr.shape}")
 
     def advance(self, duration_s: float, n_substeps: int = 1,
-                disturbance: DisturbanceSource = None, t0_s: float | None = None) -> None:
+                disturbance: DisturbanceSource = None, t0_s: float | None = None,
+                table: np.ndarray | None = None) -> None:
         """Integrate ``duration_s`` in ``n_substeps`` RK4 steps with the command held.
 
         Sub-step i covers [t0 + i h, t0 + (i+1) h), h = duration_s / n_substeps, with the
-        disturbance evaluated at its start. ``t0_s`` defaults to the plant's clock.
+        disturbance evaluated at its start. ``t0_s`` defaults to the plant's clock. ``table``
+        (a DisturbanceSet.table) is evaluated with quadsto_sitl.disturbances.evaluate and
+        added to ``disturbance``.
         """
         if n_substeps < 1 or not duration_s > 0.0:
             raise ValueError("advance needs duration_s > 0 and n_substeps >= 1")
         t0 = self.time_s if t0_s is None else float(t0_s)
         h = duration_s / n_substeps
         rows = self.disturbance_rows(n_substeps, h, t0, disturbance)
+        if table is not None and table.shape[0] > 0:
+            extra = np.zeros((n_substeps, 12))
+            table_rows(table, t0, h, extra)
+            rows = rows + extra
         self.on_ground = advance_rows(self.x, self.rotor_cmd_n, self.prm, h, rows, self._work)
         self.time_s = t0 + duration_s
 

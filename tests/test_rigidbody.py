@@ -213,3 +213,21 @@ def test_measurement_matches_frames_module():
     np.testing.assert_allclose(
         m.euler_rates_radps, frames.euler_rates_from_body_rates(phi, theta, 0.1, -0.4, 0.7),
         atol=1e-12)
+
+
+def test_disturbance_table_from_the_schema_module():
+    from quadsto_sitl.disturbances import case3_set
+    table = case3_set(amplitudes=(0.0, 0.0, 0.0, 0.0, 0.0, 0.5)).table  # 0.5 sin(t) on z
+    a, b = RigidBodyPlant(AF), RigidBodyPlant(AF)
+    for p in (a, b):
+        p.reset(position_m=(0.0, 0.0, 10.0))
+        p.set_command(AF.hover_thrust_n, (0.0, 0.0, 0.0))
+    for k in range(500):  # 2 s, control 4 ms, 4 sub-steps
+        a.advance(0.004, 4, t0_s=k * 0.004, table=table)
+        b.advance(0.004, 4, t0_s=k * 0.004,
+                  disturbance=lambda t, out: (out.fill(0.0), out.__setitem__(5, 0.5 * math.sin(t))))
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
+    # z'' = 0.5 sin t from rest: vz = 0.5 (1 - cos t), up to the zero-order hold of the
+    # disturbance over each 1 ms sub-step (a lag of h/2: 0.5 sin(2) h/2 ~ 2.3e-4).
+    assert a.x[5] == pytest.approx(0.5 * (1 - math.cos(2.0)) - 0.5 * math.sin(2.0) * 5e-4,
+                                   abs=2e-6)
