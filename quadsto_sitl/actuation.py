@@ -1,0 +1,104 @@
+"""PX4 actuator-control group 0 normalisation, shared by the vehicle and the offboard daemon.
+
+SET_ACTUATOR_CONTROL_TARGET / ACTUATOR_CONTROL_TARGET carry ``controls[8]`` (float32):
+
+    controls[0..2] = roll, pitch, yaw torque in the FRD body frame / max torque per axis, [-1, 1]
+    controls[3]    = collective thrust / max thrust, [0, 1]
+    controls[4..7] = unused (sent as 0)
+
+The numerics are in the paper frame (body FLU); the FLU <-> FRD conversion comes from
+quadsto_sitl.frames. A setpoint with any non-finite control is rejected whole
+(:class:`NonFiniteSetpoint`); values out of range are clamped and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .frames import body_flu_from_frd, body_frd_from_flu
+from .params import Airframe, ConfigError
+
+N_CONTROLS = 8
+GROUP_ATTITUDE = 0
+
+
+class NonFiniteSetpoint(ValueError):
+    """A control value is NaN or infinite: the whole setpoint is rejected."""
+
+
+@dataclass(frozen=True)
+class ActuationScales:
+    """Normalisation constants (the vehicle's parameters, read by the controller)."""
+
+    max_thrust_n: float
+    max_torque_nm: tuple[float, float, float]  # roll, pitch, yaw (same magnitude FLU/FRD)
+
+    def __post_init__(self) -> None:
+        vals = (self.max_thrust_n, *self.max_torque_nm)
+        if len(self.max_torque_nm) != 3 or not all(math.isfinite(v) and v > 0 for v in vals):
+            raise ConfigError(f"actuation scales must be 3 + 1 finite numbers > 0, got {vals!r}")
+
+    @classmethod
+    def from_airframe(cls, airframe: Airframe) -> "ActuationScales":
+        return cls(airframe.max_thrust_n, tuple(float(v) for v in airframe.max_torque_nm))
+
+
+class Wrench(NamedTuple):
+    """Decoded setpoint in the paper frame."""
+
+    thrust_n: float
+    torque_flu_nm: np.ndarray  # (3,)
+    n_clamped: int  # how many of controls[0..3] were out of range and clamped
+
+
+def _clamp(v: float, lo: float, hi: float) -> tuple[float, int]:
+    if v < lo:
+        return lo, 1
+    if v > hi:
+        return hi, 1
+    return v, 0
+
+
+def controls_from_wrench(thrust_n: float, torque_flu_nm, scales: ActuationScales
+                         ) -> tuple[np.ndarray, int]:
+    """Normalise (thrust, FLU torque) into 8 group-0 controls; returns (controls, n_clamped).
+
+    Raises NonFiniteSetpoint on NaN/inf input.
+    """
+    t = np.asarray(torque_flu_nm, dtype=np.float64)
+    if not (math.isfinite(thrust_n) and np.all(np.isfinite(t))):
+        raise NonFiniteSetpoint(f"non-finite wrench: thrust {thrust_n!r}, torque {t.tolist()!r}")
+    frd = body_frd_from_flu(t)
+    out = np.zeros(N_CONTROLS)
+    n = 0
+    for i in range(3):
+        out[i], c = _clamp(frd[i] / scales.max_torque_nm[i], -1.0, 1.0)
+        n += c
+    out[3], c = _clamp(thrust_n / scales.max_thrust_n, 0.0, 1.0)
+    return out, n + c
+
+
+def wrench_from_controls(controls, scales: ActuationScales) -> Wrench:
+    """Decode group-0 controls (4 or 8 values) into thrust (N) and FLU torque (N m).
+
+    Every value given is checked: any NaN/inf rejects the whole setpoint (NonFiniteSetpoint).
+    controls[0..2] are clamped to [-1, 1] and controls[3] to [0, 1]; clamps are counted.
+    """
+    c = np.asarray(controls, dtype=np.float64)
+    if c.ndim != 1 or c.shape[0] < 4:
+        raise ValueError(f"need at least 4 controls, got shape {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise NonFiniteSetpoint("non-finite control value(s) at index "
+                                + ", ".join(str(i) for i in np.flatnonzero(~np.isfinite(c))))
+    n = 0
+    frd = np.zeros(3)
+    for i in range(3):
+        v, k = _clamp(float(c[i]), -1.0, 1.0)
+        frd[i] = v * scales.max_torque_nm[i]
+        n += k
+    u, k = _clamp(float(c[3]), 0.0, 1.0)
+    return Wrench(u * scales.max_thrust_n, body_flu_from_frd(frd), n + k)
