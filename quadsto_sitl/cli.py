@@ -1,0 +1,167 @@
+"""The `quadsto-sitl` command: offline simulation, the paper reproduction, the offboard
+daemon and the demo. Errors in what the user gave print one line and exit 2, no traceback."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .params import ConfigError
+
+EXIT_USAGE = 2
+
+
+def _add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="run one offline scenario (paper cases or a TOML file)")
+    p.add_argument("--scenario", default="case1", help="case1|case2|case3|stc or FILE.toml")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a scenario value, e.g. --set sim.dt=5e-4 (repeatable)")
+    p.add_argument("--disturbance", metavar="FILE.json", help="disturbance document (replaces the scenario's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", metavar="DIR", help="write run.json, the logged trajectories and figures")
+    p.set_defaults(func=cmd_simulate)
+
+
+def _add_paper(sub) -> None:
+    p = sub.add_parser("paper", help="reproduce the paper's Tables 2-5 and the STC comparison")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", metavar="DIR", help="write report.md and the PNG figures 2-16")
+    p.set_defaults(func=cmd_paper)
+
+
+def cmd_simulate(args) -> int:
+    from .metrics import metrics_from_sums
+    from .scenario import load_scenario, run_scenario
+
+    sc = load_scenario(args.scenario, args.overrides, args.disturbance)
+    res = run_scenario(sc)
+    doc = {"scenario": sc.resolved(), "metrics": metrics_from_sums(res.ise, res.iae, res.rms),
+           "steps": res.steps, "loop_wall_s": res.loop_wall_s,
+           "steps_per_s": res.steps / res.loop_wall_s if res.loop_wall_s > 0 else None}
+    if args.out:
+        doc["out"] = str(_write_run(Path(args.out), sc, res, doc))
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        _print_metrics(sc.name, doc)
+    return 0
+
+
+def _write_run(out: Path, sc, res, doc) -> Path:
+    import numpy as np
+
+    from . import figures
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "run.json").write_text(json.dumps(doc, indent=2))
+    np.savez_compressed(out / "trajectories.npz", t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
+    q, v = figures.split_state(res.x)
+    figures.tracking(out / "tracking.png", res.t, q, res.r, f"Tracking: {sc.description or sc.name}")
+    figures.path3d(out / "path3d.png", q[:, 3:], res.r[:, 3:], f"3-D path: {sc.name}")
+    figures.errors(out / "errors.png", res.t, res.r - q, f"Tracking errors: {sc.name}")
+    if sc.observer.enabled:
+        figures.estimates(out / "sto.png", res.t, v, res.vhat, f"STO estimates: {sc.name}")
+    return out
+
+
+def _print_metrics(name: str, doc: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"{name}: {doc['steps']} steps in {doc['loop_wall_s']:.3f} s of loop time")
+    for col in ("state", "ISE", "IAE", "RMS"):
+        t.add_column(col, justify="right")
+    for s, m in doc["metrics"].items():
+        t.add_row(s, f"{m['ise']:.6f}", f"{m['iae']:.6f}", f"{m['rms']:.6f}")
+    Console().print(t)
+    if "out" in doc:
+        print(f"results in {doc['out']}")
+
+
+def cmd_paper(args) -> int:
+    from . import paper
+
+    results = paper.run_all()
+    tables = {c: paper.comparison_rows(c, results[c][1]) for c in ("case1", "case2", "case3")}
+    cmp_ = paper.stc_comparison(results)
+    doc = {"tables": tables, "stc_comparison": cmp_,
+           "loop_wall_s": {c: r.loop_wall_s for c, (_, r) in results.items()}}
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.md").write_text(paper.markdown_report(results))
+        (out / "paper.json").write_text(json.dumps(doc, indent=2))
+        doc["figures"] = [str(p) for p in paper.write_figures(results, out)]
+        doc["out"] = str(out)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    for case, rows in tables.items():
+        t = Table(title=f"Table {paper.TABLE_OF[case]} ({case}): ours vs paper")
+        for col in ("state", "ISE", "paper", "diff", "IAE", "paper", "diff"):
+            t.add_column(col, justify="right")
+        for r in rows:
+            t.add_row(r["state"], f"{r['ise']:.6f}", f"{r['ise_paper']:.6f}", paper._fmt_rel(r["ise_rel"]),
+                      f"{r['iae']:.6f}", f"{r['iae_paper']:.6f}", paper._fmt_rel(r["iae_rel"]))
+        con.print(t)
+    t = Table(title="Table 5: IAE, ours / paper")
+    for col in ("state", "case 1", "case 2", "case 3"):
+        t.add_column(col, justify="right")
+    for r1, r2, r3 in zip(*tables.values()):
+        t.add_row(r1["state"], *(f"{r['iae']:.6f} / {r['iae_paper']:.6f}" for r in (r1, r2, r3)))
+    con.print(t)
+    t = Table(title="BSMC-STO vs STC+STO, case-3 disturbances (settling into 0.01 rad / 0.02 m)")
+    for col in ("state", "settle BSMC [s]", "settle STC [s]", "IAE 0-3 s BSMC", "IAE 0-3 s STC",
+                "IAE total BSMC", "IAE total STC"):
+        t.add_column(col, justify="right")
+    for s in cmp_["settling_s"]["stc"]:
+        t.add_row(s, f"{cmp_['settling_s']['bsmc_sto'][s]:.2f}", f"{cmp_['settling_s']['stc'][s]:.2f}",
+                  f"{cmp_['iae_0_3s']['bsmc_sto'][s]:.4f}", f"{cmp_['iae_0_3s']['stc'][s]:.4f}",
+                  f"{cmp_['iae_total']['bsmc_sto'][s]:.4f}", f"{cmp_['iae_total']['stc'][s]:.4f}")
+    con.print(t)
+    n = len(cmp_["bsmc_settles_faster_in"])
+    con.print(f"BSMC-STO settles first in {n} of 6 states: {', '.join(cmp_['bsmc_settles_faster_in']) or 'none'}")
+    if args.out:
+        con.print(f"report and figures in {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="quadsto-sitl", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_simulate(sub)
+    _add_paper(sub)
+    for mod_name, fn in (("offboard", "add_offboard_parser"), ("demo", "add_demo_parser")):
+        try:
+            mod = __import__(f"quadsto_sitl.{mod_name}", fromlist=[fn])
+        except ModuleNotFoundError as exc:
+            if exc.name != f"quadsto_sitl.{mod_name}":
+                raise
+            continue
+        getattr(mod, fn)(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .disturbances import DisturbanceError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, DisturbanceError) as exc:
+        print(f"quadsto-sitl {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"quadsto-sitl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""Figures of a flight: tracking per state, 3-D path, errors, observer estimates, comparisons.
+
+Every function takes plain arrays (time, states, references...) so the offline paper report,
+the demo and `quadsto-gcs report` (from a tlog) draw the same figures. Matplotlib's Agg backend
+writes PNG files; nothing is shown on screen.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+LABELS = (r"$\phi$ [rad]", r"$\theta$ [rad]", r"$\psi$ [rad]", "x [m]", "y [m]", "z [m]")
+RATE_LABELS = (r"$\dot\phi$ [rad/s]", r"$\dot\theta$ [rad/s]", r"$\dot\psi$ [rad/s]",
+               r"$\dot x$ [m/s]", r"$\dot y$ [m/s]", r"$\dot z$ [m/s]")
+
+
+def _grid(title: str):
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    fig.suptitle(title)
+    return fig, axes.T.ravel()  # column 1: attitude, column 2: position
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def tracking(path, t, q, r, title="Tracking", series=None) -> Path:
+    """Per-state reference vs actual. q, r: (n, 6); series: extra {label: (t, q)} to overlay."""
+    fig, axes = _grid(title)
+    for j, ax in enumerate(axes):
+        ax.plot(t, r[:, j], "k--", lw=1.2, label="reference")
+        ax.plot(t, q[:, j], lw=1.2, label="actual" if not series else "BSMC-STO")
+        for name, (ts, qs) in (series or {}).items():
+            ax.plot(ts, qs[:, j], lw=1.0, label=name)
+        ax.set_ylabel(LABELS[j])
+        ax.grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
+    axes[5].set_xlabel("t [s]")
+    axes[0].legend(loc="best", fontsize=8)
+    return _save(fig, Path(path))
+
+
+def errors(path, t, err, title="Tracking errors", series=None) -> Path:
+    """Per-state tracking error e = r - q; series: extra {label: (t, err)} to overlay."""
+    fig, axes = _grid(title)
+    for j, ax in enumerate(axes):
+        ax.plot(t, err[:, j], lw=1.2, label="BSMC-STO" if series else "error")
+        for name, (ts, es) in (series or {}).items():
+            ax.plot(ts, es[:, j], lw=1.0, label=name)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel("e " + LABELS[j])
+        ax.grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
+    axes[5].set_xlabel("t [s]")
+    if series:
+        axes[0].legend(loc="best", fontsize=8)
+    return _save(fig, Path(path))
+
+
+def path3d(path, pos, ref, title="3-D path", series=None) -> Path:
+    """3-D path (paper frame, z up) against the reference; series: extra {label: pos}."""
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.2, label="reference")
+    ax.plot(pos[:, 0], pos[:, 1], pos[:, 2], lw=1.5, label="actual" if not series else "BSMC-STO")
+    for name, p in (series or {}).items():
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], lw=1.2, label=name)
+    ax.scatter([pos[0, 0]], [pos[0, 1]], [pos[0, 2]], color="g", s=20, label="start")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m] (up)")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, Path(path))
+
+
+def estimates(path, t, v_true, v_hat, title="STO velocity estimates") -> Path:
+    """Observer velocity estimates against the true velocities."""
+    fig, axes = _grid(title)
+    for j, ax in enumerate(axes):
+        ax.plot(t, v_true[:, j], "k-", lw=1.2, label="true")
+        ax.plot(t, v_hat[:, j], "r--", lw=1.0, label="STO estimate")
+        ax.set_ylabel(RATE_LABELS[j])
+        ax.grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
+    axes[5].set_xlabel("t [s]")
+    axes[0].legend(loc="best", fontsize=8)
+    return _save(fig, Path(path))
+
+
+def compare_errors(path, runs: dict, title="Tracking errors by case") -> Path:
+    """Overlay the errors of several runs: {label: (t, err)}."""
+    fig, axes = _grid(title)
+    for label, (t, err) in runs.items():
+        for j, ax in enumerate(axes):
+            ax.plot(t, err[:, j], lw=1.0, label=label)
+    for j, ax in enumerate(axes):
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel("e " + LABELS[j])
+        ax.grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
+    axes[5].set_xlabel("t [s]")
+    axes[0].legend(loc="best", fontsize=8)
+    return _save(fig, Path(path))
+
+
+def split_state(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Paper-order state (n, 12) -> measured q (n, 6) and rates v (n, 6)."""
+    return x[:, 0::2], x[:, 1::2]
