@@ -1,0 +1,353 @@
+"""Physical cascade controller for the underactuated quadrotor (shared/MODEL.md, "Physical cascade").
+
+One control step, compiled (`cascade_step`), from the six measured channels
+[phi theta psi x y z] (paper frame) to the thrust and three body torques:
+
+1. STO on the six channels (the lead's observer.py; implicit discretisation by default, the
+   paper's explicit Euler selectable) or the measured rates, giving v_hat.
+2. Position channels x, y, z: BSMC (or STC) law -> desired acceleration a = [ax, ay, az + g].
+3. a is limited (vertical component >= `min_vertical_accel`, tilt <= `max_tilt_rad`);
+   its direction n = a/|a| gives, with the measured yaw, phi_d = asin(nx sin psi - ny cos psi),
+   theta_d = asin((nx cos psi + ny sin psi)/cos phi_d); thrust u1 = m az/(cos theta cos phi)
+   (the paper's eq. for u1 at the measured attitude), clamped to [0, max thrust].
+4. phi_d, theta_d pass through a command filter (critically damped 2nd order, semi-implicit
+   Euler) or a super-twisting (Levant 2nd-order robust exact) differentiator: both give
+   r, dr, ddr for the attitude channels. Yaw follows the trajectory's psi reference.
+5. Attitude channels: the same BSMC (or STC) law with their own faster gains; torques from
+   controllers.paper_inputs (the paper's inversion, Coriolis terms at v_hat), clamped per axis.
+6. The STO is fed the command as applied: thrust and torques rounded as the caller sends them
+   (`round_float32`), and the physical thrust direction (model.thrust_direction) for ux, uy.
+
+Tracking metrics (ISE, IAE, sum of squares per state, and the 3-D position error over
+t >= `late_start_s`) are accumulated in the same kernel from the measurements the controller saw.
+The roll and pitch errors are measured against the filtered phi_d, theta_d actually tracked.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .controllers import BsmcGains, StcGains, bsmc_accel, paper_inputs, stc_accel
+from .model import known_accel, thrust_direction
+from .observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
+from .params import P_G, P_M, Airframe, ConfigError
+from .trajectories import reference
+
+BSMC, STC = 0, 1
+CONTROLLERS = {"bsmc": BSMC, "stc": STC}
+FILTER, STD = 0, 1
+DIFFERENTIATORS = {"filter": FILTER, "std": STD}
+ESTIMATORS = ("sto", "measured")
+
+# Packed scalar configuration (cascade_step's `cp`).
+(C_CTRL, C_USE_OBS, C_OBS_KIND, C_DIFF, C_TILT, C_AZMIN, C_TMAX, C_TAU_R, C_TAU_P, C_TAU_Y,
+ C_WF, C_ZF, C_STD_L, C_LATE, C_ROUND32) = range(15)
+N_CP = 15
+
+# Packed controller state (cascade_step's `st`).
+S_Z1H, S_Z2H, S_U, S_W = 0, 6, 12, 18          # STO estimates, applied input u6, STC integrals
+S_FILT = 24                                     # phi_d, theta_d: (x, dx, ddx) each -> 6
+S_ISE, S_IAE, S_SSE = 30, 36, 42                # metrics per state
+S_LATE_SSE, S_LATE_N, S_N = 48, 49, 50          # 3-D position sum of squares, counts
+N_STATE = 51
+
+# Levant's 2nd-order differentiator coefficients (Levant 2003, n = 2).
+_STD_L0, _STD_L1, _STD_L2 = 3.0, 1.5, 1.1
+
+
+@dataclass(frozen=True)
+class CascadeConfig:
+    """Everything the cascade needs besides the airframe and the trajectory.
+
+    Gains: position channels x, y, z use `position`; roll and pitch `attitude`; yaw `yaw`.
+    `*_stc` are used with controller "stc". STO gains per channel [phi theta psi x y z].
+    """
+
+    controller: str = "bsmc"
+    estimator: str = "sto"
+    observer: str = "implicit"
+    position: BsmcGains = BsmcGains(kappa1=1.0, rho1=1.0, gamma1=1.0)
+    attitude: BsmcGains = BsmcGains(kappa1=1.0, rho1=30.0, gamma1=30.0)
+    yaw: BsmcGains = BsmcGains(kappa1=1.0, rho1=10.0, gamma1=10.0)
+    position_stc: StcGains = StcGains(c=1.0, k1=1.5, k2=1.1)
+    attitude_stc: StcGains = StcGains(c=30.0, k1=6.0, k2=20.0)
+    yaw_stc: StcGains = StcGains(c=10.0, k1=3.0, k2=5.0)
+    sto_lambda: tuple = (16.0,) * 6
+    sto_alpha: tuple = (8.0,) * 6
+    differentiator: str = "filter"
+    filter_omega_rad_s: float = 60.0
+    filter_zeta: float = 1.0
+    std_lipschitz: float = 50.0
+    max_tilt_rad: float = 0.6
+    min_vertical_accel_mps2: float = 1.0
+    late_start_s: float = 5.0
+    round_float32: bool = True
+
+    def __post_init__(self) -> None:
+        for name, options in (("controller", CONTROLLERS), ("estimator", ESTIMATORS),
+                              ("observer", OBSERVER_KINDS), ("differentiator", DIFFERENTIATORS)):
+            if getattr(self, name) not in options:
+                raise ConfigError(f"cascade.{name} must be one of {', '.join(options)}, "
+                                  f"got {getattr(self, name)!r}")
+        for name in ("sto_lambda", "sto_alpha"):
+            v = getattr(self, name)
+            if len(v) != 6 or not all(isinstance(a, (int, float)) and math.isfinite(a) and a >= 0
+                                      for a in v):
+                raise ConfigError(f"cascade.{name} must be 6 finite numbers >= 0, got {v!r}")
+        for name in ("filter_omega_rad_s", "filter_zeta", "std_lipschitz", "max_tilt_rad",
+                     "min_vertical_accel_mps2"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"cascade.{name} must be a finite number > 0, got {v!r}")
+        if not self.max_tilt_rad < math.pi / 2:
+            raise ConfigError("cascade.max_tilt_rad must be < pi/2")
+
+    def gains_array(self) -> np.ndarray:
+        """(6, 3) gains per channel in the engine's order: bsmc (gamma, kappa, rho), stc (c, k1, k2)."""
+        g = np.empty((6, 3))
+        if self.controller == "bsmc":
+            rows = [self.attitude, self.attitude, self.yaw] + [self.position] * 3
+            for i, b in enumerate(rows):
+                g[i] = (b.gamma1, b.kappa1, b.rho1)
+        else:
+            rows = [self.attitude_stc, self.attitude_stc, self.yaw_stc] + [self.position_stc] * 3
+            for i, s in enumerate(rows):
+                g[i] = (s.c, s.k1, s.k2)
+        return g
+
+    def packed(self, airframe: Airframe, thrust_scale_n: float, torque_scale_nm) -> np.ndarray:
+        """Scalar configuration for the kernel; scales are the vehicle's normalisation limits."""
+        cp = np.zeros(N_CP)
+        cp[C_CTRL] = CONTROLLERS[self.controller]
+        cp[C_USE_OBS] = 1.0 if self.estimator == "sto" else 0.0
+        cp[C_OBS_KIND] = OBSERVER_KINDS[self.observer]
+        cp[C_DIFF] = DIFFERENTIATORS[self.differentiator]
+        cp[C_TILT] = self.max_tilt_rad
+        cp[C_AZMIN] = self.min_vertical_accel_mps2
+        cp[C_TMAX] = thrust_scale_n
+        cp[C_TAU_R], cp[C_TAU_P], cp[C_TAU_Y] = torque_scale_nm
+        cp[C_WF] = self.filter_omega_rad_s
+        cp[C_ZF] = self.filter_zeta
+        cp[C_STD_L] = self.std_lipschitz
+        cp[C_LATE] = self.late_start_s
+        cp[C_ROUND32] = 1.0 if self.round_float32 else 0.0
+        return cp
+
+
+@njit(cache=True)
+def _clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@njit(cache=True)
+def _sgn(v: float) -> float:
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+@njit(cache=True)
+def _r32(v: float, on: bool) -> float:
+    return float(np.float32(v)) if on else v
+
+
+@njit(cache=True)
+def _desired_tilt(acc_x, acc_y, acc_z, psi, g, tilt_max, az_min):
+    """Tilt- and vertical-limited acceleration -> (phi_d, theta_d, az) (az includes g)."""
+    az = acc_z + g
+    if az < az_min:
+        az = az_min
+    hx, hy = acc_x, acc_y
+    hn = math.sqrt(hx * hx + hy * hy)
+    hmax = az * math.tan(tilt_max)
+    if hn > hmax:
+        hx *= hmax / hn
+        hy *= hmax / hn
+    norm = math.sqrt(hx * hx + hy * hy + az * az)
+    nx, ny = hx / norm, hy / norm
+    sp, cpsi = math.sin(psi), math.cos(psi)
+    phi_d = math.asin(_clamp(nx * sp - ny * cpsi, -1.0, 1.0))
+    theta_d = math.asin(_clamp((nx * cpsi + ny * sp) / math.cos(phi_d), -1.0, 1.0))
+    return phi_d, theta_d, az
+
+
+@njit(cache=True)
+def _shape(st, j, raw, h, first, kind, wf, zf, lip):
+    """Advance the command filter / differentiator j (0 phi_d, 1 theta_d) on `raw`."""
+    b = S_FILT + 3 * j
+    if first:
+        st[b], st[b + 1], st[b + 2] = raw, 0.0, 0.0
+        return
+    if kind == FILTER:
+        ddx = wf * wf * (raw - st[b]) - 2.0 * zf * wf * st[b + 1]
+        st[b + 1] += h * ddx
+        st[b] += h * st[b + 1]
+        st[b + 2] = ddx
+    else:
+        e0 = st[b] - raw
+        v0 = -_STD_L0 * lip ** (1.0 / 3.0) * abs(e0) ** (2.0 / 3.0) * _sgn(e0) + st[b + 1]
+        e1 = st[b + 1] - v0
+        v1 = -_STD_L1 * math.sqrt(lip) * math.sqrt(abs(e1)) * _sgn(e1) + st[b + 2]
+        v2 = -_STD_L2 * lip * _sgn(st[b + 2] - v1)
+        st[b] += h * v0
+        st[b + 1] += h * v1
+        st[b + 2] += h * v2
+
+
+@njit(cache=True)
+def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, h, first,
+                 r, vhat, wrench):
+    """One control step (in place on the state `st`).
+
+    Parameters
+    ----------
+    cp, gains, lam, alpha, ap : packed configuration, gains (6, 3), STO gains, airframe.
+    traj_kind, traj_p : trajectory code and parameters (trajectories.reference).
+    st : float64[N_STATE] controller state; `first` resets it from this measurement.
+    y : measured [phi theta psi x y z] (paper frame); vmeas: measured rates (estimator measured).
+    t : trajectory time (s); h : time since the previous step (s), also the metric weight.
+    r, vhat : out, the references tracked and the velocity estimates used (6 each).
+    wrench : out, [thrust_n, tau_roll, tau_pitch, tau_yaw] (FLU, N m), as sent.
+    """
+    z1h = st[S_Z1H:S_Z1H + 6]
+    z2h = st[S_Z2H:S_Z2H + 6]
+    u = st[S_U:S_U + 6]
+    w = st[S_W:S_W + 6]
+    use_obs = cp[C_USE_OBS] > 0.5
+    implicit = int(cp[C_OBS_KIND]) == IMPLICIT
+    rnd = cp[C_ROUND32] > 0.5
+    f = np.empty(6)
+    if first:
+        st[:S_ISE] = 0.0  # controller state only; metrics survive a resynchronisation
+        for i in range(6):
+            z1h[i] = y[i]
+            z2h[i] = 0.0
+        u[0] = ap[P_M] * ap[P_G]
+    elif use_obs and implicit:
+        known_accel(y, z2h, u, ap, f)
+        sto_implicit_step(z1h, z2h, y, f, lam, alpha, h)
+    for i in range(6):
+        vhat[i] = z2h[i] if use_obs else vmeas[i]
+    dr = np.empty(6)
+    ddr = np.empty(6)
+    reference(traj_kind, traj_p, t, r, dr, ddr)
+    acc = np.empty(6)
+    stc = int(cp[C_CTRL]) == STC
+    # Position loop.
+    for i in range(3, 6):
+        e = r[i] - y[i]
+        de = dr[i] - vhat[i]
+        if stc:
+            acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+        else:
+            acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+    g = ap[P_G]
+    phi_d, theta_d, az = _desired_tilt(acc[3], acc[4], acc[5], y[2], g, cp[C_TILT], cp[C_AZMIN])
+    acc[5] = az - g
+    kind = int(cp[C_DIFF])
+    _shape(st, 0, phi_d, h, first, kind, cp[C_WF], cp[C_ZF], cp[C_STD_L])
+    _shape(st, 1, theta_d, h, first, kind, cp[C_WF], cp[C_ZF], cp[C_STD_L])
+    for j in range(2):
+        b = S_FILT + 3 * j
+        r[j], dr[j], ddr[j] = st[b], st[b + 1], st[b + 2]
+    # Attitude loop.
+    for i in range(3):
+        e = r[i] - y[i]
+        de = dr[i] - vhat[i]
+        if stc:
+            acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+        else:
+            acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+    paper_inputs(y, vhat, acc, ap, u)
+    # Limits, then the command exactly as it will be applied (float32 on the wire).
+    tmax = cp[C_TMAX]
+    u[0] = _r32(_clamp(u[0], 0.0, tmax) / tmax, rnd) * tmax
+    for j in range(3):
+        lim = cp[C_TAU_R + j]
+        u[1 + j] = _r32(_clamp(u[1 + j], -lim, lim) / lim, rnd) * lim
+    ux, uy = thrust_direction(y[0], y[1], y[2])
+    u[4] = ux
+    u[5] = uy
+    for j in range(4):
+        wrench[j] = u[j]
+    if use_obs and not implicit:
+        known_accel(y, z2h, u, ap, f)
+        sto_explicit_step(z1h, z2h, y, f, lam, alpha, h)
+    # Metrics from what the controller saw.
+    for i in range(6):
+        e = r[i] - y[i]
+        st[S_ISE + i] += e * e * h
+        st[S_IAE + i] += abs(e) * h
+        st[S_SSE + i] += e * e
+    st[S_N] += 1.0
+    if t >= cp[C_LATE]:
+        ex, ey, ez = r[3] - y[3], r[4] - y[4], r[5] - y[5]
+        st[S_LATE_SSE] += ex * ex + ey * ey + ez * ez
+        st[S_LATE_N] += 1.0
+
+
+@dataclass
+class CascadeController:
+    """Python holder of one cascade: configuration, packed arrays, state and outputs.
+
+    Parameters
+    ----------
+    airframe : Airframe
+    trajectory : trajectories.Trajectory
+    config : CascadeConfig
+    thrust_scale_n, torque_scale_nm : the vehicle's normalisation limits (default: airframe's).
+    """
+
+    airframe: Airframe
+    trajectory: object
+    config: CascadeConfig = field(default_factory=CascadeConfig)
+    thrust_scale_n: float | None = None
+    torque_scale_nm: tuple | None = None
+
+    def __post_init__(self) -> None:
+        ts = self.airframe.max_thrust_n if self.thrust_scale_n is None else self.thrust_scale_n
+        qs = self.airframe.max_torque_nm if self.torque_scale_nm is None else self.torque_scale_nm
+        self.thrust_scale_n, self.torque_scale_nm = float(ts), tuple(float(v) for v in qs)
+        self.cp = self.config.packed(self.airframe, self.thrust_scale_n, self.torque_scale_nm)
+        self.gains = self.config.gains_array()
+        self.lam = np.array(self.config.sto_lambda, dtype=np.float64)
+        self.alpha = np.array(self.config.sto_alpha, dtype=np.float64)
+        self.ap = self.airframe.as_array()
+        self.traj_kind = int(self.trajectory.code)
+        self.traj_p = self.trajectory.as_array()
+        self.state = np.zeros(N_STATE)
+        self.r = np.zeros(6)
+        self.vhat = np.zeros(6)
+        self.wrench = np.zeros(4)
+        self.started = False
+
+    def reset(self, metrics: bool = True) -> None:
+        """Forget the observer and filters (the next step restarts them); optionally the metrics."""
+        self.started = False
+        if metrics:
+            self.state[:] = 0.0
+
+    def step(self, y: np.ndarray, vmeas: np.ndarray, t_s: float, h_s: float) -> np.ndarray:
+        """One control step; returns the wrench [thrust_n, tau_roll, tau_pitch, tau_yaw] (FLU)."""
+        cascade_step(self.cp, self.gains, self.lam, self.alpha, self.ap, self.traj_kind,
+                     self.traj_p, self.state, y, vmeas, t_s, h_s, not self.started,
+                     self.r, self.vhat, self.wrench)
+        self.started = True
+        return self.wrench
+
+    def metrics(self) -> dict:
+        """ISE, IAE, RMS per state and the 3-D position RMS over t >= late_start_s."""
+        from .model import STATE_NAMES
+        st = self.state
+        n = max(st[S_N], 1.0)
+        out = {"ise": {}, "iae": {}, "rms": {}}
+        for i, name in enumerate(STATE_NAMES):
+            out["ise"][name] = float(st[S_ISE + i])
+            out["iae"][name] = float(st[S_IAE + i])
+            out["rms"][name] = float(math.sqrt(st[S_SSE + i] / n))
+        ln = st[S_LATE_N]
+        out["position_rms_m"] = float(math.sqrt(st[S_LATE_SSE] / ln)) if ln > 0 else float("nan")
+        out["steps"] = int(st[S_N])
+        return out
