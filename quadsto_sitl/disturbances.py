@@ -80,7 +80,7 @@ AXES = ("x", "y", "z")
 TARGETS = ("accel", "force", "torque")
 TYPES = ("sinusoid", "step", "gust", "noise")
 _OUT_BASE = {"accel": 0, "force": 6, "torque": 9}
-_UNITS = {"accel": "m/s^2 or rad/s^2", "force": "N", "torque": "N m"}
+_UNITS = {"force": "N", "torque": "N m"}
 
 KIND_SINUSOID, KIND_STEP, KIND_GUST = 0, 1, 2
 (COL_KIND, COL_OUT, COL_START_S, COL_END_S, COL_AMP, COL_OMEGA, COL_PHASE_RAD, COL_BIAS,
@@ -368,7 +368,8 @@ def _parse_entry(e, i: int, b: DisturbanceBounds) -> Disturbance:
     for name in spec:
         if name in e and name != "seed":
             kw[name] = _number(e[name], f"{here}.{name}")
-    unit = _UNITS[target]
+    unit = _UNITS[target] if target != "accel" else (
+        "rad/s^2" if where in ("roll", "pitch", "yaw") else "m/s^2")
     peak = abs(kw["amplitude"]) + abs(kw.get("bias", 0.0))
     if typ == "noise":
         peak = abs(kw["amplitude"])

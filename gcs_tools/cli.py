@@ -1,0 +1,43 @@
+"""`quadsto-gcs`: one entry point, one subcommand per ground-station tool.
+
+To add a tool, add a line to COMMANDS: name -> (module, help). The module provides
+`add_arguments(parser)` to declare its options and `run(args) -> int` (the exit status).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
+    # "monitor": ("gcs_tools.monitor", "..."),
+    # "report": ("gcs_tools.report", "..."),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="quadsto-gcs", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        mod = importlib.import_module(module)
+        p = sub.add_parser(name, help=help_text, description=(mod.__doc__ or "").split("\n\n")[0])
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args))
+    except KeyboardInterrupt:
+        return 130
+    except RuntimeError as exc:  # ChannelError and friends: a message, not a traceback
+        print(f"quadsto-gcs {args.command}: {exc}", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,305 @@
+"""`quadsto-gcs disturb`: push, clear, show and watch a vehicle's disturbances over Zenoh.
+
+Library part: DisturbClient (a Zenoh session in client mode by default, connecting to the
+vehicle or a router) and build_entry (a document entry from CLI-style values). CLI part:
+add_arguments / run, dispatched by gcs_tools.cli.
+
+Every put carries a correlation id as its Zenoh attachment; the vehicle echoes it as the "id"
+of its events, so the tool waits for the answer to *its* document: exit 0 when accepted (or
+applied with --wait-applied), 1 when rejected (the reason goes to stderr), 3 when no vehicle
+answers in time. Puts use congestion control BLOCK so no document is lost on the way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import zenoh
+
+from vehicle.zenoh_channel import keys, make_config, wait_alive
+
+__all__ = ["DisturbClient", "build_entry", "add_arguments", "run", "DEFAULT_CONNECT"]
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+EXIT_OK, EXIT_REJECTED, EXIT_USAGE, EXIT_NO_ANSWER = 0, 1, 2, 3
+
+
+class DisturbClient:
+    """A ground-side session on one vehicle's disturbance keys.
+
+    Parameters
+    ----------
+    vehicle_name : str
+    connect : str or None
+        Endpoint to connect to (the vehicle or a router); None with `config_path` = as the file
+        says.
+    config_path : path, optional
+        A standard Zenoh JSON5 config replacing the default (client mode, scouting off).
+    mode : str
+        Zenoh mode when no config file is given ("client" or "peer").
+    max_events : int
+        Events buffered for the caller; older ones are dropped beyond this.
+    """
+
+    def __init__(self, vehicle_name: str, *, connect: str | None = DEFAULT_CONNECT,
+                 config_path: str | Path | None = None, mode: str = "client",
+                 max_events: int = 10000) -> None:
+        self.vehicle_name = vehicle_name
+        self.keys = keys(vehicle_name)
+        self._config = make_config(mode=mode, connect=[connect] if connect else None,
+                                   config_path=config_path)
+        self._events: queue.Queue = queue.Queue(maxsize=max_events)
+        self.events_dropped = 0
+        self._session = None
+        self._sub = None
+
+    def open(self) -> DisturbClient:
+        from vehicle.zenoh_channel import ChannelError
+        try:
+            self._session = zenoh.open(self._config)
+        except Exception as exc:
+            raise ChannelError(f"cannot open the Zenoh session: {exc}") from None
+        self._sub = self._session.declare_subscriber(self.keys["events"], self._on_event)
+        return self
+
+    def close(self) -> None:
+        session, self._session = self._session, None
+        if session is None:
+            return
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+        session.close()
+
+    def __enter__(self) -> DisturbClient:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _on_event(self, sample) -> None:
+        try:
+            ev = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        while True:
+            try:
+                self._events.put_nowait(ev)
+                return
+            except queue.Full:
+                try:
+                    self._events.get_nowait()
+                    self.events_dropped += 1
+                except queue.Empty:
+                    pass
+
+    def wait_alive(self, timeout_s: float) -> bool:
+        return wait_alive(self._session, self.vehicle_name, timeout_s)
+
+    def next_event(self, timeout_s: float) -> dict | None:
+        try:
+            return self._events.get(timeout=max(0.0, timeout_s))
+        except queue.Empty:
+            return None
+
+    def put(self, payload: bytes, *, corr_id: str | None = None, clear: bool = False) -> str:
+        """Send a document (or a clear) without waiting; return its correlation id."""
+        corr = corr_id or uuid.uuid4().hex[:12]
+        self._session.put(self.keys["clear" if clear else "disturbance"], payload,
+                          attachment=corr.encode(),
+                          congestion_control=zenoh.CongestionControl.BLOCK)
+        return corr
+
+    def wait_for(self, corr: str, timeout_s: float, *, applied: bool = False) -> dict | None:
+        """The vehicle's answer to `corr`: its rejected event, else accepted (or applied)."""
+        deadline = time.monotonic() + timeout_s
+        want = ("applied", "superseded") if applied else ("accepted", "applied", "superseded")
+        while True:
+            ev = self.next_event(deadline - time.monotonic())
+            if ev is None:
+                return None
+            if ev.get("id") != corr:
+                continue
+            if ev.get("event") == "rejected" or ev.get("event") in want:
+                return ev
+
+    def send(self, payload: bytes, *, timeout_s: float = 5.0, clear: bool = False,
+             applied: bool = False, corr_id: str | None = None) -> dict | None:
+        """put() then wait_for(); None when nothing answered within timeout_s."""
+        corr = self.put(payload, corr_id=corr_id, clear=clear)
+        return self.wait_for(corr, timeout_s, applied=applied)
+
+    def show(self, timeout_s: float = 5.0) -> dict | None:
+        """The queryable's reply: active set, simulated time, pending count, counters."""
+        for reply in self._session.get(self.keys["disturbance"], timeout=timeout_s):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        return None
+
+
+# ---------------------------------------------------------------------------- documents
+
+WAVEFORMS = {
+    "sinusoid": (("amplitude", True), ("frequency_hz", True), ("phase_rad", False),
+                 ("bias", False)),
+    "step": (("amplitude", True),),
+    "gust": (("amplitude", True), ("length_s", True)),
+    "noise": (("amplitude", True), ("cutoff_hz", True), ("seed", False)),
+}
+
+
+def build_entry(kind: str, *, channel: str | None = None, force: str | None = None,
+                torque: str | None = None, start_s: float | None = None,
+                duration_s: float | None = None, **values) -> dict:
+    """One document entry from CLI-style values (None = not given)."""
+    entry: dict = {"type": kind}
+    if force is not None:
+        entry.update(target="force", axis=force)
+    elif torque is not None:
+        entry.update(target="torque", axis=torque)
+    else:
+        entry.update(target="accel", channel=channel)
+    for name, _ in WAVEFORMS[kind]:
+        if values.get(name) is not None:
+            entry[name] = values[name]
+    if start_s is not None:
+        entry["start_s"] = start_s
+    if duration_s is not None:
+        entry["duration_s"] = duration_s
+    return entry
+
+
+# ---------------------------------------------------------------------------- CLI
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The `disturb` subcommand's options and its own subcommands."""
+    common = argparse.ArgumentParser(add_help=False)
+    g = common.add_argument_group("Zenoh")
+    g.add_argument("--connect", default=None, metavar="ENDPOINT",
+                   help=f"vehicle or router endpoint (default {DEFAULT_CONNECT}, or as the "
+                        f"--zenoh-config file says)")
+    g.add_argument("--vehicle", default="quad1", help="vehicle name <v> (default quad1)")
+    g.add_argument("--zenoh-config", default=None, metavar="PATH",
+                   help="standard Zenoh JSON5 config replacing the default client session")
+    g.add_argument("--timeout-s", type=float, default=None,
+                   help="how long to wait for the vehicle (default 5 s; watch: forever)")
+    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+
+    f = sub.add_parser("file", parents=[common], help="put a JSON document from a file ('-' = stdin)")
+    f.add_argument("path")
+    f.add_argument("--wait-applied", action="store_true",
+                   help="wait until the vehicle applies it (not only accepts it)")
+
+    helps = {"sinusoid": "bias + amplitude sin(2 pi f (t - start) + phase)",
+             "step": "constant amplitude", "gust": "amplitude/2 (1 - cos(2 pi tau / length))",
+             "noise": "band-limited noise, amplitude = RMS, repeatable by --seed"}
+    for kind, fields in WAVEFORMS.items():
+        w = sub.add_parser(kind, parents=[common], help=helps[kind])
+        tgt = w.add_mutually_exclusive_group(required=True)
+        tgt.add_argument("--channel", choices=("roll", "pitch", "yaw", "x", "y", "z"),
+                         help="additive acceleration on this velocity state (the paper's d_j)")
+        tgt.add_argument("--force", choices=("x", "y", "z"), metavar="AXIS",
+                         help="world force in N along AXIS (paper frame NWU)")
+        tgt.add_argument("--torque", choices=("x", "y", "z"), metavar="AXIS",
+                         help="body torque in N m about AXIS (body FLU)")
+        for name, required in fields:
+            w.add_argument("--" + name.replace("_", "-"), dest=name, required=required,
+                           type=int if name == "seed" else float)
+        w.add_argument("--start-s", type=float, default=None,
+                       help="simulated start time (default: the vehicle's next step)")
+        w.add_argument("--duration-s", type=float, default=None)
+        w.add_argument("--id", default=None, help="document id (default: a fresh one)")
+        w.add_argument("--print", action="store_true", help="print the document sent")
+        w.add_argument("--wait-applied", action="store_true")
+
+    sub.add_parser("clear", parents=[common], help="remove every active disturbance")
+    sub.add_parser("show", parents=[common], help="print the active set and simulated time")
+    wt = sub.add_parser("watch", parents=[common], help="print the vehicle's events (JSON lines)")
+    wt.add_argument("--count", type=int, default=None, help="stop after this many events")
+
+
+def _payload_for(args) -> tuple[bytes, str | None]:
+    if args.action == "file":
+        try:
+            raw = sys.stdin.buffer.read() if args.path == "-" else Path(args.path).read_bytes()
+        except OSError as exc:
+            raise SystemExit(f"quadsto-gcs disturb: {args.path}: {exc.strerror}")
+        return raw, None
+    values = {name: getattr(args, name) for name, _ in WAVEFORMS[args.action]}
+    entry = build_entry(args.action, channel=args.channel, force=args.force, torque=args.torque,
+                        start_s=args.start_s, duration_s=args.duration_s, **values)
+    corr = args.id or uuid.uuid4().hex[:12]
+    doc = {"version": 1, "id": corr, "disturbances": [entry]}
+    text = json.dumps(doc)
+    if args.print:
+        print(text)
+    return text.encode(), corr
+
+
+def run(args) -> int:
+    """Execute `quadsto-gcs disturb ACTION`; returns the exit status."""
+    connect = args.connect or (None if args.zenoh_config else DEFAULT_CONNECT)
+    timeout_s = args.timeout_s if args.timeout_s is not None else (
+        None if args.action == "watch" else 5.0)
+    client = DisturbClient(args.vehicle, connect=connect, config_path=args.zenoh_config)
+    client.open()
+    try:
+        if args.action == "watch":
+            return _watch(client, args.count, timeout_s)
+        alive_s = 5.0 if timeout_s is None else timeout_s
+        if not client.wait_alive(alive_s):
+            print(f"quadsto-gcs disturb: no vehicle {args.vehicle!r} reachable at "
+                  f"{connect or args.zenoh_config} within {alive_s:g} s", file=sys.stderr)
+            return EXIT_NO_ANSWER
+        if args.action == "show":
+            reply = client.show(timeout_s)
+            if reply is None:
+                print("quadsto-gcs disturb: the vehicle did not answer the query", file=sys.stderr)
+                return EXIT_NO_ANSWER
+            print(json.dumps(reply, indent=2))
+            return EXIT_OK
+        if args.action == "clear":
+            ev = client.send(b"", timeout_s=timeout_s, clear=True)
+        else:
+            payload, corr = _payload_for(args)
+            ev = client.send(payload, timeout_s=timeout_s, corr_id=corr,
+                             applied=getattr(args, "wait_applied", False))
+        return _report(ev, timeout_s)
+    finally:
+        client.close()
+
+
+def _report(ev: dict | None, timeout_s: float) -> int:
+    if ev is None:
+        print(f"quadsto-gcs disturb: no answer from the vehicle within {timeout_s:g} s",
+              file=sys.stderr)
+        return EXIT_NO_ANSWER
+    if ev["event"] == "rejected":
+        print(f"rejected: {ev.get('reason')}", file=sys.stderr)
+        return EXIT_REJECTED
+    what = "clear" if ev.get("action") == "clear" else "document"
+    print(f"{ev['event']}: {what} {ev.get('id')} at sim time {ev.get('sim_time_s'):.6f} s"
+          + (f", starts {ev['start_s']}" if ev.get("start_s") else ""))
+    return EXIT_OK
+
+
+def _watch(client: DisturbClient, count: int | None, timeout_s: float | None) -> int:
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    n = 0
+    while count is None or n < count:
+        left = 1.0 if deadline is None else deadline - time.monotonic()
+        if left <= 0:
+            break
+        ev = client.next_event(min(left, 1.0))
+        if ev is None:
+            continue
+        print(json.dumps(ev), flush=True)
+        n += 1
+    return EXIT_OK

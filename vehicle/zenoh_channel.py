@@ -1,0 +1,348 @@
+"""The vehicle's Zenoh disturbance channel (INTERFACES.md, "Zenoh disturbance channel").
+
+Any Zenoh client can replace the vehicle's active disturbance set, clear it, read it, and watch
+what happens to its documents. Key expressions for vehicle name ``<v>``:
+
+    quadsto/<v>/disturbance        subscriber: a JSON document replaces the active set
+    quadsto/<v>/disturbance        queryable: replies with the active set and the simulated time
+    quadsto/<v>/disturbance/clear  subscriber: any payload clears the active set
+    quadsto/<v>/events             vehicle puts JSON events (below)
+    quadsto/<v>/alive              liveliness token while the channel is open
+
+Threads: Zenoh callbacks validate documents on Zenoh's threads and append accepted ones to a
+bounded pending list (excess documents are dropped, counted and rejected with a reason). The
+vehicle thread calls ``poll(sim_time_s)`` once per control step; only there does the active set
+change, by swapping one reference to an immutable DisturbanceSet, so a step never sees half a
+document. A flood costs one validation per put on Zenoh's threads and at most `max_pending`
+documents of memory.
+
+Events (UTF-8 JSON on quadsto/<v>/events)::
+
+    {"event": "accepted" | "rejected" | "applied" | "superseded",
+     "action": "set" | "clear", "id": <correlation id or null>, "vehicle": "<v>",
+     "sim_time_s": <float>, "seq": <int>, "reason": <str, rejected only>,
+     "entries": <int>, "start_s": [<resolved start per entry>] (applied only)}
+
+The correlation id is the put's attachment (UTF-8 text, as `quadsto-gcs disturb` sends) or else
+the document's "id". "accepted" and "rejected" carry the simulated time of the last poll;
+"applied" the time of the step at which the set starts acting; "superseded" marks a document
+that was applied and replaced in the same step by a later one.
+
+poll() returns (severity, text) pairs for STATUSTEXT, severity a MAV_SEVERITY suffix
+("INFO", "NOTICE", "WARNING", "ERROR"); texts may exceed 50 characters (chunk or truncate).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from quadsto_sitl.disturbances import (EMPTY, DisturbanceBounds, DisturbanceError,
+                                       DisturbanceSet, parse_document)
+
+__all__ = ["DisturbanceChannel", "ChannelError", "default_endpoint", "default_vehicle_name",
+           "keys"]
+
+BASE_PORT = 7447
+MAX_ID_CHARS = 128
+
+
+class ChannelError(RuntimeError):
+    """The Zenoh session cannot be configured or opened; the message says why."""
+
+
+def default_endpoint(instance: int = 0) -> str:
+    """The vehicle's default listen endpoint, tcp/127.0.0.1:(7447 + instance)."""
+    return f"tcp/127.0.0.1:{BASE_PORT + int(instance)}"
+
+
+def default_vehicle_name(sysid: int) -> str:
+    return f"quad{int(sysid)}"
+
+
+def keys(vehicle_name: str) -> dict[str, str]:
+    """The key expressions of vehicle `vehicle_name`."""
+    base = f"quadsto/{vehicle_name}"
+    return {"disturbance": f"{base}/disturbance", "clear": f"{base}/disturbance/clear",
+            "events": f"{base}/events", "alive": f"{base}/alive"}
+
+
+def make_config(*, mode: str = "peer", listen: list[str] | None = None,
+                connect: list[str] | None = None,
+                config_path: str | Path | None = None) -> zenoh.Config:
+    """A Zenoh config: the file at `config_path` if given, else `mode` with scouting off.
+
+    Explicit `listen` / `connect` endpoints are set on top of either.
+    """
+    if config_path is not None:
+        try:
+            cfg = zenoh.Config.from_file(str(config_path))
+        except Exception as exc:  # zenoh raises ZError with the parser's message
+            raise ChannelError(f"zenoh config {config_path}: {exc}") from None
+    else:
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", json.dumps(mode))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+    try:
+        if listen is not None:
+            cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect is not None:
+            cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    except Exception as exc:
+        raise ChannelError(f"zenoh endpoints {listen or connect}: {exc}") from None
+    return cfg
+
+
+def _text_id(raw) -> str | None:
+    if raw is None:
+        return None
+    try:
+        s = raw.to_bytes().decode("utf-8")
+    except (UnicodeDecodeError, AttributeError):
+        return None
+    return s[:MAX_ID_CHARS] if s.isprintable() and s else None
+
+
+class DisturbanceChannel:
+    """The vehicle end of the channel.
+
+    Parameters
+    ----------
+    vehicle_name : str
+        ``<v>`` in the key expressions (default convention quad<sysid>).
+    endpoint : str, optional
+        Listen endpoint; default tcp/127.0.0.1:7447 unless `config_path` is given.
+    config_path : path, optional
+        A standard Zenoh JSON5 config that replaces the default (mode, endpoints, TLS, ACL...).
+    connect : list of str, optional
+        Endpoints to connect to (e.g. a router), on top of the rest.
+    bounds : DisturbanceBounds
+        Limits every document must respect.
+    max_pending : int
+        Accepted documents waiting for the next poll; more are dropped and rejected.
+    """
+
+    def __init__(self, vehicle_name: str, *, endpoint: str | None = None,
+                 config_path: str | Path | None = None, connect: list[str] | None = None,
+                 bounds: DisturbanceBounds = DisturbanceBounds(), max_pending: int = 16,
+                 max_notices: int = 8) -> None:
+        if not vehicle_name or any(c in vehicle_name for c in "/*$?#") or not \
+                vehicle_name.isprintable():
+            raise ChannelError(f"vehicle name {vehicle_name!r} is not a valid key chunk")
+        self.vehicle_name = vehicle_name
+        self.keys = keys(vehicle_name)
+        listen = [endpoint] if endpoint is not None else (
+            None if config_path is not None else [default_endpoint(0)])
+        self._config = make_config(listen=listen, connect=connect, config_path=config_path)
+        self.bounds = bounds
+        self.max_pending = int(max_pending)
+        self._lock = threading.Lock()
+        self._pending: deque = deque()
+        self._reserved = 0
+        self._notices: deque = deque()
+        self._max_notices = int(max_notices)
+        self._notices_dropped = 0
+        self._active: DisturbanceSet = EMPTY
+        self._snapshot: tuple[DisturbanceSet, float] = (EMPTY, 0.0)
+        self._sim_time_s = 0.0
+        self._seq = 0
+        self.stats = {"received": 0, "accepted": 0, "rejected": 0, "dropped": 0, "applied": 0,
+                      "cleared": 0, "queries": 0}
+        self._session = None
+        self._entities: list = []
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def start(self) -> None:
+        """Open the session and declare subscribers, queryable, publishers and the token."""
+        if self._session is not None:
+            return
+        try:
+            self._session = zenoh.open(self._config)
+        except Exception as exc:
+            raise ChannelError(f"cannot open the Zenoh session: {exc}") from None
+        s = self._session
+        self._pub_block = s.declare_publisher(
+            self.keys["events"], congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pub_drop = s.declare_publisher(
+            self.keys["events"], congestion_control=zenoh.CongestionControl.DROP)
+        self._entities = [
+            self._pub_block, self._pub_drop,
+            s.declare_subscriber(self.keys["disturbance"], self._on_put),
+            s.declare_subscriber(self.keys["clear"], self._on_clear),
+            s.declare_queryable(self.keys["disturbance"], self._on_query),
+        ]
+        # Last: a tool that sees the token knows the subscribers are declared.
+        self._entities.append(s.liveliness().declare_token(self.keys["alive"]))
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; safe to call twice."""
+        session, self._session = self._session, None
+        if session is None:
+            return
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception:
+                pass
+        self._entities = []
+        try:
+            session.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> DisturbanceChannel:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- vehicle thread
+
+    @property
+    def table(self) -> np.ndarray:
+        """The active set's table, for disturbances.evaluate."""
+        return self._active.table
+
+    @property
+    def active(self) -> DisturbanceSet:
+        return self._active
+
+    def poll(self, sim_time_s: float) -> list[tuple[str, str]]:
+        """Apply pending documents at this step; return (severity, text) for STATUSTEXT."""
+        t = float(sim_time_s)
+        self._sim_time_s = t
+        if not self._pending and not self._notices and not self._notices_dropped:
+            if self._snapshot[1] != t:
+                self._snapshot = (self._active, t)
+            return []
+        with self._lock:
+            pending = list(self._pending)
+            self._pending.clear()
+            notices = list(self._notices)
+            self._notices.clear()
+            dropped_notices, self._notices_dropped = self._notices_dropped, 0
+        out = notices
+        if dropped_notices:
+            out.append(("WARNING", f"Disturbance: {dropped_notices} more documents rejected"))
+        for i, (action, dset, corr) in enumerate(pending):
+            new = dset.resolved(t)
+            self._active = new
+            last = i == len(pending) - 1
+            self.stats["applied" if action == "set" else "cleared"] += 1
+            self._event(self._pub_drop, "applied" if last else "superseded", action, corr,
+                        entries=len(new), start_s=[e.start_s for e in new.entries])
+            if last:
+                if action == "clear" or len(new) == 0:
+                    out.append(("INFO", f"Disturbance cleared at t={t:.3f}s"
+                                + (f" ({corr})" if corr else "")))
+                else:
+                    out.append(("INFO", f"Disturbance applied: {len(new)} entries at t={t:.3f}s"
+                                + (f" ({corr})" if corr else "")))
+        self._snapshot = (self._active, t)
+        return out
+
+    # ---------------------------------------------------------------- Zenoh threads
+
+    def _event(self, pub, event: str, action: str, corr: str | None, **extra) -> None:
+        with self._lock:
+            self._seq += 1
+            seq = self._seq
+        msg = {"event": event, "action": action, "id": corr, "vehicle": self.vehicle_name,
+               "sim_time_s": self._sim_time_s, "seq": seq, **extra}
+        try:
+            pub.put(json.dumps(msg).encode())
+        except Exception:
+            pass  # session closing; the vehicle must not stop for an event
+
+    def _notice(self, severity: str, text: str) -> None:
+        # caller holds self._lock
+        if len(self._notices) < self._max_notices:
+            self._notices.append((severity, text))
+        else:
+            self._notices_dropped += 1
+
+    def _enqueue(self, action: str, dset: DisturbanceSet, corr: str | None) -> None:
+        # Reserve a slot, publish "accepted", then hand the document to poll(): so "accepted"
+        # always precedes "applied" and poll() never waits for the network.
+        with self._lock:
+            full = len(self._pending) + self._reserved >= self.max_pending
+            if full:
+                self.stats["dropped"] += 1
+                self.stats["rejected"] += 1
+                self._notice("WARNING", "Disturbance rejected: vehicle busy (too many pending)")
+            else:
+                self._reserved += 1
+                self.stats["accepted"] += 1
+        if full:
+            self._event(self._pub_block, "rejected", action, corr,
+                        reason=f"dropped: {self.max_pending} documents already wait for the "
+                               f"next step; send fewer, slower")
+            return
+        self._event(self._pub_block, "accepted", action, corr, entries=len(dset))
+        with self._lock:
+            self._reserved -= 1
+            self._pending.append((action, dset, corr))
+
+    def _on_put(self, sample) -> None:
+        corr = _text_id(sample.attachment)
+        with self._lock:
+            self.stats["received"] += 1
+        if sample.kind != zenoh.SampleKind.PUT:  # a delete on the key: treat as clear
+            self._enqueue("clear", EMPTY, corr)
+            return
+        try:
+            dset = parse_document(sample.payload.to_bytes(), self.bounds)
+        except DisturbanceError as exc:
+            reason = str(exc)
+            with self._lock:
+                self.stats["rejected"] += 1
+                self._notice("WARNING", f"Disturbance rejected: {reason}")
+            self._event(self._pub_block, "rejected", "set", corr, reason=reason)
+            return
+        except Exception as exc:  # never let a payload kill the callback thread
+            with self._lock:
+                self.stats["rejected"] += 1
+            self._event(self._pub_block, "rejected", "set", corr,
+                        reason=f"internal error validating the document: {exc!r}")
+            return
+        self._enqueue("set", dset, corr if corr is not None else dset.doc_id)
+
+    def _on_clear(self, sample) -> None:
+        corr = _text_id(sample.attachment)
+        with self._lock:
+            self.stats["received"] += 1
+        self._enqueue("clear", EMPTY, corr)
+
+    def _on_query(self, query) -> None:
+        with self._lock:
+            self.stats["queries"] += 1
+            pending = len(self._pending)
+        active, t = self._snapshot
+        reply = {"vehicle": self.vehicle_name, "sim_time_s": t, "pending": pending,
+                 "active": active.to_document(), "stats": dict(self.stats)}
+        try:
+            query.reply(self.keys["disturbance"], json.dumps(reply).encode())
+        except Exception:
+            pass
+
+
+def wait_alive(session, vehicle_name: str, timeout_s: float) -> bool:
+    """True once the vehicle's liveliness token is visible from `session` (bounded in time)."""
+    key = keys(vehicle_name)["alive"]
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        for reply in session.liveliness().get(key, timeout=min(left, 1.0)):
+            if reply.ok is not None:
+                return True
+        time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
