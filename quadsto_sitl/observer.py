@@ -9,8 +9,8 @@ Continuous form, with measured z1, estimate (z1h, z2h) and the known dynamics f 
 `sto_explicit_step` is the paper's explicit Euler. At 1-4 ms steps its sign term injects
 alpha*h of velocity error every step and chatters (shared/MODEL.md). `sto_implicit_step` is the
 implicit discretisation of Brogliato, Polyakov and Efimov (IEEE TAC 2020): the sign term is
-evaluated at the new error, a set-valued inclusion with a closed-form solution, so the error
-settles to exactly zero in the absence of disturbance and chatters at no step size.
+evaluated at the new error, a set-valued inclusion with a closed-form solution, so inside the
+sliding band the correction is proportional instead of +-alpha*h: no chattering at any step.
 """
 
 from __future__ import annotations
