@@ -12,8 +12,8 @@ import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
-    # "monitor": ("gcs_tools.monitor", "..."),
-    # "report": ("gcs_tools.report", "..."),
+    # "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
+    "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
 }
 
 

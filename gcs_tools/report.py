@@ -1,0 +1,289 @@
+"""`quadsto-gcs report RUN.tlog`: tracking metrics and figures from any recorded flight.
+
+The tlog may come from the demo, the pytest plugin, MAVProxy or QGroundControl. Telemetry
+(ATTITUDE, LOCAL_POSITION_NED, NED/FRD) is converted to the paper frame with
+quadsto_sitl.frames, put on the LOCAL_POSITION_NED time base (attitude interpolated when the
+two streams run at different rates) and compared with a trajectory whose time origin is the
+first applied setpoint with thrust (ACTUATOR_CONTROL_TARGET), the arming, or a given time.
+
+Roll and pitch references: a quadrotor in the physical cascade tracks the roll and pitch its
+position loop asks for, not the paper's attitude sinusoids. When the controller published its
+attitude references (NAMED_VALUE_FLOAT "phi_ref"/"theta_ref") they are used; otherwise the
+roll and pitch a perfectly tracking vehicle needs for the reference acceleration
+(differential flatness: thrust along ddr + g e3 at the reference yaw).
+
+Output: report.md, metrics.json and PNG figures (the same figure functions as the offline
+runs, quadsto_sitl.figures) in --out; --json prints the metrics document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from quadsto_sitl import figures, frames
+from quadsto_sitl.metrics import position_rms_m, tracking_metrics
+from quadsto_sitl.model import STATE_NAMES
+from quadsto_sitl.trajectories import KINDS, Trajectory
+
+from .tlog import Flight, TlogError, load_flight
+
+__all__ = ["FlightAnalysis", "analyse", "write_report", "add_arguments", "run"]
+
+G_MPS2 = 9.81
+EXIT_OK, EXIT_BAD_INPUT = 0, 2
+ATT_REF_NAMES = ("phi_ref", "theta_ref")
+VHAT_NAMES = ("dphi_hat", "dtheta_hat", "dpsi_hat", "dx_hat", "dy_hat", "dz_hat")
+STO_ARRAY_NAME = "sto_vhat"
+
+
+@dataclass(frozen=True)
+class FlightAnalysis:
+    """A flight in the paper frame against its reference, times relative to the origin."""
+
+    t_s: np.ndarray            # (n,) s since the time origin
+    q: np.ndarray              # (n, 6) phi theta psi x y z
+    v: np.ndarray              # (n, 6) their rates (Euler rates from body rates)
+    r: np.ndarray              # (n, 6) reference
+    vhat: np.ndarray | None    # (n, 6) observer estimates when the controller published them
+    t0_boot_s: float
+    t0_source: str
+    attitude_reference: str
+    trajectory: str
+    metrics: dict
+    position_rms_m: float
+    flight: Flight
+
+    def document(self) -> dict:
+        st = self.flight.stats
+        return {"trajectory": self.trajectory, "sysid": self.flight.sysid,
+                "t0_boot_s": self.t0_boot_s, "t0_source": self.t0_source,
+                "attitude_reference": self.attitude_reference,
+                "samples": int(self.t_s.size),
+                "duration_s": float(self.t_s[-1]) if self.t_s.size else 0.0,
+                "metrics": self.metrics, "position_rms_m": self.position_rms_m,
+                "max_abs_error": {n: float(np.max(np.abs(self.r[:, j] - self.q[:, j])))
+                                  for j, n in enumerate(STATE_NAMES)},
+                "observer_estimates": self.vhat is not None,
+                "messages": dict(sorted(self.flight.counts.items())),
+                "tlog": {"frames": st.frames, "unknown_frames": st.unknown,
+                         "skipped_bytes": st.skipped_bytes,
+                         "truncated_tail_bytes": st.truncated_tail_bytes}}
+
+
+def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Column-wise linear interpolation (y: (n, k)); exact where the times coincide."""
+    order = np.argsort(t, kind="stable")
+    t, y = t[order], y[order]
+    return np.column_stack([np.interp(t_new, t, y[:, k]) for k in range(y.shape[1])])
+
+
+def _paper_states(fl: Flight, t_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """q, v (paper frame) at the LOCAL_POSITION_NED times t_base."""
+    att = fl.att.copy()
+    att[:, 2] = np.unwrap(att[:, 2])  # yaw continuous before interpolating
+    a = _interp(t_base, fl.att_t_s, att)
+    sel = np.isin(fl.pos_t_s, t_base)
+    p = fl.pos[sel]
+    q = np.empty((t_base.size, 6))
+    v = np.empty((t_base.size, 6))
+    for k in range(t_base.size):
+        phi, theta, psi = frames.euler_paper_from_ned(a[k, 0], a[k, 1], a[k, 2])
+        rates = frames.body_flu_from_frd(a[k, 3:6])
+        q[k, :3] = phi, theta, psi
+        v[k, :3] = frames.euler_rates_from_body_rates(phi, theta, *rates)
+        q[k, 3:] = frames.vec_paper_from_ned(p[k, :3])
+        v[k, 3:] = frames.vec_paper_from_ned(p[k, 3:])
+    return q, v
+
+
+def _time_origin(fl: Flight, t0: str) -> tuple[float, str]:
+    if t0 not in ("auto", "setpoint", "arm"):
+        return float(t0), "given"
+    sp, arm = fl.first_setpoint_time_s(), fl.arm_time_s()
+    if t0 in ("auto", "setpoint") and sp is not None:
+        return sp, "first setpoint"
+    if t0 in ("auto", "arm") and arm is not None:
+        return arm, "arming"
+    raise TlogError(f"no {'setpoint or arming' if t0 == 'auto' else t0} in this tlog to use as "
+                    f"the time origin; give --t0 SECONDS")
+
+
+def flat_attitude(ddr_xyz: np.ndarray, psi: float) -> tuple[float, float]:
+    """Roll and pitch (paper frame) that point the thrust along ddr + g e3 at yaw psi."""
+    a = np.array([ddr_xyz[0], ddr_xyz[1], ddr_xyz[2] + G_MPS2])
+    nx, ny, _ = a / np.linalg.norm(a)
+    sp, cp = math.sin(psi), math.cos(psi)
+    phi = math.asin(max(-1.0, min(1.0, nx * sp - ny * cp)))
+    theta = math.asin(max(-1.0, min(1.0, (nx * cp + ny * sp) / math.cos(phi))))
+    return phi, theta
+
+
+def _named_series(fl: Flight, names, t_abs: np.ndarray) -> np.ndarray | None:
+    if not all(n in fl.named and fl.named[n][0].size for n in names):
+        return None
+    return np.column_stack([np.interp(t_abs, *fl.named[n]) for n in names])
+
+
+def _observer(fl: Flight, t_abs: np.ndarray) -> np.ndarray | None:
+    if STO_ARRAY_NAME in fl.debug_arrays:
+        ts, vals = fl.debug_arrays[STO_ARRAY_NAME]
+        return _interp(t_abs, ts, vals[:, :6])
+    return _named_series(fl, VHAT_NAMES, t_abs)
+
+
+def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
+            duration_s: float | None = None) -> FlightAnalysis:
+    """Align, convert and compare a flight with `trajectory` (see the module docstring)."""
+    if fl.att.shape[0] < 2 or fl.pos.shape[0] < 2:
+        raise TlogError(f"need ATTITUDE and LOCAL_POSITION_NED from system {fl.sysid}; got "
+                        f"{fl.att.shape[0]} and {fl.pos.shape[0]} samples")
+    t0_boot, source = _time_origin(fl, t0)
+    t_end = fl.pos_t_s.max()
+    disarm = [t for t, armed, _ in fl.armed if not armed and t > t0_boot]
+    if disarm:
+        t_end = min(t_end, disarm[0])
+    if duration_s is not None:
+        t_end = min(t_end, t0_boot + duration_s)
+    lo, hi = max(t0_boot, fl.att_t_s.min()), min(t_end, fl.att_t_s.max())
+    t_abs = np.unique(fl.pos_t_s[(fl.pos_t_s >= lo) & (fl.pos_t_s <= hi)])
+    if t_abs.size < 2:
+        raise TlogError(f"fewer than 2 samples between the time origin ({t0_boot:.3f} s, "
+                        f"{source}) and the end of the flight ({t_end:.3f} s)")
+    q, v = _paper_states(fl, t_abs)
+    t_rel = t_abs - t0_boot
+    r = np.empty_like(q)
+    for k, t in enumerate(t_rel):
+        r[k], _, ddr = trajectory.evaluate(t)
+        r[k, 0], r[k, 1] = flat_attitude(ddr[3:], r[k, 2])
+    att_ref = _named_series(fl, ATT_REF_NAMES, t_abs)
+    if att_ref is not None:
+        r[:, :2] = att_ref
+    q[:, 2] += 2 * math.pi * np.round((r[0, 2] - q[0, 2]) / (2 * math.pi))  # yaw branch
+    err = r - q
+    return FlightAnalysis(
+        t_rel, q, v, r, _observer(fl, t_abs), t0_boot, source,
+        "controller (phi_ref/theta_ref)" if att_ref is not None else "flatness (from ddr)",
+        trajectory.kind, tracking_metrics(t_rel, err),
+        position_rms_m(t_rel, err[:, 3:]), fl)
+
+
+def write_figures(an: FlightAnalysis, out: Path, title: str) -> list[Path]:
+    """tracking.png, path3d.png, errors.png and (with estimates) sto.png in `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [figures.tracking(out / "tracking.png", an.t_s, an.q, an.r, f"Tracking: {title}"),
+             figures.path3d(out / "path3d.png", an.q[:, 3:], an.r[:, 3:], f"3-D path: {title}"),
+             figures.errors(out / "errors.png", an.t_s, an.r - an.q, f"Tracking errors: {title}")]
+    if an.vhat is not None:
+        paths.append(figures.estimates(out / "sto.png", an.t_s, an.v, an.vhat,
+                                       f"STO estimates vs truth: {title}"))
+    return paths
+
+
+def markdown(an: FlightAnalysis, source: str, figure_paths: list[Path], extra: str = "") -> str:
+    """The report text (figures referenced by file name, next to report.md)."""
+    d = an.document()
+    lines = [f"# Flight report: {source}", "",
+             f"- vehicle: system {d['sysid']}; trajectory `{d['trajectory']}`",
+             f"- time origin: {d['t0_source']} at boot time {d['t0_boot_s']:.3f} s; "
+             f"{d['samples']} samples over {d['duration_s']:.2f} s",
+             f"- roll/pitch reference: {d['attitude_reference']}",
+             f"- 3-D position RMS error after 5 s: {d['position_rms_m']:.4f} m",
+             f"- tlog: {d['tlog']['frames']} frames, {d['tlog']['unknown_frames']} of unknown "
+             f"type, {d['tlog']['skipped_bytes']} bytes skipped", ""]
+    if extra:
+        lines += [extra, ""]
+    lines += ["| state | ISE | IAE | RMS | max abs error |", "|---|---:|---:|---:|---:|"]
+    for n, m in d["metrics"].items():
+        lines.append(f"| {n} | {m['ise']:.6f} | {m['iae']:.6f} | {m['rms']:.6f} | "
+                     f"{d['max_abs_error'][n]:.4f} |")
+    events = an.flight.statustext
+    if events:
+        lines += ["", "## Vehicle messages (STATUSTEXT)", ""]
+        lines += [f"- t = {t - an.t0_boot_s:+.3f} s: {text}" for t, _, text in events[:40]]
+        if len(events) > 40:
+            lines.append(f"- ... {len(events) - 40} more")
+    lines += ["", "## Figures", ""]
+    lines += [f"![{p.stem}]({p.name})" for p in figure_paths]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(an: FlightAnalysis, out: str | Path, source: str, extra: str = "",
+                 extra_doc: dict | None = None) -> dict:
+    """Write report.md, metrics.json and the figures; return the JSON document written."""
+    out = Path(out)
+    paths = write_figures(an, out, source)
+    doc = an.document() | (extra_doc or {})
+    doc["figures"] = [str(p) for p in paths]
+    doc["report"] = str(out / "report.md")
+    (out / "report.md").write_text(markdown(an, source, paths, extra))
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2))
+    return doc
+
+
+# ---------------------------------------------------------------------------- CLI
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("tlog", help="telemetry log (quadsto, MAVProxy or QGroundControl .tlog)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="directory for report.md, metrics.json and figures (default: RUN_report)")
+    p.add_argument("--json", action="store_true", help="print the metrics document as JSON")
+    p.add_argument("--trajectory", default="helix", choices=tuple(KINDS),
+                   help="reference the flight is compared with (default helix)")
+    p.add_argument("--t0", default="auto", metavar="auto|setpoint|arm|SECONDS",
+                   help="trajectory time origin, vehicle boot time (default: first setpoint "
+                        "with thrust, else arming)")
+    p.add_argument("--duration-s", type=float, default=None,
+                   help="analyse at most this long after the time origin")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="vehicle system id (default: the first autopilot in the log)")
+
+
+def run(args) -> int:
+    if args.t0 not in ("auto", "setpoint", "arm"):
+        try:
+            float(args.t0)
+        except ValueError:
+            print(f"quadsto-gcs report: --t0 must be auto, setpoint, arm or seconds, "
+                  f"got {args.t0!r}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    if args.duration_s is not None and not (math.isfinite(args.duration_s)
+                                            and args.duration_s > 0):
+        print("quadsto-gcs report: --duration-s must be > 0", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    tlog = Path(args.tlog)
+    try:
+        an = analyse(load_flight(tlog, args.sysid), Trajectory(args.trajectory), args.t0,
+                     args.duration_s)
+    except TlogError as exc:
+        print(f"quadsto-gcs report: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out = Path(args.out) if args.out else tlog.with_name(tlog.stem + "_report")
+    doc = write_report(an, out, tlog.name, extra_doc={"source": str(tlog)})
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        _print_table(doc)
+    return EXIT_OK
+
+
+def _print_table(doc: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"{doc['trajectory']} from {doc['t0_source']}: {doc['samples']} samples, "
+                    f"{doc['duration_s']:.2f} s; position RMS after 5 s "
+                    f"{doc['position_rms_m']:.4f} m")
+    for col in ("state", "ISE", "IAE", "RMS"):
+        t.add_column(col, justify="right")
+    for s, m in doc["metrics"].items():
+        t.add_row(s, f"{m['ise']:.6f}", f"{m['iae']:.6f}", f"{m['rms']:.6f}")
+    con = Console()
+    con.print(t)
+    con.print(f"report in {doc['report']}")

@@ -1,0 +1,161 @@
+"""`quadsto-gcs report`: tlog reading (our writer, corruption, MAVProxy) and metrics from it.
+
+A synthetic flight with a known error history e(t) is written in NED as the vehicle sends it;
+the report must recover the paper-frame metrics of -e(t) (float32 rounding only). Then tlogs
+written by a live vehicle and by MAVProxy connected to one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as m2  # noqa: E402
+
+from gcs_tools import report  # noqa: E402
+from gcs_tools.cli import main as gcs_main  # noqa: E402
+from gcs_tools.tlog import TlogError, TlogStats, TlogWriter, iter_tlog, load_flight  # noqa: E402
+from quadsto_sitl import frames  # noqa: E402
+from quadsto_sitl.metrics import tracking_metrics  # noqa: E402
+from quadsto_sitl.trajectories import Trajectory  # noqa: E402
+
+T_ARM_S = 2.0
+ERR_AMP = 0.02 * np.arange(1, 7)
+
+
+def _packed(mav, msg):
+    msg.pack(mav)
+    return msg
+
+
+def synthetic_tlog(path, *, dt_s=0.01, duration_s=8.0, junk=False, other_system=False,
+                   pos_every=2):
+    """Vehicle sysid 1 arms at boot 2 s; states = reference + ERR_AMP cos(t - 2 s)."""
+    mav = m2.MAVLink(None, srcSystem=1, srcComponent=1)
+    other = m2.MAVLink(None, srcSystem=7, srcComponent=1)
+    gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    traj = Trajectory("helix")
+    wall = 1.75e9
+    expected_t, expected_err = [], []
+    with TlogWriter(path) as w:
+        w.write_message(_packed(gcs, gcs.heartbeat_encode(m2.MAV_TYPE_GCS, 8, 0, 0, 0)), wall)
+        for k in range(int(round(duration_s / dt_s))):
+            tb = k * dt_s
+            wall += dt_s
+            armed = tb >= T_ARM_S
+            if k % 50 == 0:
+                hb = mav.heartbeat_encode(m2.MAV_TYPE_QUADROTOR, 12,
+                                          m2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0,
+                                          m2.MAV_STATE_ACTIVE if armed else m2.MAV_STATE_STANDBY)
+                w.write_message(_packed(mav, hb), wall)
+            tr = max(tb - T_ARM_S, 0.0)
+            r, _, ddr = traj.evaluate(tr)
+            r[0], r[1] = report.flat_attitude(ddr[3:], r[2])
+            e = ERR_AMP * math.cos(tr)
+            q = r + e
+            roll, pitch, yaw = frames.euler_ned_from_paper(*q[:3])
+            ms = int(round(tb * 1000))
+            w.write_message(_packed(mav, mav.attitude_encode(ms, roll, pitch, yaw, 0.0, 0.0, 0.0)),
+                            wall)
+            if k % pos_every == 0:
+                p = frames.vec_ned_from_paper(q[3:])
+                w.write_message(_packed(mav, mav.local_position_ned_encode(ms, *p, 0.0, 0.0, 0.0)),
+                                wall)
+                if armed:
+                    expected_t.append(tr)
+                    expected_err.append(-e)
+            if armed:
+                w.write_message(_packed(mav, mav.actuator_control_target_encode(
+                    ms * 1000, 0, [0.0, 0.0, 0.0, 0.55, 0.0, 0.0, 0.0, 0.0])), wall)
+            if other_system:
+                w.write_message(_packed(other, other.attitude_encode(ms, 1.0, 1.0, 1.0, 0, 0, 0)),
+                                wall)
+            if junk and k == 300:
+                w.write_frame(b"\xfd\x10garbage that is not a frame\xfe\x01\x02", wall)
+            if junk and k == 400:  # well-formed frame, id unknown to every dialect
+                w.write_frame(bytes([0xFD, 2, 0, 0, 9, 1, 1, 0xDE, 0xBC, 0x0A, 5, 6, 0x11, 0x22]),
+                              wall)
+    return np.array(expected_t), np.array(expected_err)
+
+
+def test_metrics_from_a_synthetic_tlog_match_the_known_error(tmp_path):
+    t, err = synthetic_tlog(tmp_path / "f.tlog")
+    an = report.analyse(load_flight(tmp_path / "f.tlog"), Trajectory("helix"))
+    assert an.t0_source == "first setpoint" and an.t0_boot_s == pytest.approx(T_ARM_S)
+    np.testing.assert_allclose(an.t_s, t, atol=1e-9)
+    np.testing.assert_allclose(an.r - an.q, err, atol=2e-6)  # float32 on the wire
+    want = tracking_metrics(t, err)
+    for name, m in an.metrics.items():
+        for k in ("ise", "iae", "rms"):
+            assert m[k] == pytest.approx(want[name][k], rel=1e-4, abs=1e-9), (name, k)
+
+
+def test_attitude_at_another_rate_is_interpolated(tmp_path):
+    t, err = synthetic_tlog(tmp_path / "f.tlog", pos_every=3)
+    fl = load_flight(tmp_path / "f.tlog")
+    assert fl.att.shape[0] > 2.5 * fl.pos.shape[0]
+    an = report.analyse(fl, Trajectory("helix"))
+    np.testing.assert_allclose(an.t_s, t, atol=1e-9)
+    np.testing.assert_allclose(an.r - an.q, err, atol=2e-6)
+
+
+def test_arming_as_time_origin_is_the_telemetry_time_of_the_armed_heartbeat(tmp_path):
+    synthetic_tlog(tmp_path / "f.tlog", dt_s=0.01)
+    an = report.analyse(load_flight(tmp_path / "f.tlog"), Trajectory("helix"), t0="arm")
+    # HEARTBEAT has no time field: it gets the boot time of the telemetry just before it.
+    assert an.t0_source == "arming" and T_ARM_S - 0.0101 <= an.t0_boot_s <= T_ARM_S
+    assert an.t_s[0] >= 0.0
+    given = report.analyse(load_flight(tmp_path / "f.tlog"), Trajectory("helix"), t0="3.5")
+    assert given.t0_source == "given" and given.t_s[0] == pytest.approx(0.0)
+    assert given.t_s.size < an.t_s.size
+
+
+def test_reader_skips_junk_other_systems_and_a_truncated_tail(tmp_path):
+    path = tmp_path / "f.tlog"
+    synthetic_tlog(path, junk=True, other_system=True)
+    clean = tmp_path / "clean.tlog"
+    synthetic_tlog(clean, other_system=True)
+    n_clean = sum(1 for _ in iter_tlog(clean))
+    st = TlogStats()
+    assert sum(1 for _ in iter_tlog(path, st)) == n_clean  # nothing intact lost
+    assert st.skipped_bytes > 0 and st.unknown == 1
+    data = path.read_bytes()
+    path.write_bytes(data[:-7])  # cut in the middle of the last frame
+    st2 = TlogStats()
+    assert sum(1 for _ in iter_tlog(path, st2)) == n_clean - 1
+    assert st2.truncated_tail_bytes > 0
+    fl = load_flight(path)
+    assert fl.sysid == 1 and np.all(np.abs(fl.att[:, 0]) < 0.5)  # sysid 7's roll = 1 ignored
+
+
+def test_cli_writes_report_figures_and_json(tmp_path, capsys):
+    synthetic_tlog(tmp_path / "f.tlog")
+    out = tmp_path / "rep"
+    assert gcs_main(["report", str(tmp_path / "f.tlog"), "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["t0_source"] == "first setpoint" and doc["samples"] > 100
+    for name in ("report.md", "metrics.json", "tracking.png", "path3d.png", "errors.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "metrics.json").read_text())["metrics"] == doc["metrics"]
+    text = (out / "report.md").read_text()
+    assert "| x |" in text and "![tracking](tracking.png)" in text
+
+
+def test_bad_inputs_give_one_line_and_exit_2(tmp_path, capsys):
+    assert gcs_main(["report", str(tmp_path / "missing.tlog")]) == 2
+    assert "missing.tlog" in capsys.readouterr().err
+    (tmp_path / "noise.tlog").write_bytes(os.urandom(4096))
+    assert gcs_main(["report", str(tmp_path / "noise.tlog")]) == 2
+    assert "no HEARTBEAT" in capsys.readouterr().err
+    synthetic_tlog(tmp_path / "f.tlog")
+    assert gcs_main(["report", str(tmp_path / "f.tlog"), "--t0", "soon"]) == 2
+    assert "--t0" in capsys.readouterr().err
+    assert gcs_main(["report", str(tmp_path / "f.tlog"), "--t0", "500"]) == 2
+    assert "fewer than 2 samples" in capsys.readouterr().err
+    with pytest.raises(TlogError):
+        report.analyse(load_flight(tmp_path / "f.tlog"), Trajectory("helix"), t0="1e9")
