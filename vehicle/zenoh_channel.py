@@ -35,6 +35,7 @@ poll() returns (severity, text) pairs for STATUSTEXT, severity a MAV_SEVERITY su
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from collections import deque
@@ -131,7 +132,8 @@ class DisturbanceChannel:
     def __init__(self, vehicle_name: str, *, endpoint: str | None = None,
                  config_path: str | Path | None = None, connect: list[str] | None = None,
                  bounds: DisturbanceBounds = DisturbanceBounds(), max_pending: int = 16,
-                 max_notices: int = 8) -> None:
+                 max_notices: int = 8, max_outbox: int = 4096, max_docs_per_s: float = 200.0,
+                 burst_docs: int = 50, gil_switch_interval_s: float | None = 0.0005) -> None:
         if not vehicle_name or any(c in vehicle_name for c in "/*$?#") or not \
                 vehicle_name.isprintable():
             raise ChannelError(f"vehicle name {vehicle_name!r} is not a valid key chunk")
@@ -144,7 +146,16 @@ class DisturbanceChannel:
         self.max_pending = int(max_pending)
         self._lock = threading.Lock()
         self._pending: deque = deque()
-        self._reserved = 0
+        self._outbox: deque = deque()  # events in the order they happened, for the publisher
+        self._outbox_cv = threading.Condition(self._lock)
+        self.max_outbox = int(max_outbox)
+        self.max_docs_per_s = float(max_docs_per_s)
+        self.burst_docs = int(burst_docs)
+        self._tokens = float(burst_docs)
+        self._tokens_t = time.monotonic()
+        self.gil_switch_interval_s = gil_switch_interval_s
+        self._publisher: threading.Thread | None = None
+        self._closing = False
         self._notices: deque = deque()
         self._max_notices = int(max_notices)
         self._notices_dropped = 0
@@ -153,7 +164,7 @@ class DisturbanceChannel:
         self._sim_time_s = 0.0
         self._seq = 0
         self.stats = {"received": 0, "accepted": 0, "rejected": 0, "dropped": 0, "applied": 0,
-                      "cleared": 0, "queries": 0}
+                      "cleared": 0, "queries": 0, "events_dropped": 0, "rate_limited": 0}
         self._session = None
         self._entities: list = []
 
@@ -168,12 +179,19 @@ class DisturbanceChannel:
         except Exception as exc:
             raise ChannelError(f"cannot open the Zenoh session: {exc}") from None
         s = self._session
-        self._pub_block = s.declare_publisher(
+        if self.gil_switch_interval_s is not None and \
+                sys.getswitchinterval() > self.gil_switch_interval_s:
+            # Zenoh callbacks share the GIL with the step loop: hand it back sooner, so a flood
+            # of puts delays a step by a fraction of a millisecond, not by 5 ms per switch.
+            sys.setswitchinterval(self.gil_switch_interval_s)
+        self._pub = s.declare_publisher(
             self.keys["events"], congestion_control=zenoh.CongestionControl.BLOCK)
-        self._pub_drop = s.declare_publisher(
-            self.keys["events"], congestion_control=zenoh.CongestionControl.DROP)
+        self._closing = False
+        self._publisher = threading.Thread(target=self._publish_loop, daemon=True,
+                                           name=f"zenoh-events-{self.vehicle_name}")
+        self._publisher.start()
         self._entities = [
-            self._pub_block, self._pub_drop,
+            self._pub,
             s.declare_subscriber(self.keys["disturbance"], self._on_put),
             s.declare_subscriber(self.keys["clear"], self._on_clear),
             s.declare_queryable(self.keys["disturbance"], self._on_query),
@@ -186,6 +204,12 @@ class DisturbanceChannel:
         session, self._session = self._session, None
         if session is None:
             return
+        with self._lock:
+            self._closing = True
+            self._outbox_cv.notify_all()
+        if self._publisher is not None:
+            self._publisher.join(timeout=5.0)
+            self._publisher = None
         for ent in reversed(self._entities):
             try:
                 ent.undeclare()
@@ -232,13 +256,12 @@ class DisturbanceChannel:
         out = notices
         if dropped_notices:
             out.append(("WARNING", f"Disturbance: {dropped_notices} more documents rejected"))
+        applied = []
         for i, (action, dset, corr) in enumerate(pending):
             new = dset.resolved(t)
-            self._active = new
             last = i == len(pending) - 1
-            self.stats["applied" if action == "set" else "cleared"] += 1
-            self._event(self._pub_drop, "applied" if last else "superseded", action, corr,
-                        entries=len(new), start_s=[e.start_s for e in new.entries])
+            applied.append(("applied" if last else "superseded", action, corr,
+                            {"entries": len(new), "start_s": [e.start_s for e in new.entries]}))
             if last:
                 if action == "clear" or len(new) == 0:
                     out.append(("INFO", f"Disturbance cleared at t={t:.3f}s"
@@ -246,21 +269,44 @@ class DisturbanceChannel:
                 else:
                     out.append(("INFO", f"Disturbance applied: {len(new)} entries at t={t:.3f}s"
                                 + (f" ({corr})" if corr else "")))
+        if pending:
+            self._active = new  # the one reference swap the step loop sees
         self._snapshot = (self._active, t)
+        if applied:
+            with self._lock:
+                for event, action, corr, extra in applied:
+                    self.stats["applied" if action == "set" else "cleared"] += 1
+                    self._event(event, action, corr, **extra)
         return out
 
     # ---------------------------------------------------------------- Zenoh threads
 
-    def _event(self, pub, event: str, action: str, corr: str | None, **extra) -> None:
-        with self._lock:
-            self._seq += 1
-            seq = self._seq
+    def _event(self, event: str, action: str, corr: str | None, **extra) -> None:
+        """Queue an event for the publisher thread; caller holds self._lock."""
+        self._seq += 1
         msg = {"event": event, "action": action, "id": corr, "vehicle": self.vehicle_name,
-               "sim_time_s": self._sim_time_s, "seq": seq, **extra}
-        try:
-            pub.put(json.dumps(msg).encode())
-        except Exception:
-            pass  # session closing; the vehicle must not stop for an event
+               "sim_time_s": self._sim_time_s, "seq": self._seq, **extra}
+        if len(self._outbox) >= self.max_outbox:
+            self.stats["events_dropped"] += 1
+            return
+        self._outbox.append(msg)
+        self._outbox_cv.notify()
+
+    def _publish_loop(self) -> None:
+        """Publish queued events in order, off the vehicle thread and off Zenoh's threads."""
+        while True:
+            with self._lock:
+                while not self._outbox and not self._closing:
+                    self._outbox_cv.wait(timeout=1.0)
+                if not self._outbox and self._closing:
+                    return
+                batch = list(self._outbox)
+                self._outbox.clear()
+            for msg in batch:
+                try:
+                    self._pub.put(json.dumps(msg).encode())
+                except Exception:
+                    pass  # session closing; the vehicle must not stop for an event
 
     def _notice(self, severity: str, text: str) -> None:
         # caller holds self._lock
@@ -270,31 +316,44 @@ class DisturbanceChannel:
             self._notices_dropped += 1
 
     def _enqueue(self, action: str, dset: DisturbanceSet, corr: str | None) -> None:
-        # Reserve a slot, publish "accepted", then hand the document to poll(): so "accepted"
-        # always precedes "applied" and poll() never waits for the network.
+        # One critical section: "accepted" is queued before poll() can apply (and announce) it,
+        # so events keep their order and an accepted document is in the queue for the next step.
         with self._lock:
-            full = len(self._pending) + self._reserved >= self.max_pending
-            if full:
+            if len(self._pending) >= self.max_pending:
                 self.stats["dropped"] += 1
                 self.stats["rejected"] += 1
                 self._notice("WARNING", "Disturbance rejected: vehicle busy (too many pending)")
-            else:
-                self._reserved += 1
-                self.stats["accepted"] += 1
-        if full:
-            self._event(self._pub_block, "rejected", action, corr,
-                        reason=f"dropped: {self.max_pending} documents already wait for the "
-                               f"next step; send fewer, slower")
-            return
-        self._event(self._pub_block, "accepted", action, corr, entries=len(dset))
-        with self._lock:
-            self._reserved -= 1
+                self._event("rejected", action, corr,
+                            reason=f"dropped: {self.max_pending} documents already wait for the "
+                                   f"next step; send fewer, slower")
+                return
             self._pending.append((action, dset, corr))
+            self.stats["accepted"] += 1
+            self._event("accepted", action, corr, entries=len(dset))
+
+    def _admit(self, action: str, corr: str | None) -> bool:
+        """Count the put and apply the rate limit (token bucket) before any parsing."""
+        now = time.monotonic()
+        with self._lock:
+            self.stats["received"] += 1
+            self._tokens = min(self.burst_docs,
+                               self._tokens + (now - self._tokens_t) * self.max_docs_per_s)
+            self._tokens_t = now
+            if self._tokens >= 1.0:
+                self._tokens -= 1.0
+                return True
+            self.stats["rejected"] += 1
+            self.stats["rate_limited"] += 1
+            self._notice("WARNING", "Disturbance rejected: too many documents per second")
+            self._event("rejected", action, corr,
+                        reason=f"rate limit: more than {self.max_docs_per_s:g} documents per "
+                               f"second (burst {self.burst_docs}); send fewer, slower")
+            return False
 
     def _on_put(self, sample) -> None:
         corr = _text_id(sample.attachment)
-        with self._lock:
-            self.stats["received"] += 1
+        if not self._admit("set" if sample.kind == zenoh.SampleKind.PUT else "clear", corr):
+            return
         if sample.kind != zenoh.SampleKind.PUT:  # a delete on the key: treat as clear
             self._enqueue("clear", EMPTY, corr)
             return
@@ -305,20 +364,20 @@ class DisturbanceChannel:
             with self._lock:
                 self.stats["rejected"] += 1
                 self._notice("WARNING", f"Disturbance rejected: {reason}")
-            self._event(self._pub_block, "rejected", "set", corr, reason=reason)
+                self._event("rejected", "set", corr, reason=reason)
             return
         except Exception as exc:  # never let a payload kill the callback thread
             with self._lock:
                 self.stats["rejected"] += 1
-            self._event(self._pub_block, "rejected", "set", corr,
-                        reason=f"internal error validating the document: {exc!r}")
+                self._event("rejected", "set", corr,
+                            reason=f"internal error validating the document: {exc!r}")
             return
         self._enqueue("set", dset, corr if corr is not None else dset.doc_id)
 
     def _on_clear(self, sample) -> None:
         corr = _text_id(sample.attachment)
-        with self._lock:
-            self.stats["received"] += 1
+        if not self._admit("clear", corr):
+            return
         self._enqueue("clear", EMPTY, corr)
 
     def _on_query(self, query) -> None:
