@@ -7,10 +7,12 @@ two streams run at different rates) and compared with a trajectory whose time or
 first applied setpoint with thrust (ACTUATOR_CONTROL_TARGET), the arming, or a given time.
 
 Roll and pitch references: a quadrotor in the physical cascade tracks the roll and pitch its
-position loop asks for, not the paper's attitude sinusoids. When the controller published its
-attitude references (NAMED_VALUE_FLOAT "phi_ref"/"theta_ref") they are used; otherwise the
-roll and pitch a perfectly tracking vehicle needs for the reference acceleration
-(differential flatness: thrust along ddr + g e3 at the reference yaw).
+position loop asks for, not the paper's attitude sinusoids. When the offboard controller's
+DEBUG_FLOAT_ARRAY "sto" is in the log (the vehicle records what the daemon sends it:
+data[0:6] velocity estimates, [6:12] position estimates, [12:18] tracked references, paper
+frame) its roll/pitch references are used and its estimates plotted against the truth;
+otherwise roll and pitch are compared with what a perfectly tracking vehicle needs for the
+reference acceleration (differential flatness: thrust along ddr + g e3 at the reference yaw).
 
 Output: report.md, metrics.json and PNG figures (the same figure functions as the offline
 runs, quadsto_sitl.figures) in --out; --json prints the metrics document.
@@ -38,9 +40,8 @@ __all__ = ["FlightAnalysis", "analyse", "write_report", "add_arguments", "run"]
 
 G_MPS2 = 9.81
 EXIT_OK, EXIT_BAD_INPUT = 0, 2
-ATT_REF_NAMES = ("phi_ref", "theta_ref")
-VHAT_NAMES = ("dphi_hat", "dtheta_hat", "dpsi_hat", "dx_hat", "dy_hat", "dz_hat")
-STO_ARRAY_NAME = "sto_vhat"
+STO_ARRAY_NAME = "sto"  # offboard daemon: [0:6] v_hat, [6:12] z1_hat, [12:18] references
+STO_VHAT, STO_REF = slice(0, 6), slice(12, 18)
 
 
 @dataclass(frozen=True)
@@ -125,17 +126,15 @@ def flat_attitude(ddr_xyz: np.ndarray, psi: float) -> tuple[float, float]:
     return phi, theta
 
 
-def _named_series(fl: Flight, names, t_abs: np.ndarray) -> np.ndarray | None:
-    if not all(n in fl.named and fl.named[n][0].size for n in names):
+def _sto(fl: Flight, t_abs: np.ndarray) -> np.ndarray | None:
+    """The controller's "sto" array interpolated to t_abs (None when not in the log)."""
+    if STO_ARRAY_NAME not in fl.debug_arrays:
         return None
-    return np.column_stack([np.interp(t_abs, *fl.named[n]) for n in names])
-
-
-def _observer(fl: Flight, t_abs: np.ndarray) -> np.ndarray | None:
-    if STO_ARRAY_NAME in fl.debug_arrays:
-        ts, vals = fl.debug_arrays[STO_ARRAY_NAME]
-        return _interp(t_abs, ts, vals[:, :6])
-    return _named_series(fl, VHAT_NAMES, t_abs)
+    ts, vals = fl.debug_arrays[STO_ARRAY_NAME]
+    inside = (t_abs >= ts.min()) & (t_abs <= ts.max())
+    if ts.size < 2 or not inside.any():
+        return None
+    return _interp(t_abs, ts, vals[:, :18])
 
 
 def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
@@ -162,14 +161,14 @@ def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
     for k, t in enumerate(t_rel):
         r[k], _, ddr = trajectory.evaluate(t)
         r[k, 0], r[k, 1] = flat_attitude(ddr[3:], r[k, 2])
-    att_ref = _named_series(fl, ATT_REF_NAMES, t_abs)
-    if att_ref is not None:
-        r[:, :2] = att_ref
+    sto = _sto(fl, t_abs)
+    if sto is not None:
+        r[:, :2] = sto[:, STO_REF][:, :2]
     q[:, 2] += 2 * math.pi * np.round((r[0, 2] - q[0, 2]) / (2 * math.pi))  # yaw branch
     err = r - q
     return FlightAnalysis(
-        t_rel, q, v, r, _observer(fl, t_abs), t0_boot, source,
-        "controller (phi_ref/theta_ref)" if att_ref is not None else "flatness (from ddr)",
+        t_rel, q, v, r, None if sto is None else sto[:, STO_VHAT], t0_boot, source,
+        "controller (DEBUG_FLOAT_ARRAY sto)" if sto is not None else "flatness (from ddr)",
         trajectory.kind, tracking_metrics(t_rel, err),
         position_rms_m(t_rel, err[:, 3:]), fl)
 

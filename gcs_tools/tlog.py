@@ -166,7 +166,8 @@ class Flight:
 
     Times `*_t_s` are the vehicle's `time_boot_ms` / `time_usec` in seconds (simulated time in
     lockstep). Events without a time field (HEARTBEAT, STATUSTEXT) carry the latest boot time
-    received before them.
+    received before them. `debug_arrays` holds DEBUG_FLOAT_ARRAY by name from any system
+    (the offboard controller's "sto" estimates come from the controller's own sysid).
     """
 
     sysid: int
@@ -178,7 +179,6 @@ class Flight:
     act: np.ndarray               # (k, 4) controls[0..3] group 0
     armed: list = field(default_factory=list)           # [(boot_t_s, armed, system_status)]
     statustext: list = field(default_factory=list)      # [(boot_t_s, severity, text)]
-    named: dict = field(default_factory=dict)           # {name: (t_s array, value array)}
     debug_arrays: dict = field(default_factory=dict)    # {name: (t_s array, (k, len) array)}
     wall_span_s: float = 0.0
     counts: dict = field(default_factory=dict)          # message type -> frames
@@ -214,16 +214,20 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
     st = TlogStats()
     att_t, att, pos_t, pos, act_t, act = [], [], [], [], [], []
     fl = Flight(sysid, *(np.empty(0),) * 6, stats=st)
-    named: dict[str, tuple[list, list]] = {}
     darr: dict[str, tuple[list, list]] = {}
     last_t = 0.0
     first_wall = last_wall = None
     for wall, m in iter_tlog(path, st):
+        kind = m.get_type()
+        if kind == "DEBUG_FLOAT_ARRAY":  # the controller's (any system): it has no target
+            ts, vs = darr.setdefault(m.name, ([], []))
+            ts.append(m.time_usec * 1e-6)
+            vs.append(tuple(m.data))
+            continue
         if m.get_srcSystem() != sysid:
             continue
         first_wall = wall if first_wall is None else first_wall
         last_wall = wall
-        kind = m.get_type()
         fl.counts[kind] = fl.counts.get(kind, 0) + 1
         if kind == "ATTITUDE":
             last_t = m.time_boot_ms * 1e-3
@@ -241,18 +245,9 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
             fl.armed.append((last_t, armed, int(m.system_status)))
         elif kind == "STATUSTEXT":
             fl.statustext.append((last_t, int(m.severity), m.text))
-        elif kind == "NAMED_VALUE_FLOAT":
-            ts, vs = named.setdefault(m.name, ([], []))
-            ts.append(m.time_boot_ms * 1e-3)
-            vs.append(m.value)
-        elif kind == "DEBUG_FLOAT_ARRAY":
-            ts, vs = darr.setdefault(m.name, ([], []))
-            ts.append(m.time_usec * 1e-6)
-            vs.append(tuple(m.data))
     fl.att_t_s, fl.att = np.array(att_t), np.array(att).reshape(-1, 6)
     fl.pos_t_s, fl.pos = np.array(pos_t), np.array(pos).reshape(-1, 6)
     fl.act_t_s, fl.act = np.array(act_t), np.array(act).reshape(-1, 4)
-    fl.named = {k: (np.array(t), np.array(v)) for k, (t, v) in named.items()}
     fl.debug_arrays = {k: (np.array(t), np.array(v)) for k, (t, v) in darr.items()}
     fl.wall_span_s = (last_wall - first_wall) if first_wall is not None else 0.0
     return fl

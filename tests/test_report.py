@@ -34,11 +34,12 @@ def _packed(mav, msg):
 
 
 def synthetic_tlog(path, *, dt_s=0.01, duration_s=8.0, junk=False, other_system=False,
-                   pos_every=2):
+                   pos_every=2, sto=False):
     """Vehicle sysid 1 arms at boot 2 s; states = reference + ERR_AMP cos(t - 2 s)."""
     mav = m2.MAVLink(None, srcSystem=1, srcComponent=1)
     other = m2.MAVLink(None, srcSystem=7, srcComponent=1)
     gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    ctl = m2.MAVLink(None, srcSystem=245, srcComponent=191)
     traj = Trajectory("helix")
     wall = 1.75e9
     expected_t, expected_err = [], []
@@ -72,6 +73,12 @@ def synthetic_tlog(path, *, dt_s=0.01, duration_s=8.0, junk=False, other_system=
             if armed:
                 w.write_message(_packed(mav, mav.actuator_control_target_encode(
                     ms * 1000, 0, [0.0, 0.0, 0.0, 0.55, 0.0, 0.0, 0.0, 0.0])), wall)
+            if sto and armed:  # the daemon's estimates: truth + 0.01, roll/pitch refs + 0.003
+                data = [0.0] * 58
+                data[0:6] = [0.01] * 6
+                data[12:18] = (r + np.array([0.003, 0.003, 0, 0, 0, 0])).tolist()
+                w.write_message(_packed(ctl, ctl.debug_float_array_encode(ms * 1000, b"sto", 1,
+                                                                            data)), wall)
             if other_system:
                 w.write_message(_packed(other, other.attitude_encode(ms, 1.0, 1.0, 1.0, 0, 0, 0)),
                                 wall)
@@ -113,6 +120,19 @@ def test_arming_as_time_origin_is_the_telemetry_time_of_the_armed_heartbeat(tmp_
     given = report.analyse(load_flight(tmp_path / "f.tlog"), Trajectory("helix"), t0="3.5")
     assert given.t0_source == "given" and given.t_s[0] == pytest.approx(0.0)
     assert given.t_s.size < an.t_s.size
+
+
+def test_controller_estimates_and_attitude_references_are_used_when_logged(tmp_path):
+    t, err = synthetic_tlog(tmp_path / "f.tlog", sto=True)
+    an = report.analyse(load_flight(tmp_path / "f.tlog"), Trajectory("helix"))
+    assert an.attitude_reference.startswith("controller") and an.vhat is not None
+    np.testing.assert_allclose(an.vhat, 0.01, atol=1e-7)
+    np.testing.assert_allclose(an.v, 0.0, atol=1e-7)
+    want = err.copy()
+    want[:, :2] += 0.003
+    np.testing.assert_allclose(an.r - an.q, want, atol=3e-6)
+    doc = report.write_report(an, tmp_path / "rep", "f.tlog")
+    assert (tmp_path / "rep" / "sto.png").stat().st_size > 0 and doc["observer_estimates"]
 
 
 def test_reader_skips_junk_other_systems_and_a_truncated_tail(tmp_path):
