@@ -351,3 +351,40 @@ class CascadeController:
         out["position_rms_m"] = float(math.sqrt(st[S_LATE_SSE] / ln)) if ln > 0 else float("nan")
         out["steps"] = int(st[S_N])
         return out
+
+
+_GAIN_FIELDS = {"position": BsmcGains, "attitude": BsmcGains, "yaw": BsmcGains,
+                "position_stc": StcGains, "attitude_stc": StcGains, "yaw_stc": StcGains}
+
+
+def config_from_mapping(data: dict, where: str = "cascade", **overrides) -> CascadeConfig:
+    """CascadeConfig from a TOML-style mapping (gain sets as sub-tables), then `overrides`.
+
+    Unknown keys are rejected with a ConfigError naming them.
+    """
+    from dataclasses import fields as dc_fields
+
+    from .params import from_mapping
+
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a table")
+    known = {f.name for f in dc_fields(CascadeConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    kw = {}
+    for k, v in data.items():
+        if k in _GAIN_FIELDS:
+            if not isinstance(v, dict):
+                raise ConfigError(f"{where}.{k} must be a table of gains")
+            v = from_mapping(_GAIN_FIELDS[k], v, f"{where}.{k}")
+        elif k in ("sto_lambda", "sto_alpha"):
+            v = tuple(v) if isinstance(v, list) else (v,) * 6
+        elif isinstance(v, int) and not isinstance(v, bool) and k not in ("controller",):
+            v = float(v)
+        kw[k] = v
+    kw.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return CascadeConfig(**kw)
+    except TypeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None

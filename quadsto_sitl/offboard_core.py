@@ -55,6 +55,7 @@ class Counters:
     rejected_no_velocity: int = 0
     lost: int = 0           # samples missing from the time_boot_ms sequence while flying
     resyncs: int = 0        # observer/filter restarts after a gap
+    duplicates: int = 0     # the same time_boot_ms again (lockstep re-send): not rejected
 
     @property
     def rejected(self) -> int:
@@ -124,6 +125,11 @@ class OffboardCore:
         return self.start_ms is not None
 
     @property
+    def last_accepted_ms(self) -> int | None:
+        """time_boot_ms of the last sample used (None before the first)."""
+        return self._last_ms
+
+    @property
     def finished(self) -> bool:
         """The trajectory phase is over (metrics frozen)."""
         return self.final_metrics is not None
@@ -140,7 +146,10 @@ class OffboardCore:
         if not self._valid(attitude, position):
             return None
         if self._last_ms is not None and time_boot_ms <= self._last_ms:
-            c.rejected_stale += 1
+            if time_boot_ms == self._last_ms:
+                c.duplicates += 1  # a re-sent sample: the caller repeats its last answer
+            else:
+                c.rejected_stale += 1
             return None
         vel_ok = math.isfinite(position[3]) and math.isfinite(position[4]) \
             and math.isfinite(position[5]) and all(math.isfinite(v) for v in attitude[3:6])
@@ -243,4 +252,4 @@ class OffboardCore:
                 "telemetry_rejected": c.rejected, "telemetry_lost": c.lost,
                 "rejected": {"nonfinite": c.rejected_nonfinite, "absurd": c.rejected_absurd,
                              "stale": c.rejected_stale, "no_velocity": c.rejected_no_velocity},
-                "resyncs": c.resyncs, "start_ms": self.start_ms}
+                "resyncs": c.resyncs, "duplicates": c.duplicates, "start_ms": self.start_ms}

@@ -1,0 +1,511 @@
+"""`quadsto-sitl offboard`: the STO + BSMC cascade flying a vehicle over MAVLink (PX4 offboard style).
+
+A thin shell around OffboardCore: a raw UDP socket and pymavlink's parser, a phase machine
+(heartbeat -> parameters -> pre-arm setpoint stream -> arm -> trajectory -> hold/land -> exit)
+and the outputs (DEBUG_FLOAT_ARRAY "sto" estimates, a CSV run log, a JSON summary). Every
+setpoint answers one telemetry sample and carries its time (time_usec = time_boot_ms * 1000),
+which is what the vehicle's lockstep waits for. No telemetry, no setpoints: a gap stops the
+stream (the vehicle's failsafe acts) and the stream resumes with the telemetry.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from .actuation import ActuationScales  # noqa: E402
+from .cascade import CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, config_from_mapping  # noqa: E402
+from .observer import KINDS as OBSERVER_KINDS  # noqa: E402
+from .offboard_core import END_MODES, OffboardCore  # noqa: E402
+from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml  # noqa: E402
+from .trajectories import KINDS as TRAJECTORY_KINDS, Trajectory, figure8, helix, hover  # noqa: E402
+
+EXIT_OK, EXIT_USAGE, EXIT_VEHICLE = 0, 2, 3
+SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
+PERIOD_PARAM = "QS_CTRL_MS"
+ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+ID_LPOS = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+
+
+class VehicleError(RuntimeError):
+    """The vehicle did not answer as needed (no heartbeat, no parameters, arming refused)."""
+
+
+def add_offboard_parser(subparsers) -> None:
+    """Register `offboard` on the `quadsto-sitl` sub-command parser."""
+    p = subparsers.add_parser("offboard", help="fly a vehicle over MAVLink with the STO + BSMC cascade")
+    p.add_argument("--connect", default="udpin:0.0.0.0:14540",
+                   help="udpin:HOST:PORT (listen, PX4 offboard style) or udpout:HOST:PORT")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=None, help="sto (default) or measured")
+    p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None, help="bsmc (default) or stc")
+    p.add_argument("--observer", choices=tuple(OBSERVER_KINDS), default=None,
+                   help="STO discretisation: implicit (default) or explicit (the paper's)")
+    p.add_argument("--differentiator", choices=tuple(DIFFERENTIATORS), default=None,
+                   help="attitude-command derivatives: filter (default) or std")
+    p.add_argument("--trajectory", choices=tuple(TRAJECTORY_KINDS), default="helix")
+    p.add_argument("--duration-s", type=float, default=15.0, help="trajectory length (s)")
+    p.add_argument("--config", metavar="FILE", help="TOML with [airframe] and [cascade] tables")
+    p.add_argument("--end", choices=END_MODES, default="hold", help="after the trajectory")
+    p.add_argument("--land-at-end", dest="end", action="store_const", const="land")
+    p.add_argument("--hold-s", type=float, default=0.0, help="hold time after the trajectory (s)")
+    p.add_argument("--disarm-at-exit", action="store_true", help="disarm before exiting")
+    p.add_argument("--control-rate-hz", type=float, default=None,
+                   help="nominal control rate (default: from the vehicle's QS_CTRL_MS)")
+    p.add_argument("--heartbeat-timeout-s", type=float, default=30.0)
+    p.add_argument("--param-timeout-s", type=float, default=5.0)
+    p.add_argument("--arm-timeout-s", type=float, default=5.0)
+    p.add_argument("--telemetry-timeout-s", type=float, default=0.5,
+                   help="wall time without telemetry counted as a gap")
+    p.add_argument("--prearm-setpoints", type=int, default=20,
+                   help="setpoints streamed before arming")
+    p.add_argument("--target-system", type=int, default=0, help="vehicle sysid (0: first heard)")
+    p.add_argument("--source-system", type=int, default=245)
+    p.add_argument("--source-component", type=int, default=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+    p.add_argument("--signing-key", metavar="KEY",
+                   help="MAVLink 2 signing: 64 hex digits or a passphrase (SHA-256)")
+    p.add_argument("--estimates-rate-hz", type=float, default=50.0,
+                   help="DEBUG_FLOAT_ARRAY 'sto' rate in simulated time (0: off)")
+    p.add_argument("--estimates-to", metavar="HOST:PORT",
+                   help="also send the estimates to this UDP address (e.g. a GCS)")
+    p.add_argument("--log", metavar="FILE.csv", help="write the run log (every control step)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on exit")
+    p.set_defaults(func=run_offboard)
+
+
+def signing_key(text: str) -> bytes:
+    """32-byte key: 64 hex digits, a file holding them (or 32 raw bytes), else SHA-256 of the
+    text as a passphrase (as MAVProxy does)."""
+    t = text.strip()
+    if len(t) != 64 and os.path.isfile(t):
+        raw = Path(t).read_bytes()
+        if len(raw) == 32:
+            return raw
+        t = raw.decode("ascii", "replace").strip()
+    if len(t) == 64:
+        try:
+            return bytes.fromhex(t)
+        except ValueError:
+            pass
+    if not t:
+        raise ConfigError("--signing-key must not be empty")
+    return hashlib.sha256(t.encode()).digest()
+
+
+def parse_endpoint(text: str) -> tuple[str, str, int]:
+    """'udpin:HOST:PORT' / 'udpout:HOST:PORT' -> (mode, host, port)."""
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
+        raise ConfigError(f"--connect must be udpin:HOST:PORT or udpout:HOST:PORT, got {text!r}")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise ConfigError(f"--connect: port must be a number, got {parts[2]!r}") from None
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--connect: port {port} out of range")
+    return parts[0], parts[1], port
+
+
+def build_trajectory(kind: str) -> Trajectory:
+    return {"helix": helix, "hover": hover, "figure8": figure8}[kind]()
+
+
+def load_config(args) -> tuple[Airframe, object]:
+    """Airframe and CascadeConfig from --config plus the command-line choices."""
+    data = load_toml(args.config) if args.config else {}
+    unknown = sorted(set(data) - {"airframe", "cascade"})
+    if unknown:
+        raise ConfigError(f"{args.config}: unknown table(s) {', '.join(unknown)}; known: airframe, cascade")
+    airframe = (from_mapping(Airframe, data["airframe"], f"{args.config} [airframe]")
+                if "airframe" in data else load_airframe(None))
+    cfg = config_from_mapping(data.get("cascade", {}), f"{args.config or 'defaults'} [cascade]",
+                              controller=args.controller, estimator=args.estimator,
+                              observer=args.observer, differentiator=args.differentiator)
+    return airframe, cfg
+
+
+@dataclass
+class Stats:
+    setpoints_sent: int = 0
+    estimates_sent: int = 0
+    bad_packets: int = 0
+    foreign_messages: int = 0
+    telemetry_gaps: int = 0
+    statustext: list = field(default_factory=list)
+
+
+class OffboardDaemon:
+    """The phase machine around one OffboardCore and one UDP socket."""
+
+    def __init__(self, args, airframe: Airframe, cfg) -> None:
+        self.args = args
+        self.airframe = airframe
+        self.cfg = cfg
+        self.stats = Stats()
+        mode, host, port = parse_endpoint(args.connect)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if mode == "udpin":
+            self.sock.bind((host, port))
+            self.peer = None
+        else:
+            self.sock.bind(("0.0.0.0", 0))
+            self.peer = (host, port)
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, args.source_system, args.source_component)
+        self.mav.robust_parsing = True
+        if args.signing_key:
+            self._setup_signing(signing_key(args.signing_key))
+        self.est_peer = None
+        if args.estimates_to:
+            h, _, p = args.estimates_to.rpartition(":")
+            try:
+                self.est_peer = (h or "127.0.0.1", int(p))
+            except ValueError:
+                raise ConfigError(f"--estimates-to must be HOST:PORT, got {args.estimates_to!r}") from None
+        self.target = args.target_system
+        self.armed = False
+        self.params: dict[str, float] = {}
+        self.acks: dict[int, int] = {}
+        self.core: OffboardCore | None = None
+        self.stop_reason: str | None = None
+        self._att: dict[int, tuple] = {}
+        self._lpos: dict[int, tuple] = {}
+        self._last_sample_wall = None
+        self._last_hb_sent = 0.0
+        self._est_every = 0
+        self._log_rows: list[np.ndarray] = []
+
+    # -- wire -------------------------------------------------------------------------------
+    def _setup_signing(self, key: bytes) -> None:
+        s = self.mav.signing
+        s.secret_key = key
+        s.sign_outgoing = True
+        s.link_id = 0
+        s.allow_unsigned_callback = lambda _mav, _msgid: True  # telemetry may come unsigned
+        s.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
+
+    def send(self, msg, to=None) -> None:
+        dest = to or self.peer
+        if dest is None:
+            return
+        try:
+            self.sock.sendto(msg.pack(self.mav), dest)
+        except OSError:
+            pass  # e.g. ECONNREFUSED from a previous send: UDP, try again next time
+
+    def poll(self, timeout_s: float) -> None:
+        """Receive and dispatch everything readable, waiting at most timeout_s for the first."""
+        r, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
+        if not r:
+            return
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            try:
+                msgs = self.mav.parse_buffer(data)
+            except Exception:  # noqa: BLE001 - a packet that does not parse is counted, not fatal
+                self.stats.bad_packets += 1
+                continue
+            for m in msgs or ():
+                self._dispatch(m, addr)
+
+    def _dispatch(self, m, addr) -> None:
+        mid = m.id
+        if mid < 0:  # MAVLink_bad_data
+            self.stats.bad_packets += 1
+            return
+        src = m._header.srcSystem
+        if self.target == 0:
+            if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT and m._header.srcComponent == 1 \
+                    and m.type != mavlink.MAV_TYPE_GCS:
+                self.target = src
+            else:
+                return
+        if src != self.target:
+            self.stats.foreign_messages += 1
+            return
+        if self.peer is None or self.peer != addr:
+            self.peer = addr
+        if mid == ID_ATTITUDE:
+            v = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+            lp = self._lpos.pop(m.time_boot_ms, None)
+            if lp is None:
+                self._att = {m.time_boot_ms: v}
+            else:
+                self._sample(m.time_boot_ms, v, lp)
+        elif mid == ID_LPOS:
+            v = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+            at = self._att.pop(m.time_boot_ms, None)
+            if at is None:
+                self._lpos = {m.time_boot_ms: v}
+            else:
+                self._sample(m.time_boot_ms, at, v)
+        elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
+            self.params[m.param_id] = float(m.param_value)
+        elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
+            self.acks[m.command] = m.result
+        elif mid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
+            self.stats.statustext.append(m.text)
+            if len(self.stats.statustext) > 200:
+                del self.stats.statustext[:100]
+
+    # -- per sample -------------------------------------------------------------------------
+    def _sample(self, ms: int, att: tuple, lpos: tuple) -> None:
+        now = time.monotonic()
+        if self._last_sample_wall is not None and now - self._last_sample_wall > self.args.telemetry_timeout_s:
+            self.stats.telemetry_gaps += 1
+            log(f"telemetry back after {now - self._last_sample_wall:.2f} s: resynchronising")
+        self._last_sample_wall = now
+        core = self.core
+        if core is None:  # parameters not read yet: idle setpoints keep lockstep moving
+            self._send_controls(ms, (0.0,) * 8)
+            self._presample = (att, lpos)
+            return
+        controls = core.process(ms, att, lpos)
+        if controls is None:
+            controls = core.controls  # sample skipped: the last setpoint is repeated
+        self._send_controls(ms, controls)
+        if core.flying and core.last_accepted_ms == ms:
+            self._publish(ms, core)
+
+    def _send_controls(self, ms: int, controls) -> None:
+        msg = self.mav.set_actuator_control_target_encode(ms * 1000, 0, self.target, 1, controls)
+        self.send(msg)
+        self.stats.setpoints_sent += 1
+
+    def _publish(self, ms: int, core: OffboardCore) -> None:
+        if self.args.log:
+            row = np.empty(29)
+            row[0] = core.t_s
+            row[1] = ms
+            row[2:8] = core.y
+            row[8:14] = core.velocity_estimate
+            row[14:20] = core.position_estimate
+            row[20:26] = core.reference
+            row[26:29] = core.controls[0:3]
+            self._log_rows.append(row)
+        if self._est_every <= 0:
+            return
+        if core.counters.accepted % self._est_every:
+            return
+        data = [0.0] * 58
+        data[0:6] = core.velocity_estimate.tolist()
+        data[6:12] = core.position_estimate.tolist()
+        data[12:18] = core.reference.tolist()
+        data[18:24] = core.y.tolist()
+        msg = self.mav.debug_float_array_encode(ms * 1000, b"sto", 1, data)
+        self.send(msg)
+        if self.est_peer:
+            self.send(msg, self.est_peer)
+        self.stats.estimates_sent += 1
+
+    # -- phases -----------------------------------------------------------------------------
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now - self._last_hb_sent >= 1.0:
+            self._last_hb_sent = now
+            self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                mavlink.MAV_STATE_ACTIVE))
+
+    def _wait(self, what: str, cond, timeout_s: float, every_s: float = 0.0, action=None) -> None:
+        """Poll until cond() holds; run action() every every_s; VehicleError after timeout_s."""
+        t_end = time.monotonic() + timeout_s
+        next_action = 0.0
+        while not cond():
+            if self.stop_reason:
+                raise KeyboardInterrupt(self.stop_reason)
+            now = time.monotonic()
+            if now > t_end:
+                raise VehicleError(f"{what}: no answer within {timeout_s:g} s")
+            if action is not None and now >= next_action:
+                action()
+                next_action = now + every_s
+            self._heartbeat()
+            self.poll(min(0.05, max(t_end - now, 0.0)))
+
+    def read_parameters(self) -> tuple[ActuationScales, float | None]:
+        names = SCALE_PARAMS + (PERIOD_PARAM,)
+
+        def ask():
+            for n in names:
+                if n not in self.params:
+                    self.send(self.mav.param_request_read_encode(self.target, 1, n.encode(), -1))
+
+        self._wait("parameters " + ", ".join(names), lambda: all(n in self.params for n in SCALE_PARAMS),
+                   self.args.param_timeout_s, 0.5, ask)
+        # QS_CTRL_MS is optional: give it a short grace period.
+        t_end = time.monotonic() + 0.3
+        while PERIOD_PARAM not in self.params and time.monotonic() < t_end:
+            self.poll(0.02)
+        p = self.params
+        try:
+            scales = ActuationScales(p[SCALE_PARAMS[0]], tuple(p[n] for n in SCALE_PARAMS[1:]))
+        except ConfigError as exc:
+            raise VehicleError(f"vehicle parameters unusable: {exc}") from None
+        period_ms = p.get(PERIOD_PARAM)
+        return scales, (period_ms * 1e-3 if period_ms and period_ms > 0 else None)
+
+    def command(self, cmd: int, p1: float, what: str, timeout_s: float) -> None:
+        self.acks.pop(cmd, None)
+
+        def ask():
+            self.send(self.mav.command_long_encode(self.target, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0))
+
+        self._wait(what, lambda: cmd in self.acks, timeout_s, 0.5, ask)
+        if self.acks[cmd] != mavlink.MAV_RESULT_ACCEPTED:
+            name = mavlink.enums["MAV_RESULT"][self.acks[cmd]].name if self.acks[cmd] in \
+                mavlink.enums["MAV_RESULT"] else str(self.acks[cmd])
+            raise VehicleError(f"{what}: refused by the vehicle ({name})")
+
+    def run(self) -> dict:
+        a = self.args
+        log(f"waiting for a vehicle heartbeat on {a.connect}")
+        self._wait("vehicle heartbeat", lambda: self.target != 0 and self.peer is not None,
+                   a.heartbeat_timeout_s)
+        log(f"vehicle sysid {self.target} at {self.peer[0]}:{self.peer[1]}")
+        scales, vehicle_period = self.read_parameters()
+        period = 1.0 / a.control_rate_hz if a.control_rate_hz else (vehicle_period or 0.001)
+        log(f"scales: thrust {scales.max_thrust_n:g} N, torque {scales.max_torque_nm}; "
+            f"control period {period * 1e3:g} ms")
+        self.core = core = OffboardCore(self.airframe, build_trajectory(a.trajectory), self.cfg,
+                                        scales, a.duration_s, period, a.end)
+        if a.estimates_rate_hz > 0:
+            self._est_every = max(1, int(round(1.0 / (a.estimates_rate_hz * period))))
+        # Pre-arm stream (PX4 offboard needs it), with the velocity check for --estimator measured.
+        self._wait("pre-arm telemetry", lambda: core.counters.received >= a.prearm_setpoints,
+                   a.heartbeat_timeout_s)
+        if core.measured and core.counters.accepted == 0:
+            raise VehicleError("--estimator measured needs the telemetry velocities, but the vehicle "
+                               "sends NaN (is it running with --sensors partial?); use --estimator sto "
+                               "or start the vehicle with --sensors full")
+        self.command(CMD_ARM, 1.0, "arm", a.arm_timeout_s)
+        core.start()
+        log("armed: flying the trajectory")
+        self._fly(core)
+        if a.disarm_at_exit or (a.end == "land" and core.landed):
+            reason, self.stop_reason = self.stop_reason, None
+            try:
+                self.command(CMD_ARM, 0.0, "disarm", 1.0 if reason else a.arm_timeout_s)
+                log("disarmed")
+            except (VehicleError, KeyboardInterrupt) as exc:
+                log(f"disarm: {exc}")
+            finally:
+                self.stop_reason = self.stop_reason or reason
+        return self.summary()
+
+    def _fly(self, core: OffboardCore) -> None:
+        a = self.args
+        end_s = a.duration_s + max(a.hold_s, 0.0)
+        while not self.stop_reason:
+            if core.flying and core.t_s >= end_s and (a.end != "land" or core.landed):
+                break
+            self.poll(a.telemetry_timeout_s)
+            self._heartbeat()
+            if self._last_sample_wall is not None and \
+                    time.monotonic() - self._last_sample_wall > 10 * a.telemetry_timeout_s + 30:
+                raise VehicleError("telemetry lost for good")
+
+    def summary(self) -> dict:
+        a = self.args
+        m = self.core.metrics() if self.core else {}
+        s = self.stats
+        doc = {**m, "setpoints_sent": s.setpoints_sent, "estimates_sent": s.estimates_sent,
+               "bad_packets": s.bad_packets, "foreign_messages": s.foreign_messages,
+               "telemetry_gaps": s.telemetry_gaps, "estimator": self.cfg.estimator,
+               "controller": self.cfg.controller, "observer": self.cfg.observer,
+               "trajectory": a.trajectory, "duration_s": a.duration_s,
+               "stopped_by": self.stop_reason}
+        if a.log and self._log_rows:
+            header = ("t_s,time_boot_ms," + ",".join(f"y_{n}" for n in _N) + ","
+                      + ",".join(f"vhat_{n}" for n in _N) + "," + ",".join(f"zhat_{n}" for n in _N)
+                      + "," + ",".join(f"ref_{n}" for n in _N) + ",ctl_roll,ctl_pitch,ctl_yaw")
+            np.savetxt(a.log, np.vstack(self._log_rows), delimiter=",", header=header,
+                       comments="", fmt="%.9g")
+            doc["log"] = str(Path(a.log))
+        return doc
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+_N = ("phi", "theta", "psi", "x", "y", "z")
+
+
+def log(text: str) -> None:
+    print(f"offboard: {text}", file=sys.stderr, flush=True)
+
+
+def warm_up(airframe: Airframe, cfg, trajectory: str) -> None:
+    """Load/compile the kernels before talking to the vehicle (no first-step stall)."""
+    core = OffboardCore(airframe, build_trajectory(trajectory), cfg,
+                        ActuationScales.from_airframe(airframe), 1.0)
+    core.start()
+    core.process(0, (0.0,) * 6, (0.0,) * 6)
+    core.process(1, (0.0,) * 6, (0.0,) * 6)
+
+
+def run_offboard(args) -> int:
+    """Entry point of `quadsto-sitl offboard`; returns the exit code."""
+    if not (args.duration_s > 0 and math.isfinite(args.duration_s)):
+        raise ConfigError("--duration-s must be a finite number > 0")
+    if args.control_rate_hz is not None and not args.control_rate_hz > 0:
+        raise ConfigError("--control-rate-hz must be > 0")
+    airframe, cfg = load_config(args)
+    warm_up(airframe, cfg, args.trajectory)
+    daemon = OffboardDaemon(args, airframe, cfg)
+
+    def on_signal(signum, _frame):
+        daemon.stop_reason = signal.Signals(signum).name
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = EXIT_OK
+    try:
+        try:
+            doc = daemon.run()
+        except KeyboardInterrupt:
+            doc = daemon.summary()
+        except VehicleError as exc:
+            log(f"error: {exc}")
+            doc = {**daemon.summary(), "error": str(exc)}
+            code = EXIT_VEHICLE
+        if args.json:
+            print(json.dumps(doc), flush=True)
+        else:
+            _print_summary(doc)
+    finally:
+        daemon.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return code
+
+
+def _print_summary(doc: dict) -> None:
+    if "position_rms_m" in doc:
+        print(f"position RMS over [5 s, end]: {doc['position_rms_m'] * 100:.3f} cm")
+        for k in ("ise", "iae", "rms"):
+            print(f"{k.upper():4s} " + "  ".join(f"{n} {v:.6f}" for n, v in doc[k].items()))
+    print(f"setpoints sent {doc['setpoints_sent']}, telemetry received {doc.get('telemetry_received', 0)}, "
+          f"rejected {doc.get('telemetry_rejected', 0)}, lost {doc.get('telemetry_lost', 0)}")
+    if doc.get("error"):
+        print(f"error: {doc['error']}")
