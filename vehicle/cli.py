@@ -1,0 +1,118 @@
+"""``quadsto-vehicle``: the simulated quadrotor as a PX4-SITL-like MAVLink process.
+
+Prints one JSON line ``{"event": "ready", ...}`` on stdout once its sockets are bound (with the
+ports really bound, so ``--gcs-bind 127.0.0.1:0`` works), logs rejected input on stderr
+(rate-limited), and on exit (SIGTERM/SIGINT, --max-steps, --max-wall-s) prints one JSON line
+``{"event": "stats", ...}`` with every counter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import traceback
+
+from quadsto_sitl.params import ConfigError, load_airframe
+
+from .config import VehicleConfig, parse_address
+from .core import CoreConfig
+from .link import parse_key
+from .telemetry import Home
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadsto-vehicle", description=__doc__.split("\n\n")[0])
+    a = p.add_argument
+    a("--instance", type=int, default=0, help="instance i: sysid 1+i, PX4 SITL ports (+i)")
+    a("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    a("--speed-factor", type=float, default=1.0, help="real-time mode: sim seconds per wall second")
+    a("--control-ms", type=int, default=4, help="control step, whole milliseconds (default 4)")
+    a("--physics-hz", type=int, default=1000, help="physics (RK4) rate, a multiple of the control rate")
+    a("--airframe", metavar="TOML", help="airframe TOML (default: the paper's Table 1)")
+    a("--sensors", choices=("full", "partial"), default="full",
+      help="partial: velocity and rate fields are NaN (position and attitude only)")
+    a("--seed", type=int, default=0, help="sensor-noise seed")
+    a("--noise-attitude-rad", type=float, default=0.0)
+    a("--noise-rate-radps", type=float, default=0.0)
+    a("--noise-position-m", type=float, default=0.0)
+    a("--noise-velocity-mps", type=float, default=0.0)
+    a("--initial-altitude-m", type=float, default=0.0, help="start this high above the ground")
+    a("--initial-yaw-deg", type=float, default=0.0, help="initial heading (NED, clockwise)")
+    a("--gcs-bind", metavar="HOST:PORT", help="GCS link local address (default 127.0.0.1:18570+i)")
+    a("--gcs-target", metavar="HOST:PORT", help="GCS address (default 127.0.0.1:14550)")
+    a("--offboard-bind", metavar="HOST:PORT", help="offboard link local (default 127.0.0.1:14580+i)")
+    a("--offboard-target", metavar="HOST:PORT", help="controller (default 127.0.0.1:14540+i)")
+    a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL)")
+    a("--setpoint-timeout-s", type=float, default=1.0, help="setpoint loss timeout (sim time)")
+    a("--failsafe", choices=("land", "disarm"), default="land", help="action on setpoint loss")
+    a("--tlog", metavar="PATH", help="write a telemetry log of both directions")
+    a("--signing-key", metavar="HEX|FILE", help="MAVLink 2 signing key (64 hex digits or file)")
+    a("--stats-file", metavar="PATH", help="JSON counters, rewritten every second and at exit")
+    a("--zenoh-config", metavar="JSON5", help="Zenoh config file for the disturbance channel")
+    a("--zenoh-endpoint", metavar="ENDPOINT", help="Zenoh listen endpoint (default tcp/127.0.0.1:7447+i)")
+    a("--no-zenoh", action="store_true", help="no disturbance channel")
+    a("--vehicle-name", help="Zenoh key chunk (default quad<sysid>)")
+    a("--resend-s", type=float, default=0.25, help="lockstep: re-send the waiting step this often")
+    a("--max-steps", type=int, help="exit after this many control steps")
+    a("--max-wall-s", type=float, help="exit after this many wall-clock seconds")
+    return p
+
+
+def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
+    core = CoreConfig(control_ms=ns.control_ms, physics_hz=ns.physics_hz, sensors=ns.sensors,
+                      noise_seed=ns.seed, noise_attitude_rad=ns.noise_attitude_rad,
+                      noise_rate_radps=ns.noise_rate_radps, noise_position_m=ns.noise_position_m,
+                      noise_velocity_mps=ns.noise_velocity_mps,
+                      initial_altitude_m=ns.initial_altitude_m,
+                      initial_yaw_rad=math.radians(ns.initial_yaw_deg))
+    home = Home()
+    if ns.home:
+        try:
+            lat, lon, alt = (float(v) for v in ns.home.split(","))
+        except ValueError:
+            raise ConfigError(f"--home {ns.home!r}: expected LAT,LON,ALT") from None
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
+            raise ConfigError(f"--home {ns.home!r}: out of range")
+        home = Home(lat, lon, alt)
+    key = None
+    if ns.signing_key:
+        try:
+            key = parse_key(ns.signing_key)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    addr = lambda v: None if v is None else parse_address(v)  # noqa: E731
+    return VehicleConfig(
+        instance=ns.instance, clock=ns.clock, speed_factor=ns.speed_factor, core=core,
+        airframe_path=ns.airframe, gcs_bind=addr(ns.gcs_bind), gcs_target=addr(ns.gcs_target),
+        offboard_bind=addr(ns.offboard_bind), offboard_target=addr(ns.offboard_target),
+        tlog_path=ns.tlog, signing_key=key, stats_file=ns.stats_file, zenoh=not ns.no_zenoh,
+        zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
+        vehicle_name=ns.vehicle_name, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
+        failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
+        max_wall_s=ns.max_wall_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    try:
+        cfg = config_from_args(ns)
+        airframe = load_airframe(cfg.airframe_path)
+        from .runner import VehicleProcess  # after validation: imports numba kernels
+        proc = VehicleProcess(cfg, airframe)
+    except ConfigError as exc:
+        print(f"quadsto-vehicle: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"quadsto-vehicle: cannot open a socket or file: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return proc.run()
+    except Exception as exc:  # zenoh ChannelError and the like: say it plainly
+        traceback.print_exc(file=sys.stderr)
+        print(f"quadsto-vehicle: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

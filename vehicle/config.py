@@ -1,0 +1,82 @@
+"""The vehicle process's options (frozen), with PX4 SITL's per-instance defaults.
+
+Instance i: sysid 1+i; GCS link binds 127.0.0.1:(18570+i) and sends to 127.0.0.1:14550;
+offboard link binds 127.0.0.1:(14580+i) and sends to 127.0.0.1:(14540+i). Port 0 = any free
+port (reported in the ready line).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from quadsto_sitl.params import ConfigError
+
+from .core import CoreConfig
+from .telemetry import Home
+
+Address = tuple[str, int]
+
+
+def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
+    """'host:port', ':port' or 'port' -> (host, port)."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = default_host, text
+    try:
+        p = int(port)
+    except ValueError:
+        raise ConfigError(f"address {text!r}: port must be a number") from None
+    if not 0 <= p <= 65535:
+        raise ConfigError(f"address {text!r}: port out of range")
+    return (host or default_host, p)
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    instance: int = 0
+    clock: str = "lockstep"  # "lockstep" | "realtime"
+    speed_factor: float = 1.0
+    core: CoreConfig = field(default_factory=CoreConfig)
+    airframe_path: str | None = None
+    gcs_bind: Address | None = None
+    gcs_target: Address | None = None
+    offboard_bind: Address | None = None
+    offboard_target: Address | None = None
+    tlog_path: str | None = None
+    signing_key: bytes | None = None
+    stats_file: str | None = None
+    zenoh: bool = True
+    zenoh_endpoint: str | None = None
+    zenoh_config: str | None = None
+    vehicle_name: str | None = None
+    home: Home = field(default_factory=Home)
+    setpoint_timeout_s: float = 1.0
+    failsafe_action: str = "land"  # "land" | "disarm"
+    resend_s: float = 0.25
+    max_steps: int | None = None
+    max_wall_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.instance <= 254:
+            raise ConfigError(f"instance must be 0..254, got {self.instance}")
+        if self.clock not in ("lockstep", "realtime"):
+            raise ConfigError(f"clock must be lockstep or realtime, got {self.clock!r}")
+        if not (math.isfinite(self.speed_factor) and self.speed_factor > 0):
+            raise ConfigError("speed factor must be a finite number > 0")
+        if self.failsafe_action not in ("land", "disarm"):
+            raise ConfigError(f"failsafe action must be land or disarm, got {self.failsafe_action!r}")
+        if not (math.isfinite(self.setpoint_timeout_s) and self.setpoint_timeout_s > 0):
+            raise ConfigError("setpoint timeout must be > 0 s")
+
+    @property
+    def sysid(self) -> int:
+        return 1 + self.instance
+
+    def resolved(self) -> tuple[Address, Address, Address, Address]:
+        """(gcs_bind, gcs_target, offboard_bind, offboard_target) with the defaults filled in."""
+        i = self.instance
+        return (self.gcs_bind or ("127.0.0.1", 18570 + i),
+                self.gcs_target or ("127.0.0.1", 14550),
+                self.offboard_bind or ("127.0.0.1", 14580 + i),
+                self.offboard_target or ("127.0.0.1", 14540 + i))

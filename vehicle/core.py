@@ -1,0 +1,280 @@
+"""The vehicle's per-step logic, free of sockets and clocks (the offline engine mirrors it).
+
+One control step k covers simulated time [k T, (k+1) T), T = control_ms (a whole number of ms).
+What the vehicle does, exactly (the runner only adds I/O around it):
+
+1. ``telemetry()`` is the measurement of step k: the plant state at t_k = k T (paper frame)
+   converted by quadsto_sitl.frames to NED/FRD, plus the step's sensor noise (12 Gaussian draws
+   made when the step begins, from ``numpy.random.default_rng(noise_seed)``, order: roll, pitch,
+   yaw, p, q, r (FRD), x, y, z, vx, vy, vz (NED), each times its standard deviation; drawn only
+   if a deviation is non-zero), yaw wrapped to [-pi, pi), then every value rounded to float32
+   as MAVLink carries it. ``sensors="partial"``: rates and velocities are NaN.
+   ``time_boot_ms = k control_ms``; ``time_usec = 1000 time_boot_ms``.
+2. ``submit_setpoint(controls, time_usec)`` (the controller's reply for step k, float32 values
+   widened to float64) is decoded by quadsto_sitl.actuation with the vehicle's scale parameters:
+   any non-finite value rejects it whole; out-of-range values are clamped. It is obeyed only while
+   armed and not in failsafe; it then replaces the held command and restarts the loss timer.
+3. ``step(table)``: the command held for the whole step is the last accepted setpoint (zero
+   thrust and torque right after arming), the failsafe lander while landing, or rotors off when
+   disarmed. It is mixed once into four rotor forces clamped to [0, max] (RigidBodyPlant.
+   set_command; ``applied_controls`` is what was really applied, normalised like a setpoint), then
+   the plant integrates n = physics_hz T / 1000 RK4 sub-steps of T/n, the disturbance
+   (DisturbanceSet table, or None) evaluated at each sub-step start t_k + i T/n, t_k computed as
+   ``k * control_us / 1e6``. Then k += 1 and the failsafe rules run in integer microseconds:
+   armed, not in failsafe and ``t_{k+1} - t_last_setpoint > COM_OF_LOSS_T`` enters failsafe
+   (action QS_FS_ACTION: land, or disarm at once); a landing vehicle that has rested on the
+   ground for ``land_disarm_s`` disarms. Failsafe ends only with an explicit arm().
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from quadsto_sitl import frames
+from quadsto_sitl.actuation import (ActuationScales, NonFiniteSetpoint, controls_from_wrench,
+                                    wrench_from_controls)
+from quadsto_sitl.params import Airframe, ConfigError
+from quadsto_sitl.rigidbody import RigidBodyPlant
+
+from .failsafe import land_command
+from .params_table import FS_DISARM, ParamTable
+
+# MAV_STATE and MAV_LANDED_STATE values (common dialect).
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_LANDING = 1, 2, 4
+
+
+@dataclass(frozen=True)
+class CoreConfig:
+    """Simulation options of the vehicle (not changeable while it runs)."""
+
+    control_ms: int = 4
+    physics_hz: int = 1000
+    sensors: str = "full"  # "full" | "partial"
+    noise_seed: int = 0
+    noise_attitude_rad: float = 0.0
+    noise_rate_radps: float = 0.0
+    noise_position_m: float = 0.0
+    noise_velocity_mps: float = 0.0
+    initial_altitude_m: float = 0.0
+    initial_yaw_rad: float = 0.0  # NED yaw (clockwise from north)
+    land_disarm_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.control_ms, int) or self.control_ms < 1:
+            raise ConfigError(f"control step must be a whole number >= 1 ms, got {self.control_ms!r}")
+        if not isinstance(self.physics_hz, int) or self.physics_hz < 1:
+            raise ConfigError(f"physics rate must be a whole number >= 1 Hz, got {self.physics_hz!r}")
+        if (self.physics_hz * self.control_ms) % 1000 or self.physics_hz * self.control_ms < 1000:
+            raise ConfigError(f"physics rate {self.physics_hz} Hz must be a whole multiple of the "
+                              f"control rate (1/{self.control_ms} ms)")
+        if self.sensors not in ("full", "partial"):
+            raise ConfigError(f"sensors must be 'full' or 'partial', got {self.sensors!r}")
+        for name in ("noise_attitude_rad", "noise_rate_radps", "noise_position_m",
+                     "noise_velocity_mps", "initial_altitude_m", "initial_yaw_rad",
+                     "land_disarm_s"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or (v < 0 and name != "initial_yaw_rad"):
+                raise ConfigError(f"{name} must be finite and >= 0, got {v!r}")
+
+    @property
+    def n_substeps(self) -> int:
+        return self.physics_hz * self.control_ms // 1000
+
+    @property
+    def control_us(self) -> int:
+        return self.control_ms * 1000
+
+    @property
+    def noise_std(self) -> np.ndarray:
+        return np.repeat([self.noise_attitude_rad, self.noise_rate_radps, self.noise_position_m,
+                          self.noise_velocity_mps], 3)
+
+
+class Telemetry(NamedTuple):
+    """The measurement of one step, NED/FRD, float32 values as MAVLink carries them."""
+
+    time_boot_ms: int
+    time_usec: int
+    attitude: tuple  # roll, pitch, yaw, rollspeed, pitchspeed, yawspeed (rad, rad/s)
+    local_ned: tuple  # x, y, z, vx, vy, vz (m, m/s)
+    quaternion: tuple  # w, x, y, z (NED)
+
+
+class SetpointStatus(enum.Enum):
+    ACCEPTED = "accepted"
+    CLAMPED = "clamped"            # accepted after clamping out-of-range values
+    NONFINITE = "nonfinite"        # rejected whole
+    IGNORED_DISARMED = "ignored_disarmed"
+    IGNORED_FAILSAFE = "ignored_failsafe"
+
+
+class VehicleCore:
+    """State machine + plant of one vehicle. See the module docstring for the step contract."""
+
+    def __init__(self, airframe: Airframe, cfg: CoreConfig, params: ParamTable) -> None:
+        self.airframe = airframe
+        self.cfg = cfg
+        self.params = params
+        self.plant = RigidBodyPlant(airframe)
+        _, _, psi = frames.euler_paper_from_ned(0.0, 0.0, cfg.initial_yaw_rad)
+        self.plant.reset(position_m=(0.0, 0.0, cfg.initial_altitude_m), yaw_rad=psi)
+        self.k = 0
+        self.armed = False
+        self.failsafe: str | None = None  # None | "land" | "disarm"
+        self.command_thrust_n = 0.0
+        self.command_torque_nm = np.zeros(3)
+        self.last_setpoint_us = 0
+        self.ground_since_us: int | None = None
+        self.applied_controls = np.zeros(8)
+        self._rng = np.random.default_rng(cfg.noise_seed)
+        self._std = cfg.noise_std
+        self._noisy = bool(np.any(self._std > 0))
+        self._noise = np.zeros(12)
+        self._telemetry: Telemetry | None = None
+        self._begin_step()
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def time_us(self) -> int:
+        return self.k * self.cfg.control_us
+
+    @property
+    def time_boot_ms(self) -> int:
+        return self.k * self.cfg.control_ms
+
+    def scales(self) -> ActuationScales:
+        p = self.params
+        return ActuationScales(p["QS_THR_MAX_N"],
+                               (p["QS_TRQ_R_MAX"], p["QS_TRQ_P_MAX"], p["QS_TRQ_Y_MAX"]))
+
+    @property
+    def landed_state(self) -> int:
+        if self.plant.on_ground:
+            return LANDED_ON_GROUND
+        return LANDED_LANDING if self.failsafe == "land" and self.armed else LANDED_IN_AIR
+
+    @property
+    def system_status(self) -> int:
+        if self.failsafe is not None:
+            return MAV_STATE_CRITICAL
+        return MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
+
+    def telemetry(self) -> Telemetry:
+        """The measurement of the current step (computed once per step)."""
+        if self._telemetry is None:
+            self._telemetry = self._measure()
+        return self._telemetry
+
+    def _measure(self) -> Telemetry:
+        m = self.plant.measurement_array()
+        roll, pitch, yaw = frames.euler_ned_from_paper(m[0], m[1], m[2])
+        rates = frames.body_frd_from_flu(m[6:9])
+        pos = frames.vec_ned_from_paper(m[9:12])
+        vel = frames.vec_ned_from_paper(m[12:15])
+        v = np.array([roll, pitch, yaw, *rates, *pos, *vel])
+        if self._noisy:
+            v = v + self._noise
+            v[2] = frames.wrap_pi(v[2])
+        if self.cfg.sensors == "partial":
+            v[3:6] = np.nan
+            v[9:12] = np.nan
+        q = frames.quaternion_from_euler(v[0], v[1], v[2])
+        f32 = [float(x) for x in v.astype(np.float32)]
+        qf = tuple(float(x) for x in np.asarray(q, dtype=np.float32))
+        return Telemetry(self.time_boot_ms, self.time_us, tuple(f32[0:6]), tuple(f32[6:12]), qf)
+
+    # ------------------------------------------------------------------ commands
+    def arm(self) -> list[tuple[str, str]]:
+        """Arm (also the explicit re-arm that ends a failsafe). Returns STATUSTEXT events."""
+        events = []
+        if self.failsafe is not None:
+            events.append(("NOTICE", "Failsafe cleared by re-arm"))
+        self.failsafe = None
+        was = self.armed
+        self.armed = True
+        self.command_thrust_n = 0.0
+        self.command_torque_nm[:] = 0.0
+        self.last_setpoint_us = self.time_us
+        self.ground_since_us = None
+        if not was:
+            events.append(("INFO", "Armed"))
+        return events
+
+    def disarm(self, reason: str = "") -> list[tuple[str, str]]:
+        if not self.armed:
+            return []
+        self.armed = False
+        self.command_thrust_n = 0.0
+        self.command_torque_nm[:] = 0.0
+        return [("INFO", "Disarmed" + (f": {reason}" if reason else ""))]
+
+    def submit_setpoint(self, controls, time_usec: int | None = None
+                        ) -> tuple[SetpointStatus, int]:
+        """Decode and (if armed, no failsafe) hold a group-0 setpoint. Returns (status, n_clamped)."""
+        try:
+            w = wrench_from_controls(controls, self.scales())
+        except NonFiniteSetpoint:
+            return SetpointStatus.NONFINITE, 0
+        if not self.armed:
+            return SetpointStatus.IGNORED_DISARMED, w.n_clamped
+        if self.failsafe is not None:
+            return SetpointStatus.IGNORED_FAILSAFE, w.n_clamped
+        self.command_thrust_n = w.thrust_n
+        self.command_torque_nm[:] = w.torque_flu_nm
+        self.last_setpoint_us = self.time_us
+        return (SetpointStatus.CLAMPED if w.n_clamped else SetpointStatus.ACCEPTED), w.n_clamped
+
+    # ------------------------------------------------------------------ the step
+    def step(self, table: np.ndarray | None = None) -> list[tuple[str, str]]:
+        """Integrate step k -> k+1 (see module docstring). Returns STATUSTEXT events."""
+        cfg = self.cfg
+        if self.armed and self.failsafe == "land":
+            thrust, torque = land_command(self.plant.measurement_array(), self.airframe,
+                                          self.params["QS_LAND_SPEED"])
+        elif self.armed:
+            thrust, torque = self.command_thrust_n, self.command_torque_nm
+        else:
+            thrust, torque = 0.0, (0.0, 0.0, 0.0)
+        applied = self.plant.set_command(thrust, torque)
+        self.applied_controls, _ = controls_from_wrench(float(applied[0]), applied[1:4],
+                                                        self.scales())
+        self.plant.advance(cfg.control_ms / 1000.0, cfg.n_substeps,
+                           t0_s=self.k * cfg.control_us / 1e6, table=table)
+        self.k += 1
+        events = self._rules()
+        self._begin_step()
+        return events
+
+    def _rules(self) -> list[tuple[str, str]]:
+        now = self.time_us
+        if self.armed and self.failsafe is None:
+            timeout_us = int(round(self.params["COM_OF_LOSS_T"] * 1e6))
+            if now - self.last_setpoint_us > timeout_us:
+                lost = (now - self.last_setpoint_us) / 1e6
+                if int(self.params["QS_FS_ACTION"]) == FS_DISARM:
+                    self.failsafe = "disarm"
+                    return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, disarming")] \
+                        + self.disarm("failsafe")
+                self.failsafe = "land"
+                self.ground_since_us = None
+                return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, landing")]
+        if self.armed and self.failsafe == "land":
+            if self.plant.on_ground:
+                if self.ground_since_us is None:
+                    self.ground_since_us = now
+                elif now - self.ground_since_us >= int(round(self.cfg.land_disarm_s * 1e6)):
+                    return [("NOTICE", "Failsafe landing complete")] + self.disarm("landed")
+            else:
+                self.ground_since_us = None
+        return []
+
+    def _begin_step(self) -> None:
+        self._telemetry = None
+        if self._noisy:
+            self._noise = self._rng.standard_normal(12) * self._std

@@ -1,0 +1,213 @@
+"""Start a ``quadsto-vehicle`` process and talk to it: for tests, benchmarks and tools.
+
+    with Peer() as gcs, Peer() as ctl:                        # UDP sockets on 127.0.0.1:0
+        with launch_vehicle(gcs_target=gcs.port, offboard_target=ctl.port) as v:
+            ctl.send_to(v.offboard_addr, msg) ...             # or ctl.recv("ATTITUDE")
+            stats = v.stop()                                  # SIGTERM by PID -> the stats line
+
+The vehicle binds free ports itself (``--gcs-bind 127.0.0.1:0``) and reports them in its ready
+line, so nothing here races for a port. ``free_udp_port`` exists only for third-party peers
+that insist on binding a number themselves (MAVProxy's ``udpin``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port that was free a moment ago (bind 0, read, close)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+class VehicleHandle:
+    """A running vehicle process: its ready info, stdout lines, stderr text; stop() by PID."""
+
+    def __init__(self, proc: subprocess.Popen, err_path: str) -> None:
+        self.proc = proc
+        self.pid = proc.pid
+        self.err_path = err_path
+        self.lines: list[str] = []
+        self.ready: dict | None = None
+        self.final_stats: dict | None = None
+        self._ready_evt = threading.Event()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            line = line.rstrip("\n")
+            self.lines.append(line)
+            try:
+                d = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(d, dict) and d.get("event") == "ready" and self.ready is None:
+                self.ready = d
+                self._ready_evt.set()
+            elif isinstance(d, dict) and d.get("event") == "stats":
+                self.final_stats = d
+        self._ready_evt.set()
+
+    def wait_ready(self, timeout_s: float) -> dict:
+        if not self._ready_evt.wait(timeout_s) or self.ready is None:
+            self.stop()
+            raise RuntimeError(f"vehicle did not become ready in {timeout_s} s; stderr:\n"
+                               + self.stderr()[-3000:])
+        return self.ready
+
+    @property
+    def gcs_addr(self) -> tuple[str, int]:
+        h, p = self.ready["gcs"]["bind"]
+        return (h if h != "0.0.0.0" else "127.0.0.1", p)
+
+    @property
+    def offboard_addr(self) -> tuple[str, int]:
+        h, p = self.ready["offboard"]["bind"]
+        return (h if h != "0.0.0.0" else "127.0.0.1", p)
+
+    def stderr(self) -> str:
+        try:
+            with open(self.err_path, errors="replace") as fh:
+                return fh.read()
+        except OSError:
+            return ""
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 10.0) -> dict | None:
+        """SIGTERM the process (by PID), wait, SIGKILL if needed; returns its stats line."""
+        if self.proc.poll() is None:
+            try:
+                os.kill(self.pid, signal.SIGTERM)
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.kill(self.pid, signal.SIGKILL)
+                self.proc.wait(timeout_s)
+            except ProcessLookupError:
+                pass
+        self._reader.join(timeout_s)
+        return self.final_stats
+
+    def __enter__(self) -> VehicleHandle:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        try:
+            os.unlink(self.err_path)
+        except OSError:
+            pass
+
+
+def launch_vehicle(*args: str, gcs_target: int | None = None, offboard_target: int | None = None,
+                   no_zenoh: bool = True, timeout_s: float = 60.0,
+                   env: dict | None = None) -> VehicleHandle:
+    """Start ``python -m vehicle.cli`` on free loopback ports and wait for its ready line.
+
+    ``gcs_target``/``offboard_target`` are the peers' UDP ports on 127.0.0.1; ``args`` are more
+    CLI flags (they may override the binds). Raises RuntimeError if it does not get ready.
+    """
+    cmd = [sys.executable, "-m", "vehicle.cli", "--gcs-bind", "127.0.0.1:0",
+           "--offboard-bind", "127.0.0.1:0"]
+    if gcs_target is not None:
+        cmd += ["--gcs-target", f"127.0.0.1:{gcs_target}"]
+    if offboard_target is not None:
+        cmd += ["--offboard-target", f"127.0.0.1:{offboard_target}"]
+    if no_zenoh:
+        cmd.append("--no-zenoh")
+    cmd += list(args)
+    fd, err_path = tempfile.mkstemp(prefix="quadsto-vehicle-", suffix=".err")
+    full_env = dict(os.environ if env is None else env)
+    full_env["MAVLINK20"] = "1"
+    with os.fdopen(fd, "w") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
+                                text=True, bufsize=1, env=full_env)
+    handle = VehicleHandle(proc, err_path)
+    handle.wait_ready(timeout_s)
+    return handle
+
+
+class Peer:
+    """A MAVLink 2 endpoint on a UDP socket bound to 127.0.0.1:0 (a GCS or a controller)."""
+
+    def __init__(self, sysid: int = 255, compid: int = 190, signing_key: bytes | None = None
+                 ) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+        if signing_key is not None:
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+        self.received: list = []
+
+    def send_to(self, addr, msg) -> bytes:
+        buf = msg.pack(self.mav)
+        self.sock.sendto(buf, addr)
+        return buf
+
+    def send_raw(self, addr, data: bytes) -> None:
+        self.sock.sendto(data, addr)
+
+    def _poll(self, timeout_s: float) -> list:
+        self.sock.settimeout(max(timeout_s, 1e-4))
+        try:
+            data, _ = self.sock.recvfrom(65535)
+        except (socket.timeout, BlockingIOError):
+            return []
+        m = self.mav
+        m.buf, m.buf_index = bytearray(), 0
+        m.expected_length = mavlink.HEADER_LEN_V1 + 2
+        msgs = [x for x in (m.parse_buffer(data) or []) if x.get_type() != "BAD_DATA"]
+        self.received.extend(msgs)
+        return msgs
+
+    def recv(self, types=None, timeout_s: float = 5.0, cond=None):
+        """The next message of one of ``types`` (str or tuple) meeting ``cond``, or None."""
+        if isinstance(types, str):
+            types = (types,)
+        end = time.monotonic() + timeout_s
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            for msg in self._poll(left):
+                if (types is None or msg.get_type() in types) and (cond is None or cond(msg)):
+                    return msg
+
+    def collect(self, duration_s: float, types=None) -> list:
+        """Every message (of ``types``) received during ``duration_s``."""
+        if isinstance(types, str):
+            types = (types,)
+        out = []
+        end = time.monotonic() + duration_s
+        while (left := end - time.monotonic()) > 0:
+            out += [m for m in self._poll(left) if types is None or m.get_type() in types]
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> Peer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

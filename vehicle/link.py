@@ -1,0 +1,167 @@
+"""One UDP MAVLink link of the vehicle: bind, send to the peer, parse every datagram alone.
+
+Input the vehicle refuses is counted here (see ``Counters``): ``malformed`` (bad prefix, CRC,
+truncated frame, unknown id), ``mavlink1`` (a v1 frame), ``unsigned_rejected`` /
+``bad_signature`` (with a signing key), ``other_target`` (addressed to another system or
+component), ``flood`` (a receive call hit its datagram budget: the rest waits for the next call).
+The link answers its configured target and, if a peer talks to it from another address
+(e.g. a ``udpout`` client), that latest sender too.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from .counters import Counters  # noqa: E402
+from .tlog import TlogWriter  # noqa: E402
+
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z
+# With a key, these may still arrive unsigned; commands, setpoints and PARAM_SET may not.
+UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PING,
+                         mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+                         mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+                         mavlink.MAVLINK_MSG_ID_REQUEST_DATA_STREAM,
+                         mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+                         mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+
+
+def parse_key(text: str) -> bytes:
+    """A 32-byte signing key from 64 hex digits or a file holding them (or 32 raw bytes)."""
+    t = text.strip()
+    if len(t) != 64 and os.path.exists(t):
+        with open(t, "rb") as fh:
+            raw = fh.read()
+        if len(raw) == 32:
+            return raw
+        t = raw.decode("ascii", "replace").strip()
+    try:
+        key = bytes.fromhex(t)
+    except ValueError:
+        raise ValueError("signing key must be 64 hex digits or a file holding them") from None
+    if len(key) != 32:
+        raise ValueError(f"signing key must be 32 bytes (64 hex digits), got {len(key)} bytes")
+    return key
+
+
+class Link:
+    """A bound UDP socket plus its own MAVLink parser/packer (sequence numbers, signing)."""
+
+    def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int], sysid: int,
+                 compid: int, counters: Counters, tlog: TlogWriter | None = None,
+                 signing_key: bytes | None = None, link_id: int = 0,
+                 rx_budget: int = 256) -> None:
+        self.name = name
+        self.sysid = sysid
+        self.compid = compid
+        self.counters = counters
+        self.tlog = tlog
+        self.rx_budget = rx_budget
+        self.target = (target[0], int(target[1]))
+        self.last_sender: tuple[str, int] | None = None
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            pass
+        self.sock.bind((bind[0], int(bind[1])))
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+        self.signed = signing_key is not None
+        if signing_key is not None:
+            s = self.mav.signing
+            s.secret_key = signing_key
+            s.sign_outgoing = True
+            s.link_id = link_id
+            s.timestamp = int((time.time() - SIGNING_EPOCH_S) * 100_000)
+            s.allow_unsigned_callback = lambda _mav, msgid: msgid in UNSIGNED_OK
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self.sock.getsockname()[:2]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # ---------------------------------------------------------------- sending
+    def send(self, msg: mavlink.MAVLink_message) -> bytes:
+        buf = msg.pack(self.mav)
+        self._sendto(buf, self.target)
+        if self.last_sender is not None and self.last_sender != self.target:
+            self._sendto(buf, self.last_sender)
+        if self.tlog is not None:
+            self.tlog.write(buf)
+        return buf
+
+    def _sendto(self, buf: bytes, addr) -> None:
+        try:
+            self.sock.sendto(buf, addr)
+        except OSError:  # nobody listening yet (ICMP refused), buffer full: UDP, carry on
+            self.counters.count(f"{self.name}.send_errors")
+
+    # ---------------------------------------------------------------- receiving
+    def receive(self) -> list[mavlink.MAVLink_message]:
+        """Read up to rx_budget datagrams; return the messages the vehicle should act on."""
+        out: list[mavlink.MAVLink_message] = []
+        for _ in range(self.rx_budget):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # e.g. ECONNREFUSED reported for an earlier send
+                continue
+            self.counters.count(f"{self.name}.rx_datagrams")
+            self._parse(data, addr, out)
+        self.counters.note("flood", f"{self.name} link: more than {self.rx_budget} datagrams "
+                           "waiting in one poll")
+        return out
+
+    def _parse(self, data: bytes, addr, out: list) -> None:
+        m = self.mav
+        m.buf = bytearray()  # one datagram = whole frames; never join two datagrams
+        m.buf_index = 0
+        m.expected_length = mavlink.HEADER_LEN_V1 + 2
+        m.have_prefix_error = False
+        try:
+            msgs = m.parse_buffer(data) or []
+        except Exception as exc:  # robust parsing should not raise; count it if it does
+            self.counters.note("malformed", f"{self.name}: {exc}")
+            return
+        if m.buf_len() > 0:
+            self.counters.note("malformed", f"{self.name}: truncated frame ({m.buf_len()} bytes)")
+        good = False
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                reason = str(getattr(msg, "reason", ""))
+                if "signature" in reason.lower():
+                    raw = bytes(msg.data) if hasattr(msg, "data") else b""
+                    signed = len(raw) > 2 and raw[0] == mavlink.PROTOCOL_MARKER_V2 and raw[2] & 1
+                    self.counters.note("bad_signature" if signed else "unsigned_rejected",
+                                       f"{self.name}: {reason}")
+                else:
+                    self.counters.note("malformed", f"{self.name}: {reason}")
+                continue
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
+            if msg.get_msgbuf()[0] == mavlink.PROTOCOL_MARKER_V1:
+                self.counters.note("mavlink1", f"{self.name}: {msg.get_type()} as MAVLink 1")
+                continue
+            ts = getattr(msg, "target_system", None)
+            tc = getattr(msg, "target_component", None)
+            if (ts not in (None, 0, self.sysid)) or (ts == self.sysid and tc not in (None, 0, self.compid)):
+                self.counters.note("other_target",
+                                   f"{self.name}: {msg.get_type()} for {ts}:{tc}")
+                continue
+            good = True
+            out.append(msg)
+        if good:
+            self.last_sender = (addr[0], addr[1])
+        self.counters.count(f"{self.name}.rx_messages", len(msgs))

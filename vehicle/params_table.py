@@ -1,0 +1,120 @@
+"""The vehicle's MAVLink parameter table: fixed order, fixed count, validated writes.
+
+All parameters travel as MAV_PARAM_TYPE_REAL32. The index of a parameter never changes while
+the vehicle runs, so PARAM_VALUE's param_count/param_index are stable (QGroundControl needs it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from quadsto_sitl.params import Airframe
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name (<= 16 chars), default, inclusive bounds, writable, description."""
+
+    name: str
+    default: float
+    minimum: float
+    maximum: float
+    writable: bool
+    description: str
+
+
+# GCS-link stream rate parameters: name -> MAVLink message id.
+STREAM_PARAMS = {
+    "QS_SR_ATT": 30,    # ATTITUDE
+    "QS_SR_LPOS": 32,   # LOCAL_POSITION_NED
+    "QS_SR_ATTQ": 31,   # ATTITUDE_QUATERNION
+    "QS_SR_GPOS": 33,   # GLOBAL_POSITION_INT
+    "QS_SR_SYS": 1,     # SYS_STATUS
+    "QS_SR_EXT": 245,   # EXTENDED_SYS_STATE
+    "QS_SR_HOME": 242,  # HOME_POSITION
+    "QS_SR_ACT": 140,   # ACTUATOR_CONTROL_TARGET
+}
+DEFAULT_GCS_RATES_HZ = {"QS_SR_ATT": 50.0, "QS_SR_LPOS": 30.0, "QS_SR_ATTQ": 10.0,
+                        "QS_SR_GPOS": 5.0, "QS_SR_SYS": 1.0, "QS_SR_EXT": 1.0,
+                        "QS_SR_HOME": 0.5, "QS_SR_ACT": 10.0}
+
+FS_LAND, FS_DISARM = 0, 1
+
+
+def default_specs(airframe: Airframe, sysid: int, control_ms: int, physics_hz: int,
+                  setpoint_timeout_s: float = 1.0, failsafe_action: int = FS_LAND
+                  ) -> list[ParamSpec]:
+    """The parameter list, in its fixed order."""
+    big = 1e9
+    tr, tp, ty = airframe.max_torque_nm
+    specs = [
+        ParamSpec("MAV_SYS_ID", float(sysid), 1, 255, False, "MAVLink system id"),
+        ParamSpec("QS_CTRL_MS", float(control_ms), 1, 1000, False, "control step (ms)"),
+        ParamSpec("QS_PHYS_HZ", float(physics_hz), 1, 1e6, False, "physics rate (Hz)"),
+        ParamSpec("QS_THR_MAX_N", airframe.max_thrust_n, 1e-6, big, True,
+                  "thrust for controls[3] = 1 (N)"),
+        ParamSpec("QS_TRQ_R_MAX", tr, 1e-9, big, True, "roll torque for controls[0] = 1 (N m)"),
+        ParamSpec("QS_TRQ_P_MAX", tp, 1e-9, big, True, "pitch torque for controls[1] = 1 (N m)"),
+        ParamSpec("QS_TRQ_Y_MAX", ty, 1e-9, big, True, "yaw torque for controls[2] = 1 (N m)"),
+        ParamSpec("COM_OF_LOSS_T", setpoint_timeout_s, 0.001, 3600, True,
+                  "setpoint loss timeout, simulated time (s)"),
+        ParamSpec("QS_FS_ACTION", float(failsafe_action), 0, 1, True,
+                  "failsafe on setpoint loss: 0 land, 1 disarm"),
+        ParamSpec("QS_LAND_SPEED", 0.7, 0.05, 10, True, "failsafe landing descent rate (m/s)"),
+        ParamSpec("QS_MASS_KG", airframe.mass_kg, 0, big, False, "airframe mass (kg)"),
+        ParamSpec("QS_IXX", airframe.ixx_kgm2, 0, big, False, "inertia x (kg m^2)"),
+        ParamSpec("QS_IYY", airframe.iyy_kgm2, 0, big, False, "inertia y (kg m^2)"),
+        ParamSpec("QS_IZZ", airframe.izz_kgm2, 0, big, False, "inertia z (kg m^2)"),
+        ParamSpec("QS_GRAVITY", airframe.gravity_mps2, 0, big, False, "gravity (m/s^2)"),
+    ]
+    for name, rate in DEFAULT_GCS_RATES_HZ.items():
+        specs.append(ParamSpec(name, rate, 0, 1000, True, f"GCS-link rate of message "
+                               f"{STREAM_PARAMS[name]} (Hz, 0 off)"))
+    return specs
+
+
+class ParamTable:
+    """Values by name, in a fixed order. Only writable, finite, in-bounds values are set."""
+
+    def __init__(self, specs: list[ParamSpec]) -> None:
+        names = [s.name for s in specs]
+        if len(set(names)) != len(names) or any(len(n) > 16 for n in names):
+            raise ValueError("parameter names must be unique and at most 16 characters")
+        self.specs = list(specs)
+        self._index = {s.name: i for i, s in enumerate(specs)}
+        self._values = [float(s.default) for s in specs]
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._index
+
+    def index(self, name: str) -> int:
+        return self._index[name]
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[self._index[name]]
+
+    def value_at(self, index: int) -> float:
+        return self._values[index]
+
+    def set(self, name: str, value: float) -> str | None:
+        """Set a parameter; returns None on success or the reason it was refused."""
+        i = self._index.get(name)
+        if i is None:
+            return f"no parameter {name!r}"
+        s = self.specs[i]
+        if not s.writable:
+            return f"{name} is read-only"
+        if not math.isfinite(value):
+            return f"{name}: non-finite value"
+        if not s.minimum <= value <= s.maximum:
+            return f"{name}: {value:g} outside [{s.minimum:g}, {s.maximum:g}]"
+        self._values[i] = float(value)
+        return None
+
+    def force(self, name: str, value: float) -> None:
+        """Set without the writable check (the vehicle's own bookkeeping, e.g. stream rates)."""
+        self._values[self._index[name]] = float(value)

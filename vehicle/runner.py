@@ -1,0 +1,246 @@
+"""The vehicle process's loop: two MAVLink links, the core, the clock, the disturbance hook.
+
+One thread, one ``select`` over both sockets. Lockstep: publish step k (ATTITUDE +
+LOCAL_POSITION_NED on the offboard link), handle input until the setpoint stamped k arrives
+(handlers.advance), step, publish k+1 at once; re-send step k every ``resend_s`` while waiting.
+Real time: step when the clock says so, with the latest setpoint. Both: HEARTBEAT and the other
+streams by wall clock from each link's StreamScheduler; STATUSTEXT on both links.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import sys
+import time
+from typing import TextIO
+
+from quadsto_sitl.params import Airframe
+
+from . import telemetry as tm
+from .clock import LockstepClock, RealtimeClock
+from .config import VehicleConfig
+from .core import VehicleCore
+from .counters import Counters
+from .handlers import handle
+from .link import Link
+from .params_table import (DEFAULT_GCS_RATES_HZ, FS_DISARM, FS_LAND, STREAM_PARAMS, ParamTable,
+                           default_specs)
+from .streams import (ATTITUDE, EXTENDED_SYS_STATE, HEARTBEAT, LOCAL_POSITION_NED, SYS_STATUS,
+                      StreamScheduler)
+from .tlog import TlogWriter
+
+MAX_POLL_S = 0.05
+REJECT_COUNTERS = ("malformed", "mavlink1", "other_target", "bad_signature",
+                   "unsigned_rejected", "setpoint_nonfinite")
+
+
+class VehicleProcess:
+    """Owns the sockets, the core and the loop. ``run()`` returns when stopped."""
+
+    def __init__(self, cfg: VehicleConfig, airframe: Airframe, out: TextIO = sys.stdout,
+                 err: TextIO = sys.stderr) -> None:
+        self.cfg = cfg
+        self.airframe = airframe
+        self.out = out
+        self.counters = Counters(err)
+        action = FS_DISARM if cfg.failsafe_action == "disarm" else FS_LAND
+        self.params = ParamTable(default_specs(airframe, cfg.sysid, cfg.core.control_ms,
+                                               cfg.core.physics_hz, cfg.setpoint_timeout_s,
+                                               action))
+        self.core = VehicleCore(airframe, cfg.core, self.params)
+        self.tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
+        gb, gt, ob, ot = cfg.resolved()
+        self.gcs = Link("gcs", gb, gt, cfg.sysid, 1, self.counters, self.tlog, cfg.signing_key, 0)
+        self.offboard = Link("offboard", ob, ot, cfg.sysid, 1, self.counters, self.tlog,
+                             cfg.signing_key, 1)
+        self.links = (self.gcs, self.offboard)
+        now = self.now()
+        gcs_rates = {HEARTBEAT: 1.0}
+        gcs_rates.update({STREAM_PARAMS[n]: r for n, r in DEFAULT_GCS_RATES_HZ.items()})
+        self.streams = {"gcs": StreamScheduler(gcs_rates, now),
+                        "offboard": StreamScheduler({HEARTBEAT: 1.0, EXTENDED_SYS_STATE: 1.0,
+                                                     SYS_STATUS: 1.0}, now)}
+        self.lockstep = LockstepClock(cfg.resend_s) if cfg.clock == "lockstep" else None
+        self.realtime = None if self.lockstep else RealtimeClock(cfg.core.control_ms / 1000.0,
+                                                                 cfg.speed_factor)
+        self.channel = None
+        self._chunk_id = 0
+        self._stop = False
+        self._started_s = now
+        self._last_stats_s = now
+
+    # ---------------------------------------------------------------- helpers
+    @staticmethod
+    def now() -> float:
+        return time.monotonic()
+
+    def stop(self, *_args) -> None:
+        self._stop = True
+
+    def build(self, msgid: int):
+        """The message `msgid` as the vehicle would send it now, or None if it has none."""
+        core, home = self.core, self.cfg.home
+        builders = {
+            0: lambda: tm.heartbeat(core), 1: lambda: tm.sys_status(core, self.errors_comm()),
+            30: lambda: tm.attitude(core), 31: lambda: tm.attitude_quaternion(core),
+            32: lambda: tm.local_position_ned(core), 33: lambda: tm.global_position_int(core, home),
+            140: lambda: tm.actuator_control_target(core), 242: lambda: tm.home_position(core, home),
+            245: lambda: tm.extended_sys_state(core),
+            148: lambda: tm.autopilot_version(self.cfg.sysid),
+        }
+        b = builders.get(msgid)
+        return None if b is None else b()
+
+    def errors_comm(self) -> int:
+        return sum(self.counters.counts.get(n, 0) for n in REJECT_COUNTERS)
+
+    def statustext(self, events) -> None:
+        for severity, text in events:
+            self._chunk_id = self._chunk_id % 65535 + 1
+            for m in tm.statustexts(severity, text, self._chunk_id):
+                for link in self.links:
+                    link.send(m)
+
+    def publish_step(self) -> None:
+        self.offboard.send(tm.attitude(self.core))
+        self.offboard.send(tm.local_position_ned(self.core))
+
+    def advance(self) -> None:
+        """Step k -> k+1 (the disturbance channel polled first), then publish k+1 in lockstep."""
+        events = []
+        table = None
+        if self.channel is not None:
+            events += self.channel.poll(self.core.time_us / 1e6)
+            table = self.channel.table
+        events += self.core.step(table)
+        if events:
+            self.statustext(events)
+        if self.lockstep is not None:
+            self.publish_step()
+            self.lockstep.published(self.core.k, self.now())
+        self.counters.count("steps")
+
+    # ---------------------------------------------------------------- lifecycle
+    def start_channel(self) -> None:
+        cfg = self.cfg
+        if not cfg.zenoh:
+            return
+        try:
+            from .zenoh_channel import DisturbanceChannel
+        except ImportError as exc:
+            self.counters.note("zenoh_unavailable", str(exc))
+            return
+        name = cfg.vehicle_name or f"quad{cfg.sysid}"
+        endpoint = cfg.zenoh_endpoint
+        if endpoint is None and cfg.zenoh_config is None:
+            endpoint = f"tcp/127.0.0.1:{7447 + cfg.instance}"
+        self.channel = DisturbanceChannel(name, endpoint=endpoint, config_path=cfg.zenoh_config)
+        self.channel.start()
+
+    def ready_info(self) -> dict:
+        gb, gt, ob, ot = self.cfg.resolved()
+        return {"event": "ready", "pid": os.getpid(), "sysid": self.cfg.sysid,
+                "instance": self.cfg.instance, "clock": self.cfg.clock,
+                "control_ms": self.cfg.core.control_ms, "physics_hz": self.cfg.core.physics_hz,
+                "gcs": {"bind": list(self.gcs.local_address), "target": list(gt)},
+                "offboard": {"bind": list(self.offboard.local_address), "target": list(ot)},
+                "zenoh": None if self.channel is None else {
+                    "vehicle": self.channel.vehicle_name,
+                    "endpoint": self.cfg.zenoh_endpoint or (
+                        None if self.cfg.zenoh_config else f"tcp/127.0.0.1:{7447 + self.cfg.instance}")},
+                "signing": self.cfg.signing_key is not None,
+                "tlog": self.cfg.tlog_path}
+
+    def stats(self) -> dict:
+        d = {"event": "stats", "steps": self.core.k, "sim_time_s": self.core.time_us / 1e6,
+             "wall_s": self.now() - self._started_s, "armed": self.core.armed,
+             "failsafe": self.core.failsafe, "counters": self.counters.as_dict()}
+        if self.realtime is not None:
+            d["realtime"] = self.realtime.jitter_stats()
+        if self.channel is not None:
+            d["zenoh"] = dict(self.channel.stats)
+        return d
+
+    def write_stats_file(self) -> None:
+        if not self.cfg.stats_file:
+            return
+        tmp = self.cfg.stats_file + ".tmp"
+        with open(tmp, "w") as fh:
+            json.dump(self.stats(), fh)
+        os.replace(tmp, self.cfg.stats_file)
+
+    def run(self) -> int:
+        signal.signal(signal.SIGTERM, self.stop)
+        signal.signal(signal.SIGINT, self.stop)
+        try:
+            self.start_channel()
+            print(json.dumps(self.ready_info()), file=self.out, flush=True)
+            self._loop()
+        finally:
+            self.close()
+        return 0
+
+    def close(self) -> None:
+        try:
+            print(json.dumps(self.stats()), file=self.out, flush=True)
+        except (OSError, ValueError):
+            pass
+        try:
+            self.write_stats_file()
+        except OSError:
+            pass
+        if self.channel is not None:
+            self.channel.close()
+        for link in self.links:
+            link.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    # ---------------------------------------------------------------- the loop
+    def _loop(self) -> None:
+        cfg = self.cfg
+        socks = [self.gcs.sock, self.offboard.sock]
+        by_fd = {self.gcs.sock.fileno(): self.gcs, self.offboard.sock.fileno(): self.offboard}
+        while not self._stop:
+            now = self.now()
+            if self.lockstep is not None:
+                if self.lockstep.must_publish(self.core.k, now):
+                    if self.lockstep.published(self.core.k, now):
+                        self.counters.count("resends")
+                    self.publish_step()
+                deadline = self.lockstep.next_deadline()
+            else:
+                if self.realtime.due(now):
+                    self.advance()
+                    self.realtime.stepped(now)
+                    self.publish_step()
+                deadline = self.realtime.next_deadline()
+            for name, sched in self.streams.items():
+                link = self.gcs if name == "gcs" else self.offboard
+                for mid in sched.due(now):
+                    link.send(self.build(mid))
+                deadline = min(deadline, sched.next_deadline())
+            if now - self._last_stats_s >= 1.0:
+                self._last_stats_s = now
+                self.write_stats_file()
+                if self.tlog is not None:
+                    self.tlog.flush()
+            if (cfg.max_steps is not None and self.core.k >= cfg.max_steps) or \
+                    (cfg.max_wall_s is not None and now - self._started_s >= cfg.max_wall_s):
+                break
+            timeout = min(max(0.0, deadline - self.now()), MAX_POLL_S)
+            try:
+                ready, _, _ = select.select(socks, [], [], timeout)
+            except InterruptedError:
+                continue
+            for s in ready:
+                link = by_fd[s.fileno()]
+                for msg in link.receive():
+                    try:
+                        handle(self, link, msg)
+                    except Exception as exc:  # bad input must never stop the vehicle
+                        self.counters.note("handler_error",
+                                           f"{msg.get_type()}: {type(exc).__name__}: {exc}")

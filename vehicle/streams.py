@@ -1,0 +1,49 @@
+"""Message-interval scheduling for one link (wall-clock), as SET_MESSAGE_INTERVAL changes it."""
+
+from __future__ import annotations
+
+import math
+
+# Message ids the vehicle can stream.
+HEARTBEAT, SYS_STATUS, ATTITUDE, ATTITUDE_QUATERNION = 0, 1, 30, 31
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ACTUATOR_CONTROL_TARGET = 32, 33, 140
+HOME_POSITION, EXTENDED_SYS_STATE = 242, 245
+STREAMABLE = (HEARTBEAT, SYS_STATUS, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+              GLOBAL_POSITION_INT, ACTUATOR_CONTROL_TARGET, HOME_POSITION, EXTENDED_SYS_STATE)
+
+
+class StreamScheduler:
+    """Per-message rates (Hz, 0 = off) and when each is next due, without bursts after stalls."""
+
+    def __init__(self, rates_hz: dict[int, float], now_s: float) -> None:
+        self.default_rates_hz = dict(rates_hz)
+        self.rates_hz: dict[int, float] = {}
+        self._next: dict[int, float] = {}
+        for msgid, rate in rates_hz.items():
+            self.set_rate(msgid, rate, now_s)
+
+    def set_rate(self, msgid: int, rate_hz: float, now_s: float) -> None:
+        if rate_hz > 0 and math.isfinite(rate_hz):
+            self.rates_hz[msgid] = rate_hz
+            self._next[msgid] = now_s
+        else:
+            self.rates_hz.pop(msgid, None)
+            self._next.pop(msgid, None)
+
+    def interval_us(self, msgid: int) -> int:
+        """MESSAGE_INTERVAL semantics: -1 disabled, else the interval in microseconds."""
+        r = self.rates_hz.get(msgid)
+        return -1 if r is None else int(round(1e6 / r))
+
+    def due(self, now_s: float) -> list[int]:
+        out = []
+        for msgid, t in self._next.items():
+            if now_s >= t:
+                out.append(msgid)
+                period = 1.0 / self.rates_hz[msgid]
+                t += period
+                self._next[msgid] = t if t > now_s else now_s + period
+        return out
+
+    def next_deadline(self) -> float:
+        return min(self._next.values(), default=math.inf)
