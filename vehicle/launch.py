@@ -211,3 +211,49 @@ class Peer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def setpoint_message(time_usec: int, controls, target_system: int = 1):
+    """SET_ACTUATOR_CONTROL_TARGET group 0 with 4 or 8 controls."""
+    c = [float(v) for v in controls] + [0.0] * (8 - len(controls))
+    return mavlink.MAVLink_set_actuator_control_target_message(time_usec, 0, target_system, 1, c)
+
+
+def drive_lockstep(peer: Peer, vehicle_addr, n_steps: int, controls=(0.0, 0.0, 0.0, 0.0),
+                   control_ms: int = 4, timeout_s: float = 10.0, target_system: int = 1) -> list:
+    """Act as a lockstep controller for ``n_steps`` steps; returns [(ATTITUDE, LPN), ...].
+
+    Waits for step k's ATTITUDE and LOCAL_POSITION_NED (matched on time_boot_ms, re-sends
+    ignored), then replies with a setpoint stamped k. ``controls`` is a sequence or a function
+    (k, attitude, local_position) -> sequence. Starts at the step the vehicle is waiting in.
+    Raises TimeoutError if a step does not arrive within ``timeout_s``.
+    """
+    out = []
+    k_ms = None
+    att = lpn = None
+    end = time.monotonic() + timeout_s
+    while len(out) < n_steps:
+        if time.monotonic() > end:
+            raise TimeoutError(f"lockstep stalled after {len(out)} steps")
+        for msg in peer._poll(0.05):
+            t = msg.get_type()
+            if t not in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                continue
+            if k_ms is None:
+                k_ms = msg.time_boot_ms
+            if msg.time_boot_ms != k_ms:
+                continue
+            if t == "ATTITUDE":
+                att = msg
+            else:
+                lpn = msg
+            if att is not None and lpn is not None:
+                out.append((att, lpn))
+                c = controls(k_ms // control_ms, att, lpn) if callable(controls) else controls
+                peer.send_to(vehicle_addr, setpoint_message(k_ms * 1000, c, target_system))
+                k_ms += control_ms
+                att = lpn = None
+                end = time.monotonic() + timeout_s
+                if len(out) >= n_steps:
+                    break
+    return out
