@@ -10,8 +10,9 @@ One control step, compiled (`cascade_step`), from the six measured channels
    its direction n = a/|a| gives, with the measured yaw, phi_d = asin(nx sin psi - ny cos psi),
    theta_d = asin((nx cos psi + ny sin psi)/cos phi_d); thrust u1 = m az/(cos theta cos phi)
    (the paper's eq. for u1 at the measured attitude), clamped to [0, max thrust].
-4. phi_d, theta_d pass through a command filter (critically damped 2nd order, semi-implicit
-   Euler) or a super-twisting (Levant 2nd-order robust exact) differentiator: both give
+4. phi_d, theta_d pass through a command filter (3rd order, (s + wf)^3 for zeta = 1, semi-implicit
+   Euler, so that ddr is a filter state: a 2nd-order filter would pass the position loop's
+   sign-term chatter straight into ddr) or a super-twisting (Levant 2nd-order robust exact) differentiator: both give
    r, dr, ddr for the attitude channels. Yaw follows the trajectory's psi reference.
 5. Attitude channels: the same BSMC (or STC) law with their own faster gains; torques from
    controllers.paper_inputs (the paper's inversion, Coriolis terms at v_hat), clamped per axis.
@@ -45,8 +46,8 @@ ESTIMATORS = ("sto", "measured")
 
 # Packed scalar configuration (cascade_step's `cp`).
 (C_CTRL, C_USE_OBS, C_OBS_KIND, C_DIFF, C_TILT, C_AZMIN, C_TMAX, C_TAU_R, C_TAU_P, C_TAU_Y,
- C_WF, C_ZF, C_STD_L, C_LATE, C_ROUND32) = range(15)
-N_CP = 15
+ C_WF, C_ZF, C_STD_L, C_LATE, C_ROUND32, C_LAYER) = range(16)
+N_CP = 16
 
 # Packed controller state (cascade_step's `st`).
 S_Z1H, S_Z2H, S_U, S_W = 0, 6, 12, 18          # STO estimates, applied input u6, STC integrals
@@ -79,11 +80,12 @@ class CascadeConfig:
     sto_lambda: tuple = (16.0,) * 6
     sto_alpha: tuple = (8.0,) * 6
     differentiator: str = "filter"
-    filter_omega_rad_s: float = 60.0
+    filter_omega_rad_s: float = 40.0
     filter_zeta: float = 1.0
-    std_lipschitz: float = 50.0
+    std_lipschitz: float = 5.0
     max_tilt_rad: float = 0.6
     min_vertical_accel_mps2: float = 1.0
+    position_boundary_layer_mps: float = 0.05
     late_start_s: float = 5.0
     round_float32: bool = True
 
@@ -135,6 +137,7 @@ class CascadeConfig:
         cp[C_STD_L] = self.std_lipschitz
         cp[C_LATE] = self.late_start_s
         cp[C_ROUND32] = 1.0 if self.round_float32 else 0.0
+        cp[C_LAYER] = self.position_boundary_layer_mps
         return cp
 
 
@@ -151,6 +154,18 @@ def _sgn(v: float) -> float:
 @njit(cache=True)
 def _r32(v: float, on: bool) -> float:
     return float(np.float32(v)) if on else v
+
+
+@njit(cache=True)
+def _bsmc_layer(e, de, ddr, gamma, kappa, rho, layer):
+    """BSMC with the switching term kappa sign(s) smoothed to kappa sat(s/layer) (layer > 0).
+
+    The continuous part is controllers.bsmc_accel with kappa = 0; layer = 0 is the paper's law.
+    """
+    if layer <= 0.0:
+        return bsmc_accel(e, de, ddr, gamma, kappa, rho)
+    s = de + gamma * e
+    return bsmc_accel(e, de, ddr, gamma, 0.0, rho) + kappa * _clamp(s / layer, -1.0, 1.0)
 
 
 @njit(cache=True)
@@ -181,10 +196,13 @@ def _shape(st, j, raw, h, first, kind, wf, zf, lip):
         st[b], st[b + 1], st[b + 2] = raw, 0.0, 0.0
         return
     if kind == FILTER:
-        ddx = wf * wf * (raw - st[b]) - 2.0 * zf * wf * st[b + 1]
-        st[b + 1] += h * ddx
+        # Third order (1 + s/wf)^3-like with damping zf: ddx is a filter state, so the chattering
+        # of the position loop's sign term never reaches the attitude loop's feed-forward.
+        jerk = wf * wf * wf * (raw - st[b]) - (1.0 + 2.0 * zf) * wf * wf * st[b + 1] \
+            - (1.0 + 2.0 * zf) * wf * st[b + 2]
+        st[b + 2] += h * jerk
+        st[b + 1] += h * st[b + 2]
         st[b] += h * st[b + 1]
-        st[b + 2] = ddx
     else:
         e0 = st[b] - raw
         v0 = -_STD_L0 * lip ** (1.0 / 3.0) * abs(e0) ** (2.0 / 3.0) * _sgn(e0) + st[b + 1]
@@ -242,7 +260,7 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
         if stc:
             acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
         else:
-            acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+            acc[i] = _bsmc_layer(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], cp[C_LAYER])
     g = ap[P_G]
     phi_d, theta_d, az = _desired_tilt(acc[3], acc[4], acc[5], y[2], g, cp[C_TILT], cp[C_AZMIN])
     acc[5] = az - g

@@ -19,6 +19,7 @@ import numpy as np
 
 from .actuation import ActuationScales, wrench_from_controls
 from .cascade import CascadeConfig
+from .model import STATE_NAMES
 from .frames import body_frd_from_flu, euler_ned_from_paper, vec_ned_from_paper
 from .offboard_core import OffboardCore
 from .params import Airframe, ConfigError
@@ -83,6 +84,9 @@ def run_mirror(airframe: Airframe, trajectory: Trajectory, config: CascadeConfig
     core.start()
     n = int(round(duration_s * 1000.0)) // setup.control_ms
     table = disturbance_table if disturbance_table is not None and len(disturbance_table) else None
+    vel_sse = np.zeros(6)
+    vel_sse_late = np.zeros(6)
+    k_late = int(math.ceil(config.late_start_s * 1000.0 / setup.control_ms))
     t0 = time.perf_counter()
     for k in range(n):
         ms = setup.start_ms + k * setup.control_ms
@@ -90,6 +94,7 @@ def run_mirror(airframe: Airframe, trajectory: Trajectory, config: CascadeConfig
         controls = core.process(ms, att, lpos)
         if controls is None:
             raise RuntimeError(f"mirror telemetry rejected at step {k}: {core.counters}")
+        _velocity_error(plant, core, vel_sse if k < k_late else vel_sse_late)
         wire = np.asarray(controls, dtype=np.float32)[:4]
         w = wrench_from_controls(wire, vs)
         plant.set_command(w.thrust_n, w.torque_flu_nm)
@@ -97,4 +102,17 @@ def run_mirror(airframe: Airframe, trajectory: Trajectory, config: CascadeConfig
     out = core.metrics()
     out["loop_wall_s"] = time.perf_counter() - t0
     out["mirror_steps"] = n
+    rms = np.sqrt((vel_sse + vel_sse_late) / max(n, 1))
+    rms_late = np.sqrt(vel_sse_late / max(n - k_late, 1))
+    out["velocity_estimate_rms"] = dict(zip(STATE_NAMES, rms.tolist()))
+    out["velocity_estimate_rms_late"] = dict(zip(STATE_NAMES, rms_late.tolist()))
     return out
+
+
+def _velocity_error(plant: RigidBodyPlant, core: OffboardCore, sse: np.ndarray) -> None:
+    """Accumulate (v_hat - v_true)^2, v = [Euler rates, world velocity] in the paper frame."""
+    m = plant.measurement_array()
+    v = core.velocity_estimate
+    for i in range(3):
+        sse[i] += (v[i] - m[3 + i]) ** 2
+        sse[3 + i] += (v[3 + i] - m[12 + i]) ** 2
