@@ -177,7 +177,7 @@ class VehicleCore:
         rates = frames.body_frd_from_flu(m[6:9])
         pos = frames.vec_ned_from_paper(m[9:12])
         vel = frames.vec_ned_from_paper(m[12:15])
-        v = np.array([roll, pitch, yaw, *rates, *pos, *vel])
+        v = np.array([roll, pitch, yaw, *rates, *pos, *vel]) + 0.0  # + 0.0: no -0.0 on the wire
         if self._noisy:
             v = v + self._noise
             v[2] = frames.wrap_pi(v[2])

@@ -21,6 +21,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -157,7 +158,7 @@ class Peer:
             self.mav.signing.secret_key = signing_key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
-        self.received: list = []
+        self.received: deque = deque(maxlen=20000)  # recent history for seen_or_recv
 
     def send_to(self, addr, msg) -> bytes:
         buf = msg.pack(self.mav)
@@ -193,6 +194,15 @@ class Peer:
                 if (types is None or msg.get_type() in types) and (cond is None or cond(msg)):
                     return msg
 
+    def seen_or_recv(self, types, timeout_s: float = 5.0, cond=None):
+        """A message already received (any time) matching, else wait for one like recv()."""
+        if isinstance(types, str):
+            types = (types,)
+        for msg in self.received:
+            if msg.get_type() in types and (cond is None or cond(msg)):
+                return msg
+        return self.recv(types, timeout_s, cond)
+
     def collect(self, duration_s: float, types=None) -> list:
         """Every message (of ``types``) received during ``duration_s``."""
         if isinstance(types, str):
@@ -202,6 +212,19 @@ class Peer:
         while (left := end - time.monotonic()) > 0:
             out += [m for m in self._poll(left) if types is None or m.get_type() in types]
         return out
+
+    def drain(self) -> int:
+        """Discard every datagram already waiting; returns how many."""
+        n = 0
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recvfrom(65535)
+                n += 1
+        except (BlockingIOError, InterruptedError):
+            return n
+        finally:
+            self.sock.setblocking(True)
 
     def close(self) -> None:
         self.sock.close()
