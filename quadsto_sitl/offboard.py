@@ -165,6 +165,8 @@ class OffboardDaemon:
             self.sock.bind(("0.0.0.0", 0))
             self.peer = (host, port)
         self.sock.setblocking(False)
+        h, p = self.sock.getsockname()[:2]
+        log(f"listening on {h}:{p}")  # port 0 in --connect: the one the system chose
         self.mav = mavlink.MAVLink(None, args.source_system, args.source_component)
         self.mav.robust_parsing = True
         if args.signing_key:
@@ -228,7 +230,7 @@ class OffboardDaemon:
                 self._dispatch(m, addr)
 
     def _dispatch(self, m, addr) -> None:
-        mid = m.id
+        mid = m.get_msgId()  # not m.id: STATUSTEXT has a field named id
         if mid < 0:  # MAVLink_bad_data
             self.stats.bad_packets += 1
             return
