@@ -30,6 +30,7 @@ ERR_AMP = 0.02 * np.arange(1, 7)
 
 def _packed(mav, msg):
     msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256  # as MAVLink.send does
     return msg
 
 

@@ -1,0 +1,251 @@
+"""`quadsto-gcs monitor`: a live terminal view of a vehicle over MAVLink.
+
+Listens like a ground station (default `udpin:0.0.0.0:14550`, any pymavlink connection string
+works; a .tlog file is replayed at once and its final state shown) and shows mode, armed state, system status, attitude, position
+(NED as sent and in the paper frame), the setpoint the vehicle applied (ACTUATOR_CONTROL_TARGET),
+the offboard controller's STO estimates (DEBUG_FLOAT_ARRAY "sto", which the daemon sends to
+the vehicle and, with `--estimates-to`, to this port), active disturbances (from STATUSTEXT, or
+from the vehicle's Zenoh queryable with --zenoh) and link health (rates, sequence loss, gaps).
+
+It only listens (sends nothing), so it can run next to QGroundControl on another port (e.g.
+behind MAVProxy `--out`). --duration-s ends it for scripts; --json prints the final state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from rich.console import Console, Group  # noqa: E402
+from rich.live import Live  # noqa: E402
+from rich.panel import Panel  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from .monitor_state import MonitorState  # noqa: E402
+from .tlog import TlogError, iter_tlog  # noqa: E402
+
+__all__ = ["render", "add_arguments", "run"]
+
+EXIT_OK, EXIT_USAGE, EXIT_NOTHING_HEARD = 0, 2, 3
+REFRESH_HZ = 8.0
+ZENOH_PERIOD_S = 1.0
+CHANNELS = ("roll", "pitch", "yaw", "x", "y", "z")
+
+
+def _f(v, fmt="{:+.3f}") -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+
+
+def _status_panel(st: MonitorState, snap: dict) -> Panel:
+    hb = snap["heartbeat"]
+    t = Table.grid(padding=(0, 2))
+    t.add_column(style="bold")
+    t.add_column()
+    if hb is None:
+        t.add_row("vehicle", "waiting for a HEARTBEAT...")
+    else:
+        armed = "[bold green]ARMED[/]" if hb["armed"] else "[yellow]DISARMED[/]"
+        status = hb["system_status"]
+        status = f"[bold red]{status}[/]" if status in ("CRITICAL", "EMERGENCY") else status
+        t.add_row("vehicle", f"sysid {snap['sysid']}  {hb['type']} / {hb['autopilot']}")
+        t.add_row("mode", f"{hb['mode']}   {armed}   status {status}   "
+                          f"landed {snap['landed_state'] or '-'}")
+    t.add_row("boot time", _f(snap["time_boot_s"], "{:.3f} s"))
+    unhealthy = snap["sensors_unhealthy"]
+    t.add_row("health", "[red]" + ", ".join(unhealthy) + "[/]" if unhealthy else "all enabled ok")
+    return Panel(t, title="status", border_style="cyan")
+
+
+def _state_table(snap: dict) -> Table:
+    t = Table(title="state: NED/FRD as sent, paper frame z up (NWU/FLU), controller's STO",
+              expand=True)
+    t.add_column("", no_wrap=True)
+    for col in ("roll", "pitch", "yaw", "x", "y", "z"):
+        t.add_column(col, justify="right")
+    att, pos = snap["attitude_ned"], snap["position_ned"]
+    if att:
+        deg = [math.degrees(v) for v in att]
+        t.add_row("NED  deg | m", *(_f(v, "{:+.2f}") for v in deg[:3]),
+                  *(_f(v) for v in (pos[:3] if pos else (None,) * 3)))
+        t.add_row("rate deg/s | m/s", *(_f(v, "{:+.2f}") for v in deg[3:]),
+                  *(_f(v) for v in (pos[3:] if pos else (None,) * 3)))
+    if snap["paper_q"]:
+        t.add_row("paper rad | m", *(_f(v) for v in snap["paper_q"]))
+        t.add_row("paper rad/s | m/s", *(_f(v) for v in snap["paper_v"]))
+    if snap["sto_vhat"]:
+        t.add_row("[magenta]STO v_hat[/]", *(_f(v) for v in snap["sto_vhat"]))
+        t.add_row("[magenta]STO ref[/]", *(_f(v) for v in snap["sto_ref"]))
+    return t
+
+
+def _setpoint_table(snap: dict) -> Table:
+    t = Table(title="applied setpoint (ACTUATOR_CONTROL_TARGET group 0)", expand=True)
+    for col in ("roll torque", "pitch torque", "yaw torque", "thrust"):
+        t.add_column(col, justify="right")
+    sp = snap["setpoint"]
+    t.add_row(*(_f(v) for v in sp) if sp else ("-",) * 4)
+    return t
+
+
+def _disturbance_panel(snap: dict) -> Panel:
+    lines = [f"STATUSTEXT: {snap['disturbance']}"]
+    if snap["zenoh_active"] is not None:
+        lines.append(f"Zenoh query: {len(snap['zenoh_active'])} active")
+        for e in snap["zenoh_active"][:6]:
+            where = e.get("channel") or f"{e.get('target')} {e.get('axis')}"
+            vals = ", ".join(f"{k}={v}" for k, v in e.items()
+                             if k not in ("type", "target", "channel", "axis"))
+            lines.append(f"  {e.get('type')} on {where}: {vals}")
+    return Panel("\n".join(lines), title="disturbances", border_style="yellow")
+
+
+def _link_table(st: MonitorState, snap: dict) -> Table:
+    lk = snap["link"]
+    t = Table(title=f"link: {lk['messages']} messages, seq lost {lk['seq_lost']} "
+                    f"({lk['loss_fraction'] * 100:.2f} %), longest gap {lk['max_gap_s']:.2f} s, "
+                    f"vehicle silent {_f(lk['silent_s'], '{:.2f}')} s", expand=True)
+    t.add_column("message")
+    t.add_column("rate (Hz)", justify="right")
+    t.add_column("count", justify="right")
+    for kind, n in sorted(lk["counts"].items(), key=lambda kv: -kv[1])[:12]:
+        t.add_row(kind, f"{lk['rates_hz'][kind]:.1f}", str(n))
+    return t
+
+
+def _events_panel(snap: dict) -> Panel:
+    ev = snap["events"][-6:]
+    text = "\n".join(f"{_f(t, '{:8.3f}')} {sev:8s} {msg}" for t, sev, msg in ev) or "(none)"
+    return Panel(text, title="STATUSTEXT", border_style="blue")
+
+
+def render(st: MonitorState, now_s: float, source: str):
+    """The whole screen as one rich renderable."""
+    snap = st.snapshot(now_s)
+    return Group(f"[bold]quadsto-gcs monitor[/] on {source}", _status_panel(st, snap),
+                 _state_table(snap), _setpoint_table(snap), _disturbance_panel(snap),
+                 _link_table(st, snap), _events_panel(snap))
+
+
+# ---------------------------------------------------------------------------- CLI
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", default="udpin:0.0.0.0:14550",
+                   help="pymavlink connection string (default udpin:0.0.0.0:14550; also "
+                        "udpout:, tcp:, a serial device; or a .tlog file to replay)")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="vehicle to show (default: the first autopilot heard)")
+    p.add_argument("--duration-s", type=float, default=None, help="stop after this long")
+    p.add_argument("--json", action="store_true",
+                   help="no live view: print the final state as one JSON object")
+    p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
+                   help="also query the vehicle's active disturbances over Zenoh, e.g. "
+                        "tcp/127.0.0.1:7447")
+    p.add_argument("--vehicle", default=None,
+                   help="Zenoh vehicle name (default quad<sysid>)")
+
+
+class _ZenohPoller:
+    """Queries the vehicle's disturbance queryable at most once per ZENOH_PERIOD_S."""
+
+    def __init__(self, endpoint: str, vehicle: str | None) -> None:
+        from .disturb import DisturbClient
+        self._cls, self.endpoint, self.vehicle = DisturbClient, endpoint, vehicle
+        self.client = None
+        self.next_s = 0.0
+        self.error: str | None = None
+
+    def poll(self, st: MonitorState, now_s: float) -> None:
+        if now_s < self.next_s or (self.vehicle is None and st.sysid is None):
+            return
+        self.next_s = now_s + ZENOH_PERIOD_S
+        try:
+            if self.client is None:
+                self.client = self._cls(self.vehicle or f"quad{st.sysid}",
+                                        connect=self.endpoint).open()
+            st.set_zenoh_reply(self.client.show(timeout_s=0.5))
+        except Exception as exc:  # a monitor keeps monitoring; the panel says why
+            self.error = str(exc)
+            st.disturbance = f"{st.disturbance} (Zenoh: {self.error})"
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+
+
+def _loop(conn, st: MonitorState, deadline: float, on_tick, zen) -> None:
+    next_tick = 0.0
+    while True:
+        now = time.monotonic()
+        if now >= deadline:
+            return
+        msg = conn.recv_match(blocking=True, timeout=min(0.05, max(deadline - now, 0.001)))
+        now = time.monotonic()
+        if msg is not None:
+            st.feed(msg, now)
+        if zen is not None:
+            zen.poll(st, now)
+        if now >= next_tick:
+            next_tick = now + 1.0 / REFRESH_HZ
+            on_tick(now)
+
+
+def _replay(path: Path, st: MonitorState) -> float:
+    """Feed a whole tlog, its record times as the clock (rates as recorded); returns the end."""
+    t_end = 0.0
+    for t_end, msg in iter_tlog(path):
+        st.feed(msg, t_end)
+    return t_end
+
+
+def run(args) -> int:
+    if args.duration_s is not None and not (math.isfinite(args.duration_s) and args.duration_s > 0):
+        print("quadsto-gcs monitor: --duration-s must be > 0", file=sys.stderr)
+        return EXIT_USAGE
+    if Path(args.connect).is_file():
+        st = MonitorState(sysid=args.sysid)
+        try:
+            end = _replay(Path(args.connect), st)
+        except TlogError as exc:
+            print(f"quadsto-gcs monitor: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        if args.json:
+            print(json.dumps(st.snapshot(end), default=str))
+        else:
+            Console().print(render(st, end, args.connect))
+        return EXIT_OK if st.heartbeat is not None else EXIT_NOTHING_HEARD
+    try:
+        conn = mavutil.mavlink_connection(args.connect, dialect="common", autoreconnect=True)
+    except Exception as exc:
+        print(f"quadsto-gcs monitor: cannot open {args.connect}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    st = MonitorState(sysid=args.sysid)
+    zen = _ZenohPoller(args.zenoh, args.vehicle) if args.zenoh else None
+    deadline = time.monotonic() + (args.duration_s if args.duration_s else math.inf)
+    console = Console()
+    try:
+        if args.json or not console.is_terminal:
+            _loop(conn, st, deadline, lambda now: None, zen)
+        else:
+            with Live(render(st, time.monotonic(), args.connect), console=console,
+                      refresh_per_second=REFRESH_HZ, screen=False) as live:
+                _loop(conn, st, deadline,
+                      lambda now: live.update(render(st, now, args.connect)), zen)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        conn.close()
+        if zen is not None:
+            zen.close()
+    now = time.monotonic()
+    if args.json:
+        print(json.dumps(st.snapshot(now), default=str))
+    elif not console.is_terminal:
+        console.print(render(st, now, args.connect))
+    return EXIT_OK if st.heartbeat is not None else EXIT_NOTHING_HEARD
