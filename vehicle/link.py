@@ -3,7 +3,8 @@
 Input the vehicle refuses is counted here (see ``Counters``): ``malformed`` (bad prefix, CRC,
 truncated frame, unknown id), ``mavlink1`` (a v1 frame), ``unsigned_rejected`` /
 ``bad_signature`` (with a signing key), ``other_target`` (addressed to another system or
-component), ``flood`` (a receive call hit its datagram budget: the rest waits for the next call).
+component), ``flood`` (a receive call hit its datagram budget, the rest waiting for the next
+call, or more than ``flood_rate`` datagrams arrived within one second).
 The link answers its configured target and, if a peer talks to it from another address
 (e.g. a ``udpout`` client), that latest sender too.
 """
@@ -30,6 +31,24 @@ UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_I
                          mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
 
+class _MAVLink(mavlink.MAVLink):
+    """pymavlink's parser, except that a packet failing the signature check does not move its
+    stream's timestamp (pymavlink stores it before comparing signatures, so a forged packet
+    with a future timestamp would lock the real sender out)."""
+
+    def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 (pymavlink's)
+        key = (msgbuf[-13], srcSystem, srcComponent)
+        stamps = self.signing.stream_timestamps
+        before = stamps.get(key)
+        ok = super().check_signature(msgbuf, srcSystem, srcComponent)
+        if not ok:
+            if before is None:
+                stamps.pop(key, None)
+            else:
+                stamps[key] = before
+        return ok
+
+
 def parse_key(text: str) -> bytes:
     """A 32-byte signing key from 64 hex digits or a file holding them (or 32 raw bytes)."""
     t = text.strip()
@@ -54,13 +73,16 @@ class Link:
     def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int], sysid: int,
                  compid: int, counters: Counters, tlog: TlogWriter | None = None,
                  signing_key: bytes | None = None, link_id: int = 0,
-                 rx_budget: int = 256) -> None:
+                 rx_budget: int = 256, flood_rate: int = 10_000) -> None:
         self.name = name
         self.sysid = sysid
         self.compid = compid
         self.counters = counters
         self.tlog = tlog
         self.rx_budget = rx_budget
+        self.flood_rate = flood_rate
+        self._window_s = time.monotonic()
+        self._window_n = 0
         self.target = (target[0], int(target[1]))
         self.last_sender: tuple[str, int] | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -70,7 +92,7 @@ class Link:
             pass
         self.sock.bind((bind[0], int(bind[1])))
         self.sock.setblocking(False)
-        self.mav = mavlink.MAVLink(None, sysid, compid)
+        self.mav = _MAVLink(None, sysid, compid)
         self.mav.robust_parsing = True
         self.signed = signing_key is not None
         if signing_key is not None:
@@ -119,10 +141,21 @@ class Link:
             except OSError:  # e.g. ECONNREFUSED reported for an earlier send
                 continue
             self.counters.count(f"{self.name}.rx_datagrams")
+            self._rate_check()
             self._parse(data, addr, out)
         self.counters.note("flood", f"{self.name} link: more than {self.rx_budget} datagrams "
                            "waiting in one poll")
         return out
+
+    def _rate_check(self) -> None:
+        self._window_n += 1
+        if self._window_n > self.flood_rate:
+            now = time.monotonic()
+            if now - self._window_s < 1.0:
+                self.counters.note("flood", f"{self.name} link: over {self.flood_rate} "
+                                   "datagrams in one second")
+            self._window_s = now
+            self._window_n = 0
 
     def _parse(self, data: bytes, addr, out: list) -> None:
         m = self.mav
