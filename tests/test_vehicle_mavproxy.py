@@ -1,0 +1,73 @@
+"""MAVProxy (headless) connects on the GCS link, loads every parameter once, shows mode/attitude."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from vehicle.launch import free_udp_port, launch_vehicle  # noqa: E402
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
+MAVPROXY = shutil.which("mavproxy.py")
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py not installed")
+def test_mavproxy_connects_loads_params_shows_mode_and_attitude(tmp_path):
+    port = free_udp_port()  # MAVProxy binds it itself (udpin); the vehicle sends there
+    with launch_vehicle(gcs_target=port) as v:
+        proc = subprocess.Popen(
+            [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
+             "--cmd=repeat add 1 status ATTITUDE"],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+        reader.start()
+        try:
+            end = time.monotonic() + 30.0
+            while time.monotonic() < end and proc.poll() is None:
+                text = "".join(lines)
+                if "Received" in text and text.count("ATTITUDE {") >= 2:
+                    break
+                time.sleep(0.1)
+        finally:
+            os.kill(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+            reader.join(10)
+        text = "".join(lines)
+        stats = v.stop()
+    assert "Detected vehicle 1:1" in text, text
+    assert "Mode OFFBOARD" in text or "OFFBOARD>" in text, text
+    assert "fence breach" not in text.lower(), text
+    m = re.search(r"Received (\d+) parameters", text)
+    assert m, text
+    assert "ATTITUDE {time_boot_ms : 0, roll : 0.0" in text, text
+    # Every parameter arrived and MAVProxy did not have to re-request any (no retries):
+    # its own telemetry log holds one PARAM_REQUEST_LIST and no PARAM_REQUEST_READ.
+    log = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"))
+    sent = {"PARAM_REQUEST_LIST": 0, "PARAM_REQUEST_READ": 0}
+    values = set()
+    while (msg := log.recv_match()) is not None:
+        t = msg.get_type()
+        if t in sent and msg.get_srcSystem() == 255:
+            sent[t] += 1
+        elif t == "PARAM_VALUE" and msg.get_srcSystem() == 1:
+            values.add(msg.param_index)
+            count = msg.param_count
+    assert int(m.group(1)) == count == len(values)
+    assert sent == {"PARAM_REQUEST_LIST": 1, "PARAM_REQUEST_READ": 0}, sent
+    assert stats["counters"].get("ftp_nak", 0) >= 1  # MAVProxy's FTP attempt was NAKed
