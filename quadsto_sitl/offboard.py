@@ -144,6 +144,7 @@ class Stats:
     bad_packets: int = 0
     foreign_messages: int = 0
     telemetry_gaps: int = 0
+    samples_before_params: int = 0  # answered with idle setpoints before the core existed
     statustext: list = field(default_factory=list)
 
 
@@ -281,7 +282,7 @@ class OffboardDaemon:
         core = self.core
         if core is None:  # parameters not read yet: idle setpoints keep lockstep moving
             self._send_controls(ms, (0.0,) * 8)
-            self._presample = (att, lpos)
+            self.stats.samples_before_params += 1
             return
         controls = core.process(ms, att, lpos)
         if controls is None:
@@ -432,6 +433,8 @@ class OffboardDaemon:
         a = self.args
         m = self.core.metrics() if self.core else {}
         s = self.stats
+        if m:
+            m["telemetry_received"] += s.samples_before_params
         doc = {**m, "setpoints_sent": s.setpoints_sent, "estimates_sent": s.estimates_sent,
                "bad_packets": s.bad_packets, "foreign_messages": s.foreign_messages,
                "telemetry_gaps": s.telemetry_gaps, "estimator": self.cfg.estimator,
