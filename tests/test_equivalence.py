@@ -1,0 +1,51 @@
+"""Equivalence: the lockstep SITL flight and the offline mirror configured alike agree exactly.
+
+Same plant and physics sub-steps (the vehicle's own VehicleCore), same control period and hold,
+float32 telemetry, float32 controls, float32 scales, same OffboardCore. If the bridge (sockets,
+MAVLink packing, the daemon's phases, the vehicle's loop) added any error of its own, the
+metrics would differ. We ask for bit-identical ISE and IAE, far beyond the required rtol 1e-6.
+"""
+
+import pytest
+
+from quadsto_sitl.cascade import CascadeConfig
+from quadsto_sitl.params import load_airframe
+from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
+from quadsto_sitl.trajectories import helix
+
+from offboard_sitl import fly
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
+
+AF = load_airframe()
+
+
+def _digits(a: float, b: float) -> str:
+    if a == b:
+        return "identical"
+    return f"rel diff {abs(a - b) / max(abs(a), abs(b)):.1e}"
+
+
+@pytest.mark.parametrize("control_ms, physics_hz, sensors, extra", [
+    (1, 4000, "partial", ()),
+    (4, 1000, "full", ("--estimator", "measured", "--controller", "stc")),
+])
+def test_sitl_flight_equals_offline_mirror(control_ms, physics_hz, sensors, extra):
+    duration = 15.0 if control_ms == 1 else 10.0
+    doc, _, _, code = fly(("--control-ms", str(control_ms), "--physics-hz", str(physics_hz),
+                           "--sensors", sensors), ("--duration-s", str(duration), *extra))
+    assert code == 0 and doc["start_ms"] is not None
+    cfg = CascadeConfig(estimator="measured" if "measured" in extra else "sto",
+                        controller="stc" if "stc" in extra else "bsmc")
+    mirror = run_mirror(AF, helix(), cfg, duration,
+                        MirrorSetup(control_ms=control_ms, physics_hz=physics_hz, sensors=sensors,
+                                    start_ms=doc["start_ms"]))
+    assert mirror["steps"] == doc["steps"]
+    print()
+    for k in ("ise", "iae"):
+        for s in doc[k]:
+            print(f"{k} {s:5s} SITL {doc[k][s]:.15g} mirror {mirror[k][s]:.15g} "
+                  f"({_digits(doc[k][s], mirror[k][s])})")
+            assert doc[k][s] == pytest.approx(mirror[k][s], rel=1e-9, abs=0)
+    assert doc["ise"] == mirror["ise"] and doc["iae"] == mirror["iae"]  # bit for bit
+    assert doc["position_rms_m"] == mirror["position_rms_m"]
