@@ -90,8 +90,9 @@ def _paper_states(fl: Flight, t_base: np.ndarray) -> tuple[np.ndarray, np.ndarra
     att = fl.att.copy()
     att[:, 2] = np.unwrap(att[:, 2])  # yaw continuous before interpolating
     a = _interp(t_base, fl.att_t_s, att)
-    sel = np.isin(fl.pos_t_s, t_base)
-    p = fl.pos[sel]
+    # One sample per time: a vehicle sends step k on both links (and may re-send it).
+    t_u, first = np.unique(fl.pos_t_s, return_index=True)
+    p = fl.pos[first[np.searchsorted(t_u, t_base)]]
     q = np.empty((t_base.size, 6))
     v = np.empty((t_base.size, 6))
     for k in range(t_base.size):

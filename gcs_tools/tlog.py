@@ -177,6 +177,8 @@ class Flight:
     pos: np.ndarray               # (m, 6) x y z vx vy vz (NED)
     act_t_s: np.ndarray           # (k,) ACTUATOR_CONTROL_TARGET time_usec
     act: np.ndarray               # (k, 4) controls[0..3] group 0
+    cmd_t_s: np.ndarray           # (j,) SET_ACTUATOR_CONTROL_TARGET time_usec (a vehicle's own
+    cmd: np.ndarray               # (j, 4)  tlog records what the controller sent it)
     armed: list = field(default_factory=list)           # [(boot_t_s, armed, system_status)]
     statustext: list = field(default_factory=list)      # [(boot_t_s, severity, text)]
     debug_arrays: dict = field(default_factory=dict)    # {name: (t_s array, (k, len) array)}
@@ -192,9 +194,14 @@ class Flight:
         return None
 
     def first_setpoint_time_s(self) -> float | None:
-        """time_usec of the first applied setpoint with non-zero thrust."""
-        nz = np.flatnonzero(self.act[:, 3] > 0) if self.act.size else []
-        return float(self.act_t_s[nz[0]]) if len(nz) else None
+        """Measurement time of the first setpoint with thrust: the controller's own
+        (SET_ACTUATOR_CONTROL_TARGET, exact) if logged, else the first applied one the vehicle
+        reported (ACTUATOR_CONTROL_TARGET, as late as that stream's period)."""
+        for t, c in ((self.cmd_t_s, self.cmd), (self.act_t_s, self.act)):
+            nz = np.flatnonzero(c[:, 3] > 0) if c.size else []
+            if len(nz):
+                return float(t[nz[0]])
+        return None
 
 
 def _pick_sysid(path, stats) -> int | None:
@@ -212,8 +219,8 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
         if sysid is None:
             raise TlogError(f"{path}: no HEARTBEAT from a vehicle (component 1) in this tlog")
     st = TlogStats()
-    att_t, att, pos_t, pos, act_t, act = [], [], [], [], [], []
-    fl = Flight(sysid, *(np.empty(0),) * 6, stats=st)
+    att_t, att, pos_t, pos, act_t, act, cmd_t, cmd = [], [], [], [], [], [], [], []
+    fl = Flight(sysid, *(np.empty(0),) * 8, stats=st)
     darr: dict[str, tuple[list, list]] = {}
     last_t = 0.0
     first_wall = last_wall = None
@@ -223,6 +230,11 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
             ts, vs = darr.setdefault(m.name, ([], []))
             ts.append(m.time_usec * 1e-6)
             vs.append(tuple(m.data))
+            continue
+        if kind == "SET_ACTUATOR_CONTROL_TARGET":  # the controller's, to this vehicle
+            if m.group_mlx == 0 and m.target_system in (0, sysid):
+                cmd_t.append(m.time_usec * 1e-6)
+                cmd.append(tuple(m.controls[:4]))
             continue
         if m.get_srcSystem() != sysid:
             continue
@@ -248,6 +260,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
     fl.att_t_s, fl.att = np.array(att_t), np.array(att).reshape(-1, 6)
     fl.pos_t_s, fl.pos = np.array(pos_t), np.array(pos).reshape(-1, 6)
     fl.act_t_s, fl.act = np.array(act_t), np.array(act).reshape(-1, 4)
+    fl.cmd_t_s, fl.cmd = np.array(cmd_t), np.array(cmd).reshape(-1, 4)
     fl.debug_arrays = {k: (np.array(t), np.array(v)) for k, (t, v) in darr.items()}
     fl.wall_span_s = (last_wall - first_wall) if first_wall is not None else 0.0
     return fl

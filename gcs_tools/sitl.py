@@ -1,0 +1,333 @@
+"""Run a SITL flight from Python: vehicle + offboard daemon + Zenoh disturbances, on loopback.
+
+The pieces behind the pytest plugin (gcs_tools.pytest_plugin) and `quadsto-sitl demo`:
+
+* `GcsRecorder`: a ground-station UDP socket on 127.0.0.1:0 that receives on a thread, keeps
+  every message and writes them to a tlog as they arrive.
+* `start_vehicle`: a `quadsto-vehicle` process (vehicle.launch) wired to a recorder, its own
+  tlog of both links, and optionally its Zenoh channel on a free TCP port.
+* `Disturber`: `quadsto-gcs disturb`'s client on that vehicle: send a document, wait for the
+  vehicle's accepted / rejected / applied event.
+* `fly`: the whole flight; returns a `Flight` (daemon summary, vehicle stats, telemetry,
+  tlog and its `gcs_tools.report` analysis).
+
+Every process is started by this module and stopped by its PID (SIGTERM, then SIGKILL); every
+port is bound as 0 and read back, except the daemon's port when a disturbance must be accepted
+before the daemon starts (then a just-freed port, `vehicle.launch.free_udp_port`). Every wait
+is bounded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from quadsto_sitl.offboard_launch import OffboardHandle, launch_offboard  # noqa: E402
+from vehicle.launch import VehicleHandle, free_udp_port, launch_vehicle  # noqa: E402
+
+from .tlog import TlogWriter  # noqa: E402
+
+__all__ = ["GcsRecorder", "SitlVehicle", "Disturber", "Flight", "start_vehicle", "fly",
+           "free_tcp_port", "SitlError"]
+
+
+class SitlError(RuntimeError):
+    """A SITL process did not start, answer or finish in time; the message says which."""
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (for Zenoh, which needs a number to listen on)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+class GcsRecorder:
+    """A GCS endpoint on 127.0.0.1:0: receives on a thread, keeps messages, writes a tlog.
+
+    Parameters
+    ----------
+    tlog_path : path or None
+        Where to record (frames as received, with their receive time).
+    max_messages : int
+        Messages kept in memory (oldest dropped beyond; the tlog keeps everything).
+    """
+
+    def __init__(self, tlog_path: str | Path | None = None, max_messages: int = 500_000) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        self.max_messages = max_messages
+        self.messages: list = []
+        self.vehicle_addr: tuple[str, int] | None = None
+        self._mav = mavlink.MAVLink(None, 255, 190)
+        self._mav.robust_parsing = True
+        self._cv = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="gcs-recorder", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (socket.timeout, OSError):
+                continue
+            now = time.time()
+            msgs = [m for m in (self._mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+            with self._cv:
+                for m in msgs:
+                    if self.tlog is not None:
+                        self.tlog.write_message(m, now)
+                    if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                        self.vehicle_addr = addr
+                self.messages.extend(msgs)
+                if len(self.messages) > self.max_messages:
+                    del self.messages[:len(self.messages) - self.max_messages]
+                self._cv.notify_all()
+
+    def of(self, kind: str) -> list:
+        """Every kept message of type `kind` (e.g. "HEARTBEAT")."""
+        with self._cv:
+            return [m for m in self.messages if m.get_type() == kind]
+
+    def wait_for(self, kind: str, cond=None, timeout_s: float = 10.0):
+        """The first kept message of `kind` meeting `cond` (waiting up to timeout_s), or None."""
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        with self._cv:
+            while True:
+                for m in self.messages[seen:]:
+                    if m.get_type() == kind and (cond is None or cond(m)):
+                        return m
+                seen = len(self.messages)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cv.wait(min(left, 0.1))
+
+    def statustexts(self) -> list[str]:
+        """STATUSTEXT texts in arrival order, MAVLink 2 chunks (id != 0) joined."""
+        out, chunks = [], {}
+        for m in self.of("STATUSTEXT"):
+            text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
+            if m.id == 0:
+                out.append(text)
+                continue
+            parts = chunks.setdefault(m.id, [])
+            parts.append(text)
+            if len(text.encode()) < 50:
+                out.append("".join(chunks.pop(m.id)))
+        return out + ["".join(p) for p in chunks.values()]
+
+    def send(self, msg) -> None:
+        """Send a message to the vehicle's GCS port (after its first HEARTBEAT arrived)."""
+        if self.vehicle_addr is None:
+            raise SitlError("no HEARTBEAT from the vehicle yet: nowhere to send")
+        self.sock.sendto(msg.pack(self._mav), self.vehicle_addr)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.sock.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+
+@dataclass
+class SitlVehicle:
+    """A running vehicle and its ground-station recorder."""
+
+    handle: VehicleHandle
+    gcs: GcsRecorder
+    tlog_path: Path | None
+    zenoh_endpoint: str | None
+    name: str
+
+    @property
+    def pid(self) -> int:
+        return self.handle.pid
+
+    @property
+    def sysid(self) -> int:
+        return int(self.handle.ready["sysid"])
+
+    def stop(self) -> dict | None:
+        """Stop the process by PID and the recorder; returns the vehicle's stats line."""
+        stats = self.handle.stop()
+        self.gcs.close()
+        return stats
+
+
+def start_vehicle(*args: str, out_dir: str | Path, offboard_port: int | None = None,
+                  zenoh: bool = False, name: str = "quad1", ready_timeout_s: float = 60.0
+                  ) -> SitlVehicle:
+    """Start `quadsto-vehicle ARGS` on loopback: GCS link to a new recorder (gcs.tlog in
+    out_dir), its own tlog (vehicle.tlog), offboard link to `offboard_port`, Zenoh if asked."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    gcs = GcsRecorder(out / "gcs.tlog")
+    tlog = out / "vehicle.tlog"
+    extra = ["--tlog", str(tlog), "--vehicle-name", name]
+    endpoint = None
+    if zenoh:
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        extra += ["--zenoh-endpoint", endpoint]
+    try:
+        handle = launch_vehicle(*extra, *args, gcs_target=gcs.port, offboard_target=offboard_port,
+                                no_zenoh=not zenoh, timeout_s=ready_timeout_s)
+    except Exception:
+        gcs.close()
+        raise
+    return SitlVehicle(handle, gcs, tlog, endpoint, name)
+
+
+class Disturber:
+    """Zenoh handle on one vehicle's disturbance keys (gcs_tools.disturb.DisturbClient)."""
+
+    def __init__(self, vehicle: SitlVehicle, alive_timeout_s: float = 20.0) -> None:
+        from .disturb import DisturbClient
+        if vehicle.zenoh_endpoint is None:
+            raise SitlError("this vehicle runs without Zenoh: start it with zenoh=True")
+        self.client = DisturbClient(vehicle.name, connect=vehicle.zenoh_endpoint).open()
+        if not self.client.wait_alive(alive_timeout_s):
+            self.client.close()
+            raise SitlError(f"vehicle {vehicle.name!r} not reachable over Zenoh at "
+                            f"{vehicle.zenoh_endpoint} within {alive_timeout_s:g} s")
+
+    def send(self, document, timeout_s: float = 10.0, applied: bool = False) -> dict:
+        """Put a document (dict, str or bytes); the vehicle's answer event (SitlError if none)."""
+        payload = (json.dumps(document) if isinstance(document, dict) else document)
+        payload = payload.encode() if isinstance(payload, str) else payload
+        corr = document.get("id") if isinstance(document, dict) else None
+        ev = self.client.send(payload, timeout_s=timeout_s, applied=applied, corr_id=corr)
+        if ev is None:
+            raise SitlError(f"no answer from the vehicle within {timeout_s:g} s")
+        return ev
+
+    def clear(self, timeout_s: float = 10.0) -> dict:
+        ev = self.client.send(b"", timeout_s=timeout_s, clear=True)
+        if ev is None:
+            raise SitlError(f"no answer to clear within {timeout_s:g} s")
+        return ev
+
+    def show(self, timeout_s: float = 5.0) -> dict | None:
+        """Active set, simulated time and counters from the vehicle's queryable."""
+        return self.client.show(timeout_s)
+
+    def close(self) -> None:
+        self.client.close()
+
+
+@dataclass
+class Flight:
+    """What a flight left: summaries, telemetry and the tlogs (see `analysis`)."""
+
+    out_dir: Path
+    summary: dict                 # the daemon's --json summary (metrics, counters)
+    vehicle_stats: dict | None
+    vehicle: SitlVehicle
+    daemon_exit: int | None
+    disturbance_event: dict | None = None
+    trajectory: str = "helix"
+    wall_s: float = 0.0
+    _analysis: object = field(default=None, repr=False)
+
+    @property
+    def tlog(self) -> Path:
+        """The vehicle's tlog (both links, every control step)."""
+        return self.vehicle.tlog_path
+
+    @property
+    def gcs_tlog(self) -> Path:
+        """What the ground station received (GCS-rate streams)."""
+        return Path(self.out_dir) / "gcs.tlog"
+
+    @property
+    def telemetry(self) -> GcsRecorder:
+        return self.vehicle.gcs
+
+    @property
+    def metrics(self) -> dict:
+        return self.summary
+
+    def analysis(self):
+        """gcs_tools.report.analyse of the vehicle tlog over the daemon's trajectory window."""
+        if self._analysis is None:
+            from quadsto_sitl.trajectories import Trajectory
+
+            from .report import analyse
+            from .tlog import load_flight
+            self._analysis = analyse(load_flight(self.tlog), Trajectory(self.trajectory),
+                                     duration_s=self.summary.get("duration_s"))
+        return self._analysis
+
+
+def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "helix",
+        vehicle_args: tuple = (), daemon_args: tuple = (), disturbance: dict | None = None,
+        zenoh: bool | None = None, timeout_s: float = 180.0, on_vehicle=None,
+        on_running=None, keep_vehicle: bool = False) -> Flight:
+    """Fly one trajectory with the offboard daemon; return when the daemon exits.
+
+    disturbance : a document accepted by the vehicle before the daemon starts (give it a
+        `start_s` inside the flight; absent start_s means the first step).
+    on_vehicle(vehicle) : called once the vehicle is ready, before the daemon starts.
+    on_running(vehicle, daemon) : called once the daemon runs; it may watch or stop it.
+    keep_vehicle : leave the vehicle running (the caller stops it: Flight.vehicle.stop()).
+    """
+    out = Path(out_dir)
+    zenoh = bool(disturbance) if zenoh is None else zenoh
+    dargs = ["--json", "--duration-s", str(duration_s), "--trajectory", trajectory,
+             *daemon_args]
+    t0 = time.monotonic()
+    daemon: OffboardHandle | None = None
+    vehicle: SitlVehicle | None = None
+    event = None
+    try:
+        if disturbance is None:
+            daemon = launch_offboard(*dargs)
+            vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=daemon.port,
+                                    zenoh=zenoh)
+            if on_vehicle is not None:
+                on_vehicle(vehicle)
+        else:
+            port = free_udp_port()
+            vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=port, zenoh=True)
+            d = Disturber(vehicle)
+            try:
+                event = d.send(disturbance)
+            finally:
+                d.close()
+            if event.get("event") == "rejected":
+                raise SitlError(f"disturbance rejected: {event.get('reason')}")
+            if on_vehicle is not None:
+                on_vehicle(vehicle)
+            daemon = launch_offboard(*dargs, "--connect", f"udpin:127.0.0.1:{port}")
+        if on_running is not None:
+            on_running(vehicle, daemon)
+        try:
+            summary = daemon.wait_json(timeout_s)
+        except RuntimeError as exc:
+            raise SitlError(str(exc)) from None
+        code = daemon.returncode
+        stats = None if keep_vehicle else vehicle.stop()
+        return Flight(out, summary, stats, vehicle, code, event, trajectory,
+                      time.monotonic() - t0)
+    except BaseException:
+        if vehicle is not None:
+            vehicle.stop()
+        raise
+    finally:
+        if daemon is not None:
+            daemon.stop()
