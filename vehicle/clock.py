@@ -41,10 +41,14 @@ class RealtimeClock:
             raise ValueError("speed factor must be > 0")
         self.period_s = control_s / speed_factor
         self.max_lag_s = max_lag_s
-        self.start_s = time.monotonic()
-        self.next_s = self.start_s + self.period_s
         self.overruns = 0
         self._walls = np.empty(max_samples)
+        self.restart()
+
+    def restart(self, now_s: float | None = None) -> None:
+        """Step 0 is now (call when the loop really starts)."""
+        self.start_s = time.monotonic() if now_s is None else now_s
+        self.next_s = self.start_s + self.period_s
         self._n = 0
 
     def due(self, now_s: float) -> bool:

@@ -204,6 +204,9 @@ class VehicleProcess:
         cfg = self.cfg
         socks = [self.gcs.sock, self.offboard.sock]
         by_fd = {self.gcs.sock.fileno(): self.gcs, self.offboard.sock.fileno(): self.offboard}
+        self._started_s = self.now()
+        if self.realtime is not None:
+            self.realtime.restart(self._started_s)
         while not self._stop:
             now = self.now()
             if self.lockstep is not None:
