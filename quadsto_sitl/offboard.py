@@ -420,6 +420,14 @@ class OffboardDaemon:
     def _fly(self, core: OffboardCore) -> None:
         a = self.args
         end_s = a.duration_s + max(a.hold_s, 0.0)
+        self._fly_wall = [time.perf_counter(), None]
+        try:
+            self._fly_loop(core, end_s)
+        finally:
+            self._fly_wall[1] = time.perf_counter()
+
+    def _fly_loop(self, core: OffboardCore, end_s: float) -> None:
+        a = self.args
         while not self.stop_reason:
             if core.flying and core.t_s >= end_s and (a.end != "land" or core.landed):
                 break
@@ -441,6 +449,12 @@ class OffboardDaemon:
                "controller": self.cfg.controller, "observer": self.cfg.observer,
                "trajectory": a.trajectory, "duration_s": a.duration_s,
                "stopped_by": self.stop_reason}
+        fw = getattr(self, "_fly_wall", None)
+        if fw and fw[1] is not None and self.core and self.core.t_s == self.core.t_s:
+            wall = fw[1] - fw[0]
+            doc["flight_wall_s"] = wall
+            doc["flight_sim_s"] = self.core.t_s
+            doc["real_time_factor"] = self.core.t_s / wall if wall > 0 else None
         if a.log and self._log_rows:
             header = ("t_s,time_boot_ms," + ",".join(f"y_{n}" for n in _N) + ","
                       + ",".join(f"vhat_{n}" for n in _N) + "," + ",".join(f"zhat_{n}" for n in _N)

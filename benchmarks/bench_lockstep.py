@@ -1,0 +1,140 @@
+"""Lockstep SITL speed: control steps per second of vehicle + offboard daemon over UDP loopback.
+
+Two real processes (`quadsto-vehicle --clock lockstep`, `quadsto-sitl offboard`), the paper's
+helix at 1 ms control with the STO. The rate is the daemon's flying phase: simulated steps /
+wall time from arming to the end of the trajectory (the daemon's `flight_wall_s`); the
+real-time factor is simulated seconds per wall second. Target: >= 2,500 steps/s on 2 cores.
+
+With --profile, one more flight runs both processes under cProfile and the time of each is
+split into: MAVLink parse, MAVLink pack, socket syscalls (select/recv/send), the numerics
+(cascade/plant kernels and their Python wrappers), and the rest of the loop.
+
+    python benchmarks/bench_lockstep.py [--repeats 3] [--duration-s 15] [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import pstats
+import statistics
+import subprocess
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from quadsto_sitl.offboard_launch import launch_offboard  # noqa: E402
+from vehicle.launch import Peer, VehicleHandle, launch_vehicle  # noqa: E402
+
+# (category, substrings of the profiler's function label "file:line(func)"), first match wins.
+CATEGORIES = (
+    ("waiting in select (the peer's turn)", ("select.select", "select.poll")),
+    ("socket send/recv syscalls", ("'sendto'", "'recvfrom'", "'recv'", "'send'")),
+    ("mavlink parse", ("parse_buffer", "parse_char", "decode", "__callbacks", "check_signature",
+                       "link.py", "unpack")),
+    ("mavlink pack", ("(pack)", "(_pack)", "_encode", "sign_packet", "crc")),
+    ("numerics: kernels + their wrappers", ("cascade", "rigidbody", "actuation", "offboard_core",
+                                            "frames", "core.py", "disturbances", "numba")),
+)
+REST = "rest of the loop (Python glue)"
+
+
+def vehicle_args(control_ms: int, physics_hz: int) -> list[str]:
+    return ["--control-ms", str(control_ms), "--physics-hz", str(physics_hz), "--sensors", "partial"]
+
+
+def flight(duration_s: float, control_ms: int, physics_hz: int) -> dict:
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", str(duration_s),
+                                        "--estimates-rate-hz", "0") as d:
+        with launch_vehicle(*vehicle_args(control_ms, physics_hz), gcs_target=gcs.port,
+                            offboard_target=d.port) as v:
+            doc = d.wait_json(600)
+            v.stop()
+    steps = doc["flight_sim_s"] * 1000.0 / control_ms
+    return {"steps": steps, "wall_s": doc["flight_wall_s"], "steps_per_s": steps / doc["flight_wall_s"],
+            "rtf": doc["real_time_factor"], "position_rms_m": doc["position_rms_m"]}
+
+
+def _profiled_vehicle(args: list[str], out_path: str, offboard_port: int, gcs_port: int):
+    cmd = [sys.executable, "-m", "cProfile", "-o", out_path, "-m", "vehicle.cli",
+           "--gcs-bind", "127.0.0.1:0", "--offboard-bind", "127.0.0.1:0",
+           "--gcs-target", f"127.0.0.1:{gcs_port}", "--offboard-target", f"127.0.0.1:{offboard_port}",
+           "--no-zenoh", *args]
+    err = tempfile.NamedTemporaryFile("w", delete=False, prefix="bench-vehicle-", suffix=".err")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
+                            text=True, bufsize=1, env={**os.environ, "MAVLINK20": "1"})
+    h = VehicleHandle(proc, err.name)
+    h.wait_ready(60)
+    return h
+
+
+def breakdown(path: str) -> tuple[float, dict, str]:
+    """Profiled time split by CATEGORIES (own time of each function, so no double counting)."""
+    st = pstats.Stats(path)
+    total = st.total_tt
+    cats = {name: 0.0 for name, _ in CATEGORIES}
+    cats[REST] = 0.0
+    for (fname, line, func), (_cc, _nc, tt, _ct, _callers) in st.stats.items():
+        label = f"{fname}:{line}({func})"
+        for name, keys in CATEGORIES:
+            if any(k in label for k in keys):
+                cats[name] += tt
+                break
+        else:
+            cats[REST] += tt
+    buf = io.StringIO()
+    pstats.Stats(path, stream=buf).sort_stats("tottime").print_stats(12)
+    return total, cats, buf.getvalue()
+
+
+def profile_flight(duration_s: float, control_ms: int, physics_hz: int) -> None:
+    tmp = tempfile.mkdtemp(prefix="bench-lockstep-")
+    dprof, vprof = os.path.join(tmp, "offboard.prof"), os.path.join(tmp, "vehicle.prof")
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", str(duration_s),
+                                        "--estimates-rate-hz", "0", profile_to=dprof) as d:
+        v = _profiled_vehicle(vehicle_args(control_ms, physics_hz), vprof, d.port, gcs.port)
+        try:
+            doc = d.wait_json(900)
+        finally:
+            v.stop(30)
+    steps = doc["flight_sim_s"] * 1000.0 / control_ms
+    print(f"\nprofiled flight (cProfile slows both sides): {steps / doc['flight_wall_s']:.0f} steps/s")
+    for name, path in (("daemon", dprof), ("vehicle", vprof)):
+        total, cats, top = breakdown(path)
+        print(f"\n{name}: {total:.2f} s profiled (wall), per step {total / steps * 1e6:.0f} us")
+        for cat, t in sorted(cats.items(), key=lambda kv: -kv[1]):
+            print(f"  {cat:38s} {t:7.2f} s  {100 * t / total:5.1f} %  {t / steps * 1e6:6.1f} us/step")
+        print("\n".join(top.splitlines()[:30]))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration-s", type=float, default=15.0)
+    ap.add_argument("--control-ms", type=int, default=1)
+    ap.add_argument("--physics-hz", type=int, default=4000)
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    runs = [flight(a.duration_s, a.control_ms, a.physics_hz) for _ in range(a.repeats)]
+    sps = [r["steps_per_s"] for r in runs]
+    rtf = [r["rtf"] for r in runs]
+    print(f"lockstep vehicle + daemon, UDP loopback, {a.control_ms} ms control, "
+          f"{a.physics_hz} Hz physics, {a.duration_s:g} s helix, {a.repeats} flights")
+    for i, r in enumerate(runs):
+        print(f"  flight {i + 1}: {r['steps']:.0f} steps in {r['wall_s']:.2f} s = "
+              f"{r['steps_per_s']:.0f} steps/s, real-time factor {r['rtf']:.2f}")
+    print(f"median: {statistics.median(sps):.0f} steps/s (target >= 2500), real-time factor "
+          f"{statistics.median(rtf):.2f}; load average {os.getloadavg()[0]:.2f}")
+    if a.json:
+        print(json.dumps({"steps_per_s": sps, "rtf": rtf}))
+    if a.profile:
+        profile_flight(a.duration_s, a.control_ms, a.physics_hz)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
