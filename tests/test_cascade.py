@@ -100,9 +100,13 @@ def test_offline_helix_within_two_centimetres(kw, sensors):
 
 
 def test_implicit_sto_beats_explicit_at_250_hz():
+    """shared/MODEL.md's discretisation warning, on the SITL configuration (4 ms control)."""
     res = {}
     for obs in ("implicit", "explicit"):
         res[obs] = run_mirror(AF, helix(), CascadeConfig(observer=obs), 15.0,
-                              MirrorSetup(control_ms=4, sensors="partial"))
-    assert res["implicit"]["position_rms_m"] < 0.5 * res["explicit"]["position_rms_m"]
-    assert sum(res["implicit"]["iae"].values()) < sum(res["explicit"]["iae"].values())
+                              MirrorSetup(control_ms=4, physics_hz=4000, sensors="partial"))
+    imp, exp = res["implicit"], res["explicit"]
+    for ch in ("phi", "theta", "psi", "x", "y", "z"):  # every velocity estimate is better
+        assert imp["velocity_estimate_rms_late"][ch] < exp["velocity_estimate_rms_late"][ch]
+    assert imp["position_rms_m"] < 0.5 * exp["position_rms_m"]
+    assert sum(imp["iae"].values()) < sum(exp["iae"].values())
