@@ -17,7 +17,8 @@ What the vehicle does, exactly (the runner only adds I/O around it):
 3. ``step(table)``: the command held for the whole step is the last accepted setpoint (zero
    thrust and torque right after arming), the failsafe lander while landing, or rotors off when
    disarmed. It is mixed once into four rotor forces clamped to [0, max] (RigidBodyPlant.
-   set_command; ``applied_controls`` is what was really applied, normalised like a setpoint), then
+   set_command; ``applied_controls`` is what was really applied, normalised like a setpoint,
+   ``applied_time_us`` = t_k, the stamp of the setpoint it came from), then
    the plant integrates n = physics_hz T / 1000 RK4 sub-steps of T/n, the disturbance
    (DisturbanceSet table, or None) evaluated at each sub-step start t_k + i T/n, t_k computed as
    ``k * control_us / 1e6``. Then k += 1 and the failsafe rules run in integer microseconds:
@@ -132,6 +133,7 @@ class VehicleCore:
         self.last_setpoint_us = 0
         self.ground_since_us: int | None = None
         self.applied_controls = np.zeros(8)
+        self.applied_time_us = 0  # start of the step the applied controls were held over
         self._rng = np.random.default_rng(cfg.noise_seed)
         self._std = cfg.noise_std
         self._noisy = bool(np.any(self._std > 0))
@@ -244,6 +246,7 @@ class VehicleCore:
         applied = self.plant.set_command(thrust, torque)
         self.applied_controls, _ = controls_from_wrench(float(applied[0]), applied[1:4],
                                                         self.scales())
+        self.applied_time_us = self.time_us
         self.plant.advance(cfg.control_ms / 1000.0, cfg.n_substeps,
                            t0_s=self.k * cfg.control_us / 1e6, table=table)
         self.k += 1

@@ -65,9 +65,11 @@ class VehicleHandle:
 
     def wait_ready(self, timeout_s: float) -> dict:
         if not self._ready_evt.wait(timeout_s) or self.ready is None:
+            rc = self.proc.poll()
             self.stop()
-            raise RuntimeError(f"vehicle did not become ready in {timeout_s} s; stderr:\n"
-                               + self.stderr()[-3000:])
+            why = f"exited with status {rc}" if rc is not None else \
+                f"was not ready within {timeout_s} s"
+            raise RuntimeError(f"vehicle {why}; stderr:\n" + self.stderr()[-3000:])
         return self.ready
 
     @property

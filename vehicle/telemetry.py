@@ -117,7 +117,7 @@ def extended_sys_state(core: VehicleCore) -> mavlink.MAVLink_message:
 
 def actuator_control_target(core: VehicleCore) -> mavlink.MAVLink_message:
     return mavlink.MAVLink_actuator_control_target_message(
-        core.time_us, 0, [float(v) for v in core.applied_controls])
+        core.applied_time_us, 0, [float(v) for v in core.applied_controls])
 
 
 def autopilot_version(sysid: int) -> mavlink.MAVLink_message:
