@@ -25,6 +25,18 @@ What the vehicle does, exactly (the runner only adds I/O around it):
    armed, not in failsafe and ``t_{k+1} - t_last_setpoint > COM_OF_LOSS_T`` enters failsafe
    (action QS_FS_ACTION: land, or disarm at once); a landing vehicle that has rested on the
    ground for ``land_disarm_s`` disarms. Failsafe ends only with an explicit arm().
+
+Around it, the process (vehicle.runner) does, in lockstep: publish ATTITUDE then
+LOCAL_POSITION_NED of step k on the offboard link (re-sent unchanged every ``--resend-s`` of wall
+time while waiting); the first SET_ACTUATOR_CONTROL_TARGET (group 0, for this system) whose
+``time_usec == k * control_us`` releases the step: ``submit_setpoint`` (whatever its outcome: a
+rejected NaN reply still releases the step with the previous command held, so the loss timer
+can run out in simulated time), then the disturbance channel's ``poll(t_k)`` and its ``table``,
+then ``step(table)``, then step k+1 is published at once. Other stamps are counted
+``setpoint_stale`` and ignored. In real time the same ``step`` runs every control_ms /
+speed_factor of wall time with the latest accepted setpoint. An offline mirror that reproduces
+a lockstep flight therefore calls, per step: telemetry() -> controller -> submit_setpoint(float32
+controls) -> step(table evaluated by the same DisturbanceSet).
 """
 
 from __future__ import annotations
