@@ -41,7 +41,7 @@ __all__ = ["FlightAnalysis", "analyse", "write_report", "add_arguments", "run"]
 G_MPS2 = 9.81
 EXIT_OK, EXIT_BAD_INPUT = 0, 2
 STO_ARRAY_NAME = "sto"  # offboard daemon: [0:6] v_hat, [6:12] z1_hat, [12:18] references
-STO_VHAT, STO_REF = slice(0, 6), slice(12, 18)
+STO_VHAT = slice(0, 6)
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,9 @@ def _sto(fl: Flight, t_abs: np.ndarray) -> np.ndarray | None:
     inside = (t_abs >= ts.min()) & (t_abs <= ts.max())
     if ts.size < 2 or not inside.any():
         return None
-    return _interp(t_abs, ts, vals[:, :18])
+    out = _interp(t_abs, ts, vals[:, :18])
+    out[~inside] = np.nan  # not extrapolated: outside the controller's samples it is unknown
+    return out
 
 
 def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
@@ -145,14 +147,15 @@ def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
         raise TlogError(f"need ATTITUDE and LOCAL_POSITION_NED from system {fl.sysid}; got "
                         f"{fl.att.shape[0]} and {fl.pos.shape[0]} samples")
     t0_boot, source = _time_origin(fl, t0)
-    t_end = fl.pos_t_s.max()
+    # Window [t0, end): end = disarming, t0 + duration_s (as the daemon counts) or the log's end.
+    t_end = np.nextafter(min(fl.pos_t_s.max(), fl.att_t_s.max()), np.inf)
     disarm = [t for t, armed, _ in fl.armed if not armed and t > t0_boot]
     if disarm:
         t_end = min(t_end, disarm[0])
     if duration_s is not None:
-        t_end = min(t_end, t0_boot + duration_s)
-    lo, hi = max(t0_boot, fl.att_t_s.min()), min(t_end, fl.att_t_s.max())
-    t_abs = np.unique(fl.pos_t_s[(fl.pos_t_s >= lo) & (fl.pos_t_s <= hi)])
+        t_end = min(t_end, t0_boot + duration_s - 1e-9)
+    lo = max(t0_boot, fl.att_t_s.min())
+    t_abs = np.unique(fl.pos_t_s[(fl.pos_t_s >= lo) & (fl.pos_t_s < t_end)])
     if t_abs.size < 2:
         raise TlogError(f"fewer than 2 samples between the time origin ({t0_boot:.3f} s, "
                         f"{source}) and the end of the flight ({t_end:.3f} s)")
@@ -164,7 +167,8 @@ def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
         r[k, 0], r[k, 1] = flat_attitude(ddr[3:], r[k, 2])
     sto = _sto(fl, t_abs)
     if sto is not None:
-        r[:, :2] = sto[:, STO_REF][:, :2]
+        known = np.isfinite(sto[:, 12])
+        r[known, :2] = sto[known, 12:14]  # elsewhere the flatness roll/pitch stay
     q[:, 2] += 2 * math.pi * np.round((r[0, 2] - q[0, 2]) / (2 * math.pi))  # yaw branch
     err = r - q
     return FlightAnalysis(

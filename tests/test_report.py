@@ -25,6 +25,7 @@ from quadsto_sitl.metrics import tracking_metrics  # noqa: E402
 from quadsto_sitl.trajectories import Trajectory  # noqa: E402
 
 T_ARM_S = 2.0
+STATES = ("phi", "theta", "psi", "x", "y", "z")
 ERR_AMP = 0.02 * np.arange(1, 7)
 
 
@@ -180,3 +181,106 @@ def test_bad_inputs_give_one_line_and_exit_2(tmp_path, capsys):
     assert "fewer than 2 samples" in capsys.readouterr().err
     with pytest.raises(TlogError):
         report.analyse(load_flight(tmp_path / "f.tlog"), Trajectory("helix"), t0="1e9")
+
+
+# ------------------------------------------------------------------ live vehicle tlogs
+
+@pytest.mark.sitl
+def test_report_of_a_vehicle_tlog_reproduces_the_daemon_metrics(sitl_flight, tmp_path, capsys):
+    # estimates every control step (4 ms): the tracked roll/pitch references are all in the tlog
+    flight = sitl_flight(duration_s=6.0, daemon_args=("--estimates-rate-hz", "250"))
+    s = flight.summary
+    out = tmp_path / "rep"
+    assert gcs_main(["report", str(flight.tlog), "--out", str(out), "--json",
+                     "--duration-s", str(s["duration_s"])]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["t0_source"] == "first setpoint" and doc["t0_boot_s"] == pytest.approx(s["start_ms"] / 1000, abs=1e-9)
+    assert doc["attitude_reference"].startswith("controller") and doc["observer_estimates"]
+    for ch in ("phi", "theta", "psi", "x", "y", "z"):  # same samples, same sums
+        for k in ("ise", "iae"):
+            assert doc["metrics"][ch][k] == pytest.approx(s[k][ch], rel=1e-5), (ch, k)
+    assert doc["position_rms_m"] == pytest.approx(s["position_rms_m"], rel=1e-6)
+    for name in ("tracking.png", "path3d.png", "errors.png", "sto.png", "report.md"):
+        assert (out / name).stat().st_size > 0
+
+
+def _mavproxy(port: int, cwd, tlog):
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("mavproxy.py")
+    cmd = ([exe] if exe else [sys.executable, "-m", "MAVProxy.mavproxy"]) + [
+        f"--master=udpin:127.0.0.1:{port}", "--non-interactive", f"--logfile={tlog}",
+        "--streamrate=-1", "--cmd=set param_ftp 0", "--state-basedir", str(cwd)]
+    return subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, text=True)
+
+
+def _wait_line(proc, needle: str, timeout_s: float) -> list[str]:
+    import select
+    import time
+
+    lines, end = [], time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        r, _, _ = select.select([proc.stdout], [], [], 0.2)
+        if r:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if needle in line:
+                return lines
+    raise AssertionError(f"MAVProxy did not print {needle!r}: {''.join(lines)[-2000:]}")
+
+
+def _stop(proc) -> None:
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+
+
+@pytest.mark.sitl
+def test_report_reads_a_tlog_written_by_mavproxy(sitl_flight, tmp_path):
+    from vehicle.launch import free_udp_port
+
+    port = free_udp_port()  # MAVProxy's udpin needs a number
+    mp_tlog = tmp_path / "mavproxy.tlog"
+    proc = _mavproxy(port, tmp_path, mp_tlog)
+    try:
+        _wait_line(proc, "Waiting for heartbeat", 60.0)
+        # real time, so MAVProxy's wall-clock streams sample the flight evenly
+        flight = sitl_flight(duration_s=6.0, keep_vehicle=True,
+                             vehicle_args=("--clock", "realtime",
+                                           "--gcs-target", f"127.0.0.1:{port}"))
+        _wait_line(proc, "Detected vehicle", 20.0)
+        flight.vehicle.stop()
+    finally:
+        _stop(proc)
+    fl = load_flight(mp_tlog)
+    assert fl.sysid == 1 and fl.pos.shape[0] > 60 and fl.counts.get("HEARTBEAT", 0) >= 3
+    own = load_flight(flight.tlog)
+    # every sample MAVProxy logged is the vehicle's own sample of that step, bit for bit
+    for t_mp, t_own, a_mp, a_own in ((fl.pos_t_s, own.pos_t_s, fl.pos, own.pos),
+                                     (fl.att_t_s, own.att_t_s, fl.att, own.att)):
+        idx = np.searchsorted(t_own, t_mp)
+        assert np.all(t_own[idx] == t_mp)
+        np.testing.assert_array_equal(a_mp, a_own[idx])
+    # with the controller's time origin, MAVProxy's sparser samples give close metrics
+    s = flight.summary
+    an = report.analyse(fl, Trajectory("helix"), t0=str(s["start_ms"] / 1000),
+                        duration_s=s["duration_s"])
+    ref = report.analyse(own, Trajectory("helix"), duration_s=s["duration_s"])
+    for ch in ("psi", "x", "y", "z"):  # 30 Hz vs 250 Hz samples of the same flight
+        assert an.metrics[ch]["iae"] == pytest.approx(ref.metrics[ch]["iae"], rel=0.05), ch
+    assert an.attitude_reference.startswith("flatness")  # no controller data via MAVProxy
+    auto = report.analyse(fl, Trajectory("helix"))  # origin from the logged setpoint stream
+    assert auto.t0_source in ("first setpoint", "arming")
+    assert s["start_ms"] / 1000 <= auto.t0_boot_s
