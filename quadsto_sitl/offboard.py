@@ -222,13 +222,20 @@ class OffboardDaemon:
                 return
             except OSError:
                 return
+            m = self.mav  # one datagram = whole frames: never join garbage to the next one
+            m.buf = bytearray()
+            m.buf_index = 0
+            m.expected_length = mavlink.HEADER_LEN_V1 + 2
+            m.have_prefix_error = False
             try:
-                msgs = self.mav.parse_buffer(data)
+                msgs = m.parse_buffer(data)
             except Exception:  # noqa: BLE001 - a packet that does not parse is counted, not fatal
                 self.stats.bad_packets += 1
                 continue
-            for m in msgs or ():
-                self._dispatch(m, addr)
+            if m.buf_len() > 0:
+                self.stats.bad_packets += 1  # a truncated frame
+            for msg in msgs or ():
+                self._dispatch(msg, addr)
 
     def _dispatch(self, m, addr) -> None:
         mid = m.get_msgId()  # not m.id: STATUSTEXT has a field named id

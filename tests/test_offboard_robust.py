@@ -1,0 +1,129 @@
+"""The daemon under trouble: gaps, signals, bad traffic, signing, landing, bad input."""
+
+import os
+import signal
+import time
+
+import pytest
+
+from quadsto_sitl.cascade import CascadeConfig
+from quadsto_sitl.cli import main as cli_main
+from quadsto_sitl.offboard_launch import launch_offboard
+from quadsto_sitl.params import load_airframe
+from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
+from quadsto_sitl.trajectories import helix
+from vehicle.launch import Peer, setpoint_message
+
+from offboard_sitl import VEHICLE_1KHZ, fly, sitl, wait_for
+
+pytestmark = [pytest.mark.sitl]
+
+KEY = "5a" * 32
+AF = load_airframe()
+
+
+def _armed(d):
+    return any("armed: flying" in line for line in d.err_lines)
+
+
+def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
+    with sitl((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
+        wait_for(lambda: _armed(d), 60, "daemon never armed")
+        time.sleep(0.5)
+        os.kill(v.pid, signal.SIGSTOP)  # no telemetry for 1 s of wall time
+        try:
+            time.sleep(1.0)
+        finally:
+            os.kill(v.pid, signal.SIGCONT)
+        doc = d.wait_json(120)
+    assert d.returncode == 0
+    assert doc["telemetry_gaps"] == 1 and "telemetry back after" in d.stderr()
+    # Every setpoint answered a sample: nothing was sent into the gap.
+    assert doc["setpoints_sent"] == doc["telemetry_received"]
+    # Lockstep: simulated time waited too, so the flight is unharmed (it equals the mirror).
+    m = run_mirror(AF, helix(), CascadeConfig(), 6.0, MirrorSetup(start_ms=doc["start_ms"]))
+    assert doc["iae"] == m["iae"]
+
+
+def test_garbage_and_foreign_traffic_are_counted_and_harmless():
+    with sitl((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
+        wait_for(lambda: _armed(d), 60, "daemon never armed")
+        with Peer(sysid=7, compid=1) as intruder:
+            addr = ("127.0.0.1", d.port)
+            for i in range(20):
+                intruder.send_raw(addr, os.urandom(40))
+                intruder.send_raw(addr, b"\xfd\x09\x00\x00\x00\x01\x01\x1e\x00\x00" + b"\x00" * 11)
+                intruder.send_to(addr, setpoint_message(0, (1, 1, 1, 1), target_system=1))
+                intruder.send_to(addr, intruder.mav.attitude_encode(123, float("nan"), 0, 0, 0, 0, 0))
+                time.sleep(0.01)
+        doc = d.wait_json(120)
+    assert doc["bad_packets"] >= 20
+    assert doc["foreign_messages"] >= 40
+    assert doc["telemetry_rejected"] == 0  # the NaN ATTITUDE came from system 7: never used
+    m = run_mirror(AF, helix(), CascadeConfig(), 6.0, MirrorSetup(start_ms=doc["start_ms"]))
+    assert doc["iae"] == m["iae"] and doc["ise"] == m["ise"]
+
+
+@pytest.mark.parametrize("sig, disarm", [(signal.SIGTERM, True), (signal.SIGINT, False)])
+def test_signals_end_cleanly(sig, disarm):
+    extra = ("--disarm-at-exit",) if disarm else ()
+    with sitl((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "60", *extra)) as (d, v, _):
+        wait_for(lambda: _armed(d), 60, "daemon never armed")
+        time.sleep(1.0)
+        d.signal(sig)
+        doc = d.wait_json(30)
+        stats = v.stop()
+    assert d.returncode == 0
+    assert doc["stopped_by"] == signal.Signals(sig).name
+    assert 0 < doc["steps"] < 60000 and doc["setpoints_sent"] > 0
+    assert stats["armed"] is (not disarm)
+
+
+def test_signing_both_sides_flies_and_unsigned_daemon_cannot_arm():
+    doc, stats, _, code = fly((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", KEY),
+                              ("--duration-s", "2", "--trajectory", "hover", "--signing-key", KEY))
+    assert code == 0 and doc["steps"] == 2000
+    assert stats["counters"]["setpoint_accepted"] >= 2000
+    assert stats["counters"].get("unsigned_rejected", 0) == 0
+    doc, stats, err, code = fly((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", KEY),
+                                ("--duration-s", "2", "--arm-timeout-s", "1.5"), timeout_s=60)
+    assert code == 3 and "arm" in doc["error"]
+    assert stats["counters"]["unsigned_rejected"] > 0 and not stats["armed"]
+
+
+def test_land_at_end_lands_and_disarms():
+    doc, stats, err, code = fly((*VEHICLE_1KHZ, "--sensors", "partial"),
+                                ("--trajectory", "hover", "--duration-s", "3", "--land-at-end"))
+    assert code == 0 and "disarmed" in err
+    assert not stats["armed"] and stats["failsafe"] is None
+    assert doc["flight_sim_s"] > 3.0 + 1.0  # descended from 1 m at 0.5 m/s
+
+
+def test_no_vehicle_is_a_clear_error():
+    with launch_offboard("--json", "--heartbeat-timeout-s", "0.5") as d:
+        doc = d.wait_json(30)
+    assert d.returncode == 3 and "vehicle heartbeat" in doc["error"]
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--connect", "tcp:1.2.3.4:5"], "--connect"),
+    (["--connect", "udpin:127.0.0.1:99999"], "out of range"),
+    (["--duration-s", "-1"], "--duration-s"),
+    (["--control-rate-hz", "0"], "--control-rate-hz"),
+])
+def test_bad_command_line(argv, text, capsys):
+    assert cli_main(["offboard", *argv]) == 2
+    assert text in capsys.readouterr().err
+
+
+def test_bad_config_file(tmp_path, capsys):
+    p = tmp_path / "c.toml"
+    p.write_text("[cascade]\nobserver = 'magic'\n")
+    assert cli_main(["offboard", "--config", str(p)]) == 2
+    assert "observer" in capsys.readouterr().err
+    p.write_text("[cascade]\n[cascade.attitude]\ngama1 = 3\n")
+    assert cli_main(["offboard", "--config", str(p)]) == 2
+    assert "gama1" in capsys.readouterr().err
+    p.write_text("[vehicle]\n")
+    assert cli_main(["offboard", "--config", str(p)]) == 2
+    assert "unknown table" in capsys.readouterr().err
