@@ -125,7 +125,7 @@ class DisturbClient:
             ev = self.next_event(deadline - time.monotonic())
             if ev is None:
                 return None
-            if ev.get("id") != corr:
+            if ev.get("id") != corr and corr not in (ev.get("ids") or ()):
                 continue
             if ev.get("event") == "rejected" or ev.get("event") in want:
                 return ev

@@ -12,7 +12,8 @@ import zenoh
 from gcs_tools.disturb import DisturbClient
 from quadsto_sitl import disturbances
 from quadsto_sitl.disturbances import DisturbanceBounds
-from vehicle.zenoh_channel import ChannelError, DisturbanceChannel, default_endpoint, keys
+from vehicle.zenoh_channel import (ChannelError, DisturbanceChannel, default_endpoint, keys,
+                                   merge_events)
 from zenoh_support import StepLoop, endpoint, free_port, wait_until
 
 NAME = "qtest"
@@ -188,7 +189,9 @@ def test_flood_is_bounded_and_never_half_applied():
                 ev = cl.next_event(15.0)
                 assert ev is not None, (len(answers), len(finals), ch.stats)
                 if ev["event"] in ("accepted", "rejected"):
-                    answers[ev["id"]] = ev
+                    for c in ev.get("ids") or [ev["id"]]:
+                        assert c not in answers, c  # one answer per put
+                        answers[c] = ev
                 else:
                     finals[ev["id"]] = ev["event"]
             steps_during = loop.steps - steps_before
@@ -229,6 +232,21 @@ def test_rate_limit_rejects_before_parsing():
         ev = cl.send(b"", clear=True, timeout_s=10.0)
         assert ev["event"] == "rejected" and ev["action"] == "clear"
         assert ch.stats["rate_limited"] == 2 and ch.stats["received"] == 4
+
+
+def test_merge_events_batches_only_marked_consecutive_rejections():
+    def ev(i, merge, action="set", event="rejected"):
+        m = {"event": event, "action": action, "id": f"c{i}", "seq": i}
+        if merge:
+            m["_merge"] = True
+        return m
+    batch = [ev(0, False, event="accepted"), ev(1, True), ev(2, True), ev(3, True),
+             ev(4, True, action="clear"), ev(5, False), ev(6, True), ev(7, True)]
+    out = merge_events(batch, max_ids=2)
+    assert [(m["id"], m.get("ids"), m.get("count")) for m in out] == [
+        ("c0", None, None), ("c1", ["c1", "c2"], 2), ("c3", ["c3"], 1), ("c4", ["c4"], 1),
+        ("c5", None, None), ("c6", ["c6", "c7"], 2)]
+    assert all("_merge" not in m for m in out)
 
 
 def test_statustext_notices_are_bounded(pair):

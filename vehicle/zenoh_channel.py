@@ -26,7 +26,9 @@ Events (UTF-8 JSON on quadsto/<v>/events)::
 The correlation id is the put's attachment (UTF-8 text, as `quadsto-gcs disturb` sends) or else
 the document's "id". "accepted" and "rejected" carry the simulated time of the last poll;
 "applied" the time of the step at which the set starts acting; "superseded" marks a document
-that was applied and replaced in the same step by a later one.
+that was applied and replaced in the same step by a later one. Rate-limited rejections that
+queue up together are sent as one "rejected" event with "ids" (every correlation id it answers)
+and "count"; "id" is then the first of them.
 
 poll() returns (severity, text) pairs for STATUSTEXT, severity a MAV_SEVERITY suffix
 ("INFO", "NOTICE", "WARNING", "ERROR"); texts may exceed 50 characters (chunk or truncate).
@@ -154,6 +156,8 @@ class DisturbanceChannel:
         self._tokens = float(burst_docs)
         self._tokens_t = time.monotonic()
         self.gil_switch_interval_s = gil_switch_interval_s
+        self._rate_reason = (f"rate limit: more than {self.max_docs_per_s:g} documents per second "
+                             f"(burst {self.burst_docs}); send fewer, slower")
         self._publisher: threading.Thread | None = None
         self._closing = False
         self._notices: deque = deque()
@@ -293,7 +297,11 @@ class DisturbanceChannel:
         self._outbox_cv.notify()
 
     def _publish_loop(self) -> None:
-        """Publish queued events in order, off the vehicle thread and off Zenoh's threads."""
+        """Publish queued events in order, off the vehicle thread and off Zenoh's threads.
+
+        Consecutive rate-limit rejections are merged into one event listing their ids, so a
+        flood costs one publication per batch instead of one per put.
+        """
         while True:
             with self._lock:
                 while not self._outbox and not self._closing:
@@ -302,7 +310,7 @@ class DisturbanceChannel:
                     return
                 batch = list(self._outbox)
                 self._outbox.clear()
-            for msg in batch:
+            for msg in merge_events(batch):
                 try:
                     self._pub.put(json.dumps(msg).encode())
                 except Exception:
@@ -345,9 +353,7 @@ class DisturbanceChannel:
             self.stats["rejected"] += 1
             self.stats["rate_limited"] += 1
             self._notice("WARNING", "Disturbance rejected: too many documents per second")
-            self._event("rejected", action, corr,
-                        reason=f"rate limit: more than {self.max_docs_per_s:g} documents per "
-                               f"second (burst {self.burst_docs}); send fewer, slower")
+            self._event("rejected", action, corr, reason=self._rate_reason, _merge=True)
             return False
 
     def _on_put(self, sample) -> None:
@@ -391,6 +397,22 @@ class DisturbanceChannel:
             query.reply(self.keys["disturbance"], json.dumps(reply).encode())
         except Exception:
             pass
+
+
+def merge_events(batch: list[dict], max_ids: int = 1000) -> list[dict]:
+    """Merge consecutive events marked "_merge" (same action) into one with "ids" and "count"."""
+    out: list[dict] = []
+    for msg in batch:
+        if msg.pop("_merge", False):
+            prev = out[-1] if out else None
+            if prev is not None and "ids" in prev and prev["action"] == msg["action"] \
+                    and len(prev["ids"]) < max_ids:
+                prev["ids"].append(msg["id"])
+                prev["count"] += 1
+                continue
+            msg["ids"], msg["count"] = [msg["id"]], 1
+        out.append(msg)
+    return out
 
 
 def wait_alive(session, vehicle_name: str, timeout_s: float) -> bool:
