@@ -67,10 +67,29 @@ class VehicleProcess:
         self.realtime = None if self.lockstep else RealtimeClock(cfg.core.control_ms / 1000.0,
                                                                  cfg.speed_factor)
         self.channel = None
+        self._warm_up(airframe, cfg)
         self._chunk_id = 0
         self._stop = False
         self._started_s = now
         self._last_stats_s = now
+
+    @staticmethod
+    def _warm_up(airframe: Airframe, cfg: VehicleConfig) -> None:
+        """Load every compiled kernel and message path once, on a scratch core, so the first
+        real step is not late (numba's cache loads lazily, ~0.3 s in all)."""
+        from quadsto_sitl.disturbances import case3_set
+        scratch = VehicleCore(airframe, cfg.core, ParamTable(default_specs(
+            airframe, cfg.sysid, cfg.core.control_ms, cfg.core.physics_hz)))
+        scratch.arm()
+        scratch.submit_setpoint([0.0, 0.0, 0.0, 0.5])
+        scratch.step(case3_set().table)
+        scratch.step(None)
+        mav = tm.mavlink.MAVLink(None, cfg.sysid, 1)
+        for m in (tm.heartbeat(scratch), tm.attitude(scratch), tm.local_position_ned(scratch),
+                  tm.attitude_quaternion(scratch), tm.global_position_int(scratch, cfg.home),
+                  tm.home_position(scratch, cfg.home), tm.sys_status(scratch, 0),
+                  tm.extended_sys_state(scratch), tm.actuator_control_target(scratch)):
+            m.pack(mav)
 
     # ---------------------------------------------------------------- helpers
     @staticmethod
