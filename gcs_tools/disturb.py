@@ -225,13 +225,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     wt.add_argument("--count", type=int, default=None, help="stop after this many events")
 
 
+def _document_id(raw: bytes) -> str | None:
+    """The document's own "id" (to correlate by it), if it has a usable one."""
+    try:
+        doc = json.loads(raw)
+    except ValueError:
+        return None
+    i = doc.get("id") if isinstance(doc, dict) else None
+    return i if isinstance(i, str) and 0 < len(i) <= 128 and i.isprintable() else None
+
+
 def _payload_for(args) -> tuple[bytes, str | None]:
     if args.action == "file":
         try:
             raw = sys.stdin.buffer.read() if args.path == "-" else Path(args.path).read_bytes()
         except OSError as exc:
             raise SystemExit(f"quadsto-gcs disturb: {args.path}: {exc.strerror}")
-        return raw, None
+        return raw, _document_id(raw)
     values = {name: getattr(args, name) for name, _ in WAVEFORMS[args.action]}
     entry = build_entry(args.action, channel=args.channel, force=args.force, torque=args.torque,
                         start_s=args.start_s, duration_s=args.duration_s, **values)

@@ -80,6 +80,19 @@ def test_accept_then_apply_atomically_at_next_poll(pair):
     assert ch.stats["accepted"] == 1 and ch.stats["applied"] == 1
 
 
+def test_future_start_is_announced(pair):
+    ch, cl = pair
+    corr = cl.put(make_doc({**STEP_X, "start_s": 5.0}))
+    assert cl.wait_for(corr, 10.0)["event"] == "accepted"
+    assert ch.poll(1.0) == [("INFO", f"Disturbance applied: 1 entries at t=1.000s, "
+                                     f"from t=5.000s ({corr})")]
+    out = np.zeros(12)
+    disturbances.evaluate(ch.table, 4.999, out)
+    assert out[3] == 0.0
+    disturbances.evaluate(ch.table, 5.0, out)
+    assert out[3] == 0.25
+
+
 def test_query_reports_active_set_and_sim_time(pair):
     ch, cl = pair
     send_and_apply(ch, cl, make_doc(STEP_X, doc_id="mine"), 2.0)

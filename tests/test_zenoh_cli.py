@@ -80,7 +80,7 @@ def test_file_clear_show_watch(vehicle, tmp_path):
     p.write_text(json.dumps({"version": 1, "id": "from-file", "disturbances": [
         {"type": "step", "channel": "yaw", "amplitude": 0.3, "start_s": 0.0}]}))
     r = gcs("file", str(p), *common)
-    assert r.returncode == 0 and "accepted: document" in r.stdout.decode(), r.stderr.decode()
+    assert r.returncode == 0 and "accepted: document from-file" in r.stdout.decode(), r.stderr.decode()
     r = gcs("show", *common)
     assert r.returncode == 0, r.stderr.decode()
     shown = json.loads(r.stdout)

@@ -271,7 +271,9 @@ class DisturbanceChannel:
                     out.append(("INFO", f"Disturbance cleared at t={t:.3f}s"
                                 + (f" ({corr})" if corr else "")))
                 else:
+                    first = min(e.start_s for e in new.entries)
                     out.append(("INFO", f"Disturbance applied: {len(new)} entries at t={t:.3f}s"
+                                + (f", from t={first:.3f}s" if first > t else "")
                                 + (f" ({corr})" if corr else "")))
         if pending:
             self._active = new  # the one reference swap the step loop sees
