@@ -181,6 +181,8 @@ class OffboardDaemon:
                 raise ConfigError(f"--estimates-to must be HOST:PORT, got {args.estimates_to!r}") from None
         self.target = args.target_system
         self.armed = False
+        self.vehicle_failsafe = False
+        self.failsafe_seen = False
         self.params: dict[str, float] = {}
         self.acks: dict[int, int] = {}
         self.core: OffboardCore | None = None
@@ -270,6 +272,12 @@ class OffboardDaemon:
                 self._sample(m.time_boot_ms, at, v)
         elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            critical = m.system_status == mavlink.MAV_STATE_CRITICAL
+            if critical and not self.vehicle_failsafe:
+                log("vehicle reports failsafe (system_status CRITICAL): it ignores setpoints "
+                    "until re-armed")
+            self.vehicle_failsafe = critical
+            self.failsafe_seen = self.failsafe_seen or critical
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
             self.params[m.param_id] = float(m.param_value)
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
@@ -455,7 +463,7 @@ class OffboardDaemon:
                "telemetry_gaps": s.telemetry_gaps, "estimator": self.cfg.estimator,
                "controller": self.cfg.controller, "observer": self.cfg.observer,
                "trajectory": a.trajectory, "duration_s": a.duration_s,
-               "stopped_by": self.stop_reason}
+               "stopped_by": self.stop_reason, "vehicle_failsafe_seen": self.failsafe_seen}
         fw = getattr(self, "_fly_wall", None)
         if fw and fw[1] is not None and self.core and self.core.t_s == self.core.t_s:
             wall = fw[1] - fw[0]

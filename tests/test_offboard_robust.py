@@ -14,7 +14,8 @@ from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import helix
 from vehicle.launch import Peer, setpoint_message
 
-from offboard_sitl import VEHICLE_1KHZ, fly, sitl, wait_for
+from offboard_sitl import VEHICLE_1KHZ, Relay, fly, sitl, wait_for
+from vehicle.launch import launch_vehicle
 
 pytestmark = [pytest.mark.sitl]
 
@@ -43,6 +44,27 @@ def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
     # Lockstep: simulated time waited too, so the flight is unharmed (it equals the mirror).
     m = run_mirror(AF, helix(), CascadeConfig(), 6.0, MirrorSetup(start_ms=doc["start_ms"]))
     assert doc["iae"] == m["iae"]
+
+
+def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises():
+    """Real time, 4 ms: the link is cut for 1.5 s (> COM_OF_LOSS_T = 1 s) in both directions."""
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", "5", "--trajectory", "hover") as d:
+        with Relay(d.port) as relay, launch_vehicle(
+                "--clock", "realtime", "--control-ms", "4", "--sensors", "partial",
+                gcs_target=gcs.port, offboard_target=relay.port) as v:
+            wait_for(lambda: _armed(d), 60, "daemon never armed")
+            time.sleep(1.5)
+            relay.cut.set()
+            time.sleep(1.5)
+            relay.cut.clear()
+            doc = d.wait_json(60)
+            stats = v.stop()
+    assert relay.dropped > 300
+    assert doc["telemetry_gaps"] == 1 and doc["resyncs"] == 1
+    assert 300 <= doc["telemetry_lost"] <= 420  # ~1.5 s of 4 ms samples
+    assert doc["setpoints_sent"] == doc["telemetry_received"]  # nothing sent into the gap
+    assert stats["failsafe"] == "land" or not stats["armed"]  # the vehicle's failsafe acted
+    assert doc["vehicle_failsafe_seen"]
 
 
 def test_garbage_and_foreign_traffic_are_counted_and_harmless():
