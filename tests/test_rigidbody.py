@@ -80,11 +80,9 @@ def test_torque_free_spin_conserves_energy_and_momentum():
     p.x[10:13] = (1.0, 0.2, -0.7)  # near the intermediate axis: strongly non-trivial motion
     j = np.array([af.ixx_kgm2, af.iyy_kgm2, af.izz_kgm2])
 
-    def invariants():
+    def invariants():  # kinetic energy; angular momentum in the world frame
         w = p.x[10:13]
-        q = p.x[6:10]
         r = frames.rotation_zyx(*p.measurement().euler_rad)
-        del q
         return 0.5 * np.sum(j * w * w), r @ (j * w)
 
     e0, h0 = invariants()
