@@ -60,7 +60,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +68,8 @@ from numba import njit
 
 __all__ = [
     "DisturbanceError", "DisturbanceBounds", "Disturbance", "DisturbanceSet", "EMPTY",
-    "parse_document", "parse_mapping", "load_document_file", "evaluate", "case3_document",
+    "parse_document", "parse_mapping", "load_document_file", "load_bounds", "evaluate",
+    "case3_document",
     "case3_set", "NCOL", "NOISE_COMPONENTS", "CHANNELS", "AXES", "TARGETS", "TYPES",
 ]
 
@@ -113,6 +114,33 @@ class DisturbanceBounds:
     max_frequency_hz: float = 200.0  # sinusoid frequency_hz and noise cutoff_hz
     max_time_s: float = 1.0e6  # start_s, duration_s, gust length_s
     max_id_chars: int = 128
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v <= 0:
+                raise DisturbanceError(f"disturbance bound {f.name} must be a number > 0, "
+                                       f"got {v!r}")
+            if f.type in ("int", int) and not isinstance(v, int):
+                raise DisturbanceError(f"disturbance bound {f.name} must be an integer, "
+                                       f"got {v!r}")
+
+
+def load_bounds(path: str | Path | None) -> DisturbanceBounds:
+    """Bounds from a TOML file (a [disturbance_bounds] table or top-level keys); None = defaults.
+
+    Raises ConfigError (unknown key, wrong value) naming the file.
+    """
+    from .params import ConfigError, from_mapping, load_toml
+    if path is None:
+        return DisturbanceBounds()
+    data = load_toml(path)
+    data = data.get("disturbance_bounds", data)
+    try:
+        return from_mapping(DisturbanceBounds, data, f"{path} [disturbance_bounds]")
+    except DisturbanceError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 @dataclass(frozen=True)

@@ -278,3 +278,26 @@ def test_case3_helper():
         d.case3_set(amplitudes=(1.0, 2.0))
     with pytest.raises(DisturbanceError, match="above the accel bound"):
         d.case3_set(amplitudes=100.0)
+
+
+def test_bounds_validate_themselves_and_load_from_toml(tmp_path):
+    from quadsto_sitl.params import ConfigError
+    with pytest.raises(DisturbanceError, match="max_accel must be a number > 0"):
+        DisturbanceBounds(max_accel=-1.0)
+    with pytest.raises(DisturbanceError, match="max_entries must be an integer"):
+        DisturbanceBounds(max_entries=2.5)
+    with pytest.raises(DisturbanceError, match="max_force_n must be a number > 0"):
+        DisturbanceBounds(max_force_n=math.inf)
+    assert d.load_bounds(None) == DisturbanceBounds()
+    p = tmp_path / "b.toml"
+    p.write_text("[disturbance_bounds]\nmax_accel = 2\nmax_entries = 3\n")
+    b = d.load_bounds(p)
+    assert b.max_accel == 2.0 and b.max_entries == 3 and b.max_force_n == 100.0
+    with pytest.raises(DisturbanceError, match="above the accel bound of 2 m/s"):
+        parse_document(doc(sin_entry(amplitude=2.5)), b)
+    p.write_text("[disturbance_bounds]\nmax_acel = 2\n")
+    with pytest.raises(ConfigError, match="unknown key.*max_acel"):
+        d.load_bounds(p)
+    p.write_text("[disturbance_bounds]\nmax_accel = 0\n")
+    with pytest.raises(ConfigError, match="max_accel must be a number > 0"):
+        d.load_bounds(p)

@@ -129,6 +129,15 @@ class DisturbanceChannel:
         Limits every document must respect.
     max_pending : int
         Accepted documents waiting for the next poll; more are dropped and rejected.
+    max_notices : int
+        STATUSTEXT notices kept between two polls; the rest are summed up in one line.
+    max_outbox : int
+        Events waiting for the publisher thread; more are dropped (counted in stats).
+    max_docs_per_s, burst_docs : float, int
+        Token bucket applied before parsing: puts beyond it are rejected unparsed.
+    gil_switch_interval_s : float or None
+        Lowers the process's GIL switch interval to this at start() (None: leave it), so
+        Zenoh's threads cannot hold the step loop for 5 ms at a time.
     """
 
     def __init__(self, vehicle_name: str, *, endpoint: str | None = None,
