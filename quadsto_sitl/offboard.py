@@ -39,6 +39,7 @@ PERIOD_PARAM = "QS_CTRL_MS"
 ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 ID_LPOS = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+LAND_LIMIT_S = 120.0  # simulated time allowed for --land-at-end to touch down
 
 
 class VehicleError(RuntimeError):
@@ -446,6 +447,8 @@ class OffboardDaemon:
         while not self.stop_reason:
             if core.flying and core.t_s >= end_s and (a.end != "land" or core.landed):
                 break
+            if core.flying and core.t_s >= end_s + LAND_LIMIT_S:
+                raise VehicleError(f"not landed {LAND_LIMIT_S:g} s after the trajectory")
             self.poll(a.telemetry_timeout_s)
             self._heartbeat()
             if self._last_sample_wall is not None and \
