@@ -21,8 +21,6 @@ import sys
 import threading
 import time
 
-import numpy as np
-
 PLANT_CODE = r"""
 import json, sys, time
 import numpy as np

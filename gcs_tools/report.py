@@ -135,8 +135,8 @@ def _sto(fl: Flight, t_abs: np.ndarray) -> np.ndarray | None:
     inside = (t_abs >= ts.min()) & (t_abs <= ts.max())
     if ts.size < 2 or not inside.any():
         return None
-    out = _interp(t_abs, ts, vals[:, :18])
-    out[~inside] = np.nan  # not extrapolated: outside the controller's samples it is unknown
+    out = _interp(t_abs, ts, vals[:, :18])  # held at the ends: the references stay continuous
+    out[~inside, STO_VHAT] = np.nan  # estimates are not extrapolated
     return out
 
 
@@ -167,8 +167,7 @@ def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
         r[k, 0], r[k, 1] = flat_attitude(ddr[3:], r[k, 2])
     sto = _sto(fl, t_abs)
     if sto is not None:
-        known = np.isfinite(sto[:, 12])
-        r[known, :2] = sto[known, 12:14]  # elsewhere the flatness roll/pitch stay
+        r[:, :2] = sto[:, 12:14]
     q[:, 2] += 2 * math.pi * np.round((r[0, 2] - q[0, 2]) / (2 * math.pi))  # yaw branch
     err = r - q
     return FlightAnalysis(

@@ -36,7 +36,7 @@ from vehicle.launch import VehicleHandle, free_udp_port, launch_vehicle  # noqa:
 from .tlog import TlogWriter  # noqa: E402
 
 __all__ = ["GcsRecorder", "SitlVehicle", "Disturber", "Flight", "start_vehicle", "fly",
-           "free_tcp_port", "SitlError"]
+           "free_tcp_port", "push_disturbance_process", "SitlError"]
 
 
 class SitlError(RuntimeError):
@@ -59,9 +59,13 @@ class GcsRecorder:
         Where to record (frames as received, with their receive time).
     max_messages : int
         Messages kept in memory (oldest dropped beyond; the tlog keeps everything).
+    forward_to : (host, port) or None
+        Also relay the vehicle's datagrams there (e.g. QGroundControl on 127.0.0.1:14550) and
+        that peer's datagrams back to the vehicle, so a ground station can watch and talk.
     """
 
-    def __init__(self, tlog_path: str | Path | None = None, max_messages: int = 500_000) -> None:
+    def __init__(self, tlog_path: str | Path | None = None, max_messages: int = 500_000,
+                 forward_to: tuple[str, int] | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         self.sock.bind(("127.0.0.1", 0))
@@ -71,6 +75,8 @@ class GcsRecorder:
         self.max_messages = max_messages
         self.messages: list = []
         self.vehicle_addr: tuple[str, int] | None = None
+        self.forward_to = forward_to
+        self.relayed = 0
         self._mav = mavlink.MAVLink(None, 255, 190)
         self._mav.robust_parsing = True
         self._cv = threading.Condition()
@@ -84,6 +90,12 @@ class GcsRecorder:
                 data, addr = self.sock.recvfrom(65535)
             except (socket.timeout, OSError):
                 continue
+            if self.forward_to is not None:
+                if addr == self.forward_to:  # the ground station talks to the vehicle
+                    if self.vehicle_addr is not None:
+                        self._relay(data, self.vehicle_addr)
+                    continue
+                self._relay(data, self.forward_to)
             now = time.time()
             msgs = [m for m in (self._mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
             with self._cv:
@@ -96,6 +108,21 @@ class GcsRecorder:
                 if len(self.messages) > self.max_messages:
                     del self.messages[:len(self.messages) - self.max_messages]
                 self._cv.notify_all()
+
+    def _relay(self, data: bytes, addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+            self.relayed += 1
+        except OSError:
+            pass  # nobody listening there: watching is optional
+
+    def latest_time_boot_s(self) -> float | None:
+        """time_boot_ms of the newest LOCAL_POSITION_NED, in seconds (None before any)."""
+        with self._cv:
+            for m in reversed(self.messages):
+                if m.get_type() == "LOCAL_POSITION_NED":
+                    return m.time_boot_ms / 1000.0
+        return None
 
     def of(self, kind: str) -> list:
         """Every kept message of type `kind` (e.g. "HEARTBEAT")."""
@@ -171,13 +198,14 @@ class SitlVehicle:
 
 
 def start_vehicle(*args: str, out_dir: str | Path, offboard_port: int | None = None,
-                  zenoh: bool = False, name: str = "quad1", ready_timeout_s: float = 60.0
-                  ) -> SitlVehicle:
+                  zenoh: bool = False, name: str = "quad1", ready_timeout_s: float = 60.0,
+                  forward_gcs_to: tuple[str, int] | None = None) -> SitlVehicle:
     """Start `quadsto-vehicle ARGS` on loopback: GCS link to a new recorder (gcs.tlog in
-    out_dir), its own tlog (vehicle.tlog), offboard link to `offboard_port`, Zenoh if asked."""
+    out_dir; relaying to `forward_gcs_to` if given), its own tlog (vehicle.tlog), offboard
+    link to `offboard_port`, Zenoh if asked."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    gcs = GcsRecorder(out / "gcs.tlog")
+    gcs = GcsRecorder(out / "gcs.tlog", forward_to=forward_gcs_to)
     tlog = out / "vehicle.tlog"
     extra = ["--tlog", str(tlog), "--vehicle-name", name]
     endpoint = None
@@ -230,6 +258,34 @@ class Disturber:
         self.client.close()
 
 
+def push_disturbance_process(vehicle: SitlVehicle, document: dict, path: str | Path,
+                             timeout_s: float = 30.0) -> dict:
+    """Put `document` with a `quadsto-gcs disturb file` process (a real Zenoh client); returns
+    {"event": "accepted"|"rejected", "output": ...}. The process is killed by PID on timeout."""
+    import subprocess
+    import sys
+
+    if vehicle.zenoh_endpoint is None:
+        raise SitlError("this vehicle runs without Zenoh: start it with zenoh=True")
+    Path(path).write_text(json.dumps(document, indent=2))
+    cmd = [sys.executable, "-m", "gcs_tools.cli", "disturb", "file", str(path),
+           "--connect", vehicle.zenoh_endpoint, "--vehicle", vehicle.name,
+           "--timeout-s", str(timeout_s / 2)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL, text=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise SitlError(f"quadsto-gcs disturb did not finish in {timeout_s:g} s") from None
+    if proc.returncode == 0:
+        return {"event": "accepted", "output": out.strip(), "pid": proc.pid}
+    if proc.returncode == 1:
+        return {"event": "rejected", "reason": err.strip(), "pid": proc.pid}
+    raise SitlError(f"quadsto-gcs disturb failed (exit {proc.returncode}): {err.strip()}")
+
+
 @dataclass
 class Flight:
     """What a flight left: summaries, telemetry and the tlogs (see `analysis`)."""
@@ -242,6 +298,7 @@ class Flight:
     disturbance_event: dict | None = None
     trajectory: str = "helix"
     wall_s: float = 0.0
+    daemon_pid: int | None = None
     _analysis: object = field(default=None, repr=False)
 
     @property
@@ -277,7 +334,8 @@ class Flight:
 def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "helix",
         vehicle_args: tuple = (), daemon_args: tuple = (), disturbance: dict | None = None,
         zenoh: bool | None = None, timeout_s: float = 180.0, on_vehicle=None,
-        on_running=None, keep_vehicle: bool = False) -> Flight:
+        on_running=None, keep_vehicle: bool = False, disturb_process: bool = False,
+        forward_gcs_to: tuple[str, int] | None = None) -> Flight:
     """Fly one trajectory with the offboard daemon; return when the daemon exits.
 
     disturbance : a document accepted by the vehicle before the daemon starts (give it a
@@ -285,6 +343,9 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
     on_vehicle(vehicle) : called once the vehicle is ready, before the daemon starts.
     on_running(vehicle, daemon) : called once the daemon runs; it may watch or stop it.
     keep_vehicle : leave the vehicle running (the caller stops it: Flight.vehicle.stop()).
+    disturb_process : put the disturbance with a `quadsto-gcs disturb` process instead of an
+        in-process Zenoh session.
+    forward_gcs_to : relay the GCS link to this (host, port), e.g. ("127.0.0.1", 14550).
     """
     out = Path(out_dir)
     zenoh = bool(disturbance) if zenoh is None else zenoh
@@ -298,17 +359,21 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
         if disturbance is None:
             daemon = launch_offboard(*dargs)
             vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=daemon.port,
-                                    zenoh=zenoh)
+                                    zenoh=zenoh, forward_gcs_to=forward_gcs_to)
             if on_vehicle is not None:
                 on_vehicle(vehicle)
         else:
             port = free_udp_port()
-            vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=port, zenoh=True)
-            d = Disturber(vehicle)
-            try:
-                event = d.send(disturbance)
-            finally:
-                d.close()
+            vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=port, zenoh=True,
+                                    forward_gcs_to=forward_gcs_to)
+            if disturb_process:
+                event = push_disturbance_process(vehicle, disturbance, out / "disturbance.json")
+            else:
+                d = Disturber(vehicle)
+                try:
+                    event = d.send(disturbance)
+                finally:
+                    d.close()
             if event.get("event") == "rejected":
                 raise SitlError(f"disturbance rejected: {event.get('reason')}")
             if on_vehicle is not None:
@@ -323,7 +388,7 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
         code = daemon.returncode
         stats = None if keep_vehicle else vehicle.stop()
         return Flight(out, summary, stats, vehicle, code, event, trajectory,
-                      time.monotonic() - t0)
+                      time.monotonic() - t0, daemon.pid)
     except BaseException:
         if vehicle is not None:
             vehicle.stop()

@@ -204,6 +204,27 @@ class Flight:
         return None
 
 
+def _statustext(out: list, chunks: dict, t_s: float, m) -> None:
+    """Append a STATUSTEXT. MAVLink 2 chunks (id != 0) are joined by chunk_seq up to the one
+    shorter than 50 bytes; copies (the same text on the other link) are dropped."""
+    text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
+    if m.id:
+        parts, done = chunks.setdefault(m.id, ({}, set()))
+        if m.chunk_seq in done:
+            return  # the other link's copy of a text already complete
+        if done:
+            done.clear()  # the id came round again: a new text
+        parts[m.chunk_seq] = text
+        if len(text.encode()) >= 50:
+            return
+        text = "".join(parts[k] for k in sorted(parts))
+        done.update(parts)
+        parts.clear()
+    entry = (t_s, int(m.severity), text)
+    if entry not in out[-4:]:
+        out.append(entry)
+
+
 def _pick_sysid(path, stats) -> int | None:
     for _, m in iter_tlog(path, stats):
         if (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
@@ -223,6 +244,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
     fl = Flight(sysid, *(np.empty(0),) * 8, stats=st)
     darr: dict[str, tuple[list, list]] = {}
     last_t = 0.0
+    chunks: dict[int, tuple[dict, set]] = {}
     first_wall = last_wall = None
     for wall, m in iter_tlog(path, st):
         kind = m.get_type()
@@ -256,7 +278,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
             armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             fl.armed.append((last_t, armed, int(m.system_status)))
         elif kind == "STATUSTEXT":
-            fl.statustext.append((last_t, int(m.severity), m.text))
+            _statustext(fl.statustext, chunks, last_t, m)
     fl.att_t_s, fl.att = np.array(att_t), np.array(att).reshape(-1, 6)
     fl.pos_t_s, fl.pos = np.array(pos_t), np.array(pos).reshape(-1, 6)
     fl.act_t_s, fl.act = np.array(act_t), np.array(act).reshape(-1, 4)

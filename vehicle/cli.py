@@ -28,7 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--clock", choices=("lockstep", "realtime"), default="lockstep")
     a("--speed-factor", type=float, default=1.0, help="real-time mode: sim seconds per wall second")
     a("--control-ms", type=int, default=4, help="control step, whole milliseconds (default 4)")
-    a("--physics-hz", type=int, default=1000, help="physics (RK4) rate, a multiple of the control rate")
+    a("--physics-hz", type=int, default=1000,
+      help="physics (RK4) rate, a multiple of the control rate")
     a("--airframe", metavar="TOML", help="airframe TOML (default: the paper's Table 1)")
     a("--sensors", choices=("full", "partial"), default="full",
       help="partial: velocity and rate fields are NaN (position and attitude only)")
@@ -41,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--initial-yaw-deg", type=float, default=0.0, help="initial heading (NED, clockwise)")
     a("--gcs-bind", metavar="HOST:PORT", help="GCS link local address (default 127.0.0.1:18570+i)")
     a("--gcs-target", metavar="HOST:PORT", help="GCS address (default 127.0.0.1:14550)")
-    a("--offboard-bind", metavar="HOST:PORT", help="offboard link local (default 127.0.0.1:14580+i)")
+    a("--offboard-bind", metavar="HOST:PORT",
+      help="offboard link local address (default 127.0.0.1:14580+i)")
     a("--offboard-target", metavar="HOST:PORT", help="controller (default 127.0.0.1:14540+i)")
     a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL)")
     a("--setpoint-timeout-s", type=float, default=1.0, help="setpoint loss timeout (sim time)")
@@ -50,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--signing-key", metavar="HEX|FILE", help="MAVLink 2 signing key (64 hex digits or file)")
     a("--stats-file", metavar="PATH", help="JSON counters, rewritten every second and at exit")
     a("--zenoh-config", metavar="JSON5", help="Zenoh config file for the disturbance channel")
-    a("--zenoh-endpoint", metavar="ENDPOINT", help="Zenoh listen endpoint (default tcp/127.0.0.1:7447+i)")
+    a("--zenoh-endpoint", metavar="ENDPOINT",
+      help="Zenoh listen endpoint (default tcp/127.0.0.1:7447+i)")
     a("--no-zenoh", action="store_true", help="no disturbance channel")
     a("--vehicle-name", help="Zenoh key chunk (default quad<sysid>)")
     a("--resend-s", type=float, default=0.25, help="lockstep: re-send the waiting step this often")

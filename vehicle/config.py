@@ -65,7 +65,8 @@ class VehicleConfig:
         if not (math.isfinite(self.speed_factor) and self.speed_factor > 0):
             raise ConfigError("speed factor must be a finite number > 0")
         if self.failsafe_action not in ("land", "disarm"):
-            raise ConfigError(f"failsafe action must be land or disarm, got {self.failsafe_action!r}")
+            raise ConfigError("failsafe action must be land or disarm, got "
+                              f"{self.failsafe_action!r}")
         if not (math.isfinite(self.setpoint_timeout_s) and self.setpoint_timeout_s > 0):
             raise ConfigError("setpoint timeout must be > 0 s")
 

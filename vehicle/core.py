@@ -80,9 +80,11 @@ class CoreConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.control_ms, int) or self.control_ms < 1:
-            raise ConfigError(f"control step must be a whole number >= 1 ms, got {self.control_ms!r}")
+            raise ConfigError(f"control step must be a whole number >= 1 ms, "
+                              f"got {self.control_ms!r}")
         if not isinstance(self.physics_hz, int) or self.physics_hz < 1:
-            raise ConfigError(f"physics rate must be a whole number >= 1 Hz, got {self.physics_hz!r}")
+            raise ConfigError(f"physics rate must be a whole number >= 1 Hz, "
+                              f"got {self.physics_hz!r}")
         if (self.physics_hz * self.control_ms) % 1000 or self.physics_hz * self.control_ms < 1000:
             raise ConfigError(f"physics rate {self.physics_hz} Hz must be a whole multiple of the "
                               f"control rate (1/{self.control_ms} ms)")
@@ -230,7 +232,10 @@ class VehicleCore:
 
     def submit_setpoint(self, controls, time_usec: int | None = None
                         ) -> tuple[SetpointStatus, int]:
-        """Decode and (if armed, no failsafe) hold a group-0 setpoint. Returns (status, n_clamped)."""
+        """Decode and (if armed, no failsafe) hold a group-0 setpoint.
+
+        Returns (status, n_clamped). ``time_usec`` is informational (the runner matches it).
+        """
         try:
             w = wrench_from_controls(controls, self.scales())
         except NonFiniteSetpoint:

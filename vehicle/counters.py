@@ -31,11 +31,13 @@ class Counters:
             self._suppressed[name] += n
             return
         self._last_log[name] = now
-        extra = f" (+{self._suppressed.pop(name)} more since last log)" if name in self._suppressed \
-            else ""
+        extra = ""
+        if name in self._suppressed:
+            extra = f" (+{self._suppressed.pop(name)} more since last log)"
+        detail = f": {detail}" if detail else ""
         try:
-            print(f"quadsto-vehicle: {name} (total {self.counts[name]}){': ' + detail if detail else ''}"
-                  f"{extra}", file=self._stream, flush=True)
+            print(f"quadsto-vehicle: {name} (total {self.counts[name]}){detail}{extra}",
+                  file=self._stream, flush=True)
         except (OSError, ValueError):
             pass
 

@@ -189,7 +189,8 @@ class Link:
                 continue
             ts = getattr(msg, "target_system", None)
             tc = getattr(msg, "target_component", None)
-            if (ts not in (None, 0, self.sysid)) or (ts == self.sysid and tc not in (None, 0, self.compid)):
+            if ts not in (None, 0, self.sysid) or \
+                    (ts == self.sysid and tc not in (None, 0, self.compid)):
                 self.counters.note("other_target",
                                    f"{self.name}: {msg.get_type()} for {ts}:{tc}")
                 continue

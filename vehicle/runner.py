@@ -28,8 +28,7 @@ from .handlers import handle
 from .link import Link
 from .params_table import (DEFAULT_GCS_RATES_HZ, FS_DISARM, FS_LAND, STREAM_PARAMS, ParamTable,
                            default_specs)
-from .streams import (ATTITUDE, EXTENDED_SYS_STATE, HEARTBEAT, LOCAL_POSITION_NED, SYS_STATUS,
-                      StreamScheduler)
+from .streams import EXTENDED_SYS_STATE, HEARTBEAT, SYS_STATUS, StreamScheduler
 from .tlog import TlogWriter
 
 MAX_POLL_S = 0.05
@@ -106,7 +105,8 @@ class VehicleProcess:
             0: lambda: tm.heartbeat(core), 1: lambda: tm.sys_status(core, self.errors_comm()),
             30: lambda: tm.attitude(core), 31: lambda: tm.attitude_quaternion(core),
             32: lambda: tm.local_position_ned(core), 33: lambda: tm.global_position_int(core, home),
-            140: lambda: tm.actuator_control_target(core), 242: lambda: tm.home_position(core, home),
+            140: lambda: tm.actuator_control_target(core),
+            242: lambda: tm.home_position(core, home),
             245: lambda: tm.extended_sys_state(core),
             148: lambda: tm.autopilot_version(self.cfg.sysid),
         }
@@ -153,11 +153,16 @@ class VehicleProcess:
             self.counters.note("zenoh_unavailable", str(exc))
             return
         name = cfg.vehicle_name or f"quad{cfg.sysid}"
-        endpoint = cfg.zenoh_endpoint
-        if endpoint is None and cfg.zenoh_config is None:
-            endpoint = f"tcp/127.0.0.1:{7447 + cfg.instance}"
-        self.channel = DisturbanceChannel(name, endpoint=endpoint, config_path=cfg.zenoh_config)
+        self.channel = DisturbanceChannel(name, endpoint=self._zenoh_endpoint(),
+                                          config_path=cfg.zenoh_config)
         self.channel.start()
+
+    def _zenoh_endpoint(self) -> str | None:
+        """--zenoh-endpoint, else tcp/127.0.0.1:(7447 + instance) unless a config file rules."""
+        cfg = self.cfg
+        if cfg.zenoh_endpoint is not None or cfg.zenoh_config is not None:
+            return cfg.zenoh_endpoint
+        return f"tcp/127.0.0.1:{7447 + cfg.instance}"
 
     def ready_info(self) -> dict:
         gb, gt, ob, ot = self.cfg.resolved()
@@ -167,9 +172,7 @@ class VehicleProcess:
                 "gcs": {"bind": list(self.gcs.local_address), "target": list(gt)},
                 "offboard": {"bind": list(self.offboard.local_address), "target": list(ot)},
                 "zenoh": None if self.channel is None else {
-                    "vehicle": self.channel.vehicle_name,
-                    "endpoint": self.cfg.zenoh_endpoint or (
-                        None if self.cfg.zenoh_config else f"tcp/127.0.0.1:{7447 + self.cfg.instance}")},
+                    "vehicle": self.channel.vehicle_name, "endpoint": self._zenoh_endpoint()},
                 "signing": self.cfg.signing_key is not None,
                 "tlog": self.cfg.tlog_path}
 

@@ -72,7 +72,8 @@ def attitude_quaternion(core: VehicleCore) -> mavlink.MAVLink_message:
 
 def _lat_lon(home: Home, north_m: float, east_m: float) -> tuple[int, int]:
     lat = home.lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon = home.lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    east_radius_m = EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
+    lon = home.lon_deg + math.degrees(east_m / east_radius_m)
     return int(round(lat * 1e7)), int(round(lon * 1e7))
 
 
