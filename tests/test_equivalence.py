@@ -29,6 +29,7 @@ def _digits(a: float, b: float) -> str:
 @pytest.mark.parametrize("control_ms, physics_hz, sensors, extra", [
     (1, 4000, "partial", ()),
     (4, 1000, "full", ("--estimator", "measured", "--controller", "stc")),
+    (4, 4000, "partial", ("--observer", "explicit")),
 ])
 def test_sitl_flight_equals_offline_mirror(control_ms, physics_hz, sensors, extra):
     duration = 15.0 if control_ms == 1 else 10.0
@@ -36,7 +37,10 @@ def test_sitl_flight_equals_offline_mirror(control_ms, physics_hz, sensors, extr
                            "--sensors", sensors), ("--duration-s", str(duration), *extra))
     assert code == 0 and doc["start_ms"] is not None
     cfg = CascadeConfig(estimator="measured" if "measured" in extra else "sto",
-                        controller="stc" if "stc" in extra else "bsmc")
+                        controller="stc" if "stc" in extra else "bsmc",
+                        observer="explicit" if "explicit" in extra else "implicit")
+    assert (doc["estimator"], doc["controller"], doc["observer"]) == \
+        (cfg.estimator, cfg.controller, cfg.observer)
     mirror = run_mirror(AF, helix(), cfg, duration,
                         MirrorSetup(control_ms=control_ms, physics_hz=physics_hz, sensors=sensors,
                                     start_ms=doc["start_ms"]))
