@@ -174,7 +174,8 @@ def test_bad_command_line_is_a_clear_error():
     for args, text in ((["--physics-hz", "1100"], "multiple"),
                        (["--signing-key", "abc"], "signing key"),
                        (["--gcs-bind", "127.0.0.1:notaport"], "port"),
-                       (["--airframe", "/nonexistent.toml"], "no such file")):
+                       (["--airframe", "/nonexistent.toml"], "no such file"),
+                       (["--disturbance-bounds", "/nonexistent.toml"], "no such file")):
         r = subprocess.run([sys.executable, "-m", "vehicle.cli", "--no-zenoh", *args],
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and text in r.stderr, (args, r.stderr)

@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
       help="Zenoh listen endpoint (default tcp/127.0.0.1:7447+i)")
     a("--no-zenoh", action="store_true", help="no disturbance channel")
     a("--vehicle-name", help="Zenoh key chunk (default quad<sysid>)")
+    a("--disturbance-bounds", metavar="TOML",
+      help="limits for accepted disturbance documents ([disturbance_bounds] table)")
     a("--resend-s", type=float, default=0.25, help="lockstep: re-send the waiting step this often")
     a("--max-steps", type=int, help="exit after this many control steps")
     a("--max-wall-s", type=float, help="exit after this many wall-clock seconds")
@@ -91,7 +93,7 @@ def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
         offboard_bind=addr(ns.offboard_bind), offboard_target=addr(ns.offboard_target),
         tlog_path=ns.tlog, signing_key=key, stats_file=ns.stats_file, zenoh=not ns.no_zenoh,
         zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
-        vehicle_name=ns.vehicle_name, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
+        vehicle_name=ns.vehicle_name, disturbance_bounds_path=ns.disturbance_bounds, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
         failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
         max_wall_s=ns.max_wall_s)
 
@@ -101,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = config_from_args(ns)
         airframe = load_airframe(cfg.airframe_path)
+        if cfg.disturbance_bounds_path is not None:
+            from quadsto_sitl.disturbances import load_bounds
+            load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
         from .runner import VehicleProcess  # after validation: imports numba kernels
         proc = VehicleProcess(cfg, airframe)
     except ConfigError as exc:

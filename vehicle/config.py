@@ -50,6 +50,7 @@ class VehicleConfig:
     zenoh_endpoint: str | None = None
     zenoh_config: str | None = None
     vehicle_name: str | None = None
+    disturbance_bounds_path: str | None = None
     home: Home = field(default_factory=Home)
     setpoint_timeout_s: float = 1.0
     failsafe_action: str = "land"  # "land" | "disarm"

@@ -152,9 +152,11 @@ class VehicleProcess:
         except ImportError as exc:
             self.counters.note("zenoh_unavailable", str(exc))
             return
+        from quadsto_sitl.disturbances import load_bounds
         name = cfg.vehicle_name or f"quad{cfg.sysid}"
         self.channel = DisturbanceChannel(name, endpoint=self._zenoh_endpoint(),
-                                          config_path=cfg.zenoh_config)
+                                          config_path=cfg.zenoh_config,
+                                          bounds=load_bounds(cfg.disturbance_bounds_path))
         self.channel.start()
 
     def _zenoh_endpoint(self) -> str | None:
