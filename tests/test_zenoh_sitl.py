@@ -219,3 +219,46 @@ def test_live_force_lifts_the_vehicle_and_statustext_reports_documents():
         off.stop()
         gcs_link.stop()
         v.close()
+
+
+def test_flood_of_puts_against_the_real_vehicle():
+    from gcs_tools.disturb import DisturbClient
+
+    v = Vehicle("--clock", "realtime", "--control-ms", "1", "--physics-hz", "1000")
+    off = Collector(v.off)
+    n = 3000
+    try:
+        with DisturbClient(v.name, connect=endpoint(v.zport)) as cl:
+            assert cl.wait_alive(20.0)
+            k_before = max((m.time_boot_ms for m in off.of("LOCAL_POSITION_NED")), default=0)
+            for i in range(n):
+                if i % 3 == 2:
+                    payload = b'{"version": 1, "disturbances": [{"type": "step"'  # truncated
+                else:
+                    payload = json.dumps({"version": 1, "id": f"f{i}", "disturbances": [
+                        {"type": "step", "channel": "yaw", "amplitude": 0.001, "start_s": 0.0}]
+                        * (1 + i % 5)}).encode()
+                cl.put(payload, corr_id=f"f{i}")
+            deadline = time.monotonic() + 60
+            reply = None
+            while time.monotonic() < deadline:
+                reply = cl.show(10.0)
+                if reply and reply["stats"]["received"] >= n and reply["pending"] == 0:
+                    break
+                time.sleep(0.2)
+        st = reply["stats"]
+        assert st["received"] == n and st["accepted"] + st["rejected"] == n
+        assert st["rate_limited"] > 0 and reply["pending"] == 0
+        active = reply["active"]
+        i = int(active["id"][1:])  # the active set is one whole document
+        assert len(active["disturbances"]) == 1 + i % 5
+        # the vehicle kept stepping through the flood and after it
+        k_now = max(m.time_boot_ms for m in off.of("LOCAL_POSITION_NED"))
+        assert k_now > k_before and reply["sim_time_s"] * 1000 >= k_before
+        assert v.proc.poll() is None
+        r = gcs("step", *v.common, "--channel", "z", "--amplitude", "0.1", "--id", "after",
+                "--wait-applied")
+        assert r.returncode == 0, r.stderr.decode()
+    finally:
+        off.stop()
+        v.close()
