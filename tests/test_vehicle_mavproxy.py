@@ -24,7 +24,8 @@ MAVPROXY = shutil.which("mavproxy.py")
 @pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py not installed")
 def test_mavproxy_connects_loads_params_shows_mode_and_attitude(tmp_path):
     port = free_udp_port()  # MAVProxy binds it itself (udpin); the vehicle sends there
-    with launch_vehicle(gcs_target=port) as v:
+    tlog = tmp_path / "vehicle.tlog"
+    with launch_vehicle("--tlog", str(tlog), gcs_target=port) as v:
         proc = subprocess.Popen(
             [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
              "--cmd=repeat add 1 status ATTITUDE"],
@@ -56,18 +57,21 @@ def test_mavproxy_connects_loads_params_shows_mode_and_attitude(tmp_path):
     m = re.search(r"Received (\d+) parameters", text)
     assert m, text
     assert "ATTITUDE {time_boot_ms : 0, roll : 0.0" in text, text
-    # Every parameter arrived and MAVProxy did not have to re-request any (no retries):
-    # its own telemetry log holds one PARAM_REQUEST_LIST and no PARAM_REQUEST_READ.
-    log = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"))
+    # Every parameter arrived and MAVProxy did not have to re-request any (no retries): the
+    # vehicle's own tlog (complete once it stopped) holds exactly one PARAM_REQUEST_LIST from
+    # MAVProxy, no PARAM_REQUEST_READ, and one full PARAM_VALUE sweep.
+    log = mavutil.mavlink_connection(str(tlog))
     sent = {"PARAM_REQUEST_LIST": 0, "PARAM_REQUEST_READ": 0}
-    values = set()
+    values = []
+    count = None
     while (msg := log.recv_match()) is not None:
         t = msg.get_type()
         if t in sent and msg.get_srcSystem() == 255:
             sent[t] += 1
         elif t == "PARAM_VALUE" and msg.get_srcSystem() == 1:
-            values.add(msg.param_index)
+            values.append(msg.param_index)
             count = msg.param_count
-    assert int(m.group(1)) == count == len(values)
+    assert count is not None and int(m.group(1)) == count
+    assert sorted(values) == list(range(count))  # each exactly once
     assert sent == {"PARAM_REQUEST_LIST": 1, "PARAM_REQUEST_READ": 0}, sent
     assert stats["counters"].get("ftp_nak", 0) >= 1  # MAVProxy's FTP attempt was NAKed
