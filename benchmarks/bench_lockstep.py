@@ -23,6 +23,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
@@ -46,16 +47,30 @@ def vehicle_args(control_ms: int, physics_hz: int) -> list[str]:
     return ["--control-ms", str(control_ms), "--physics-hz", str(physics_hz), "--sensors", "partial"]
 
 
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a live process (Linux /proc), seconds."""
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def flight(duration_s: float, control_ms: int, physics_hz: int) -> dict:
     with Peer() as gcs, launch_offboard("--json", "--duration-s", str(duration_s),
                                         "--estimates-rate-hz", "0") as d:
         with launch_vehicle(*vehicle_args(control_ms, physics_hz), gcs_target=gcs.port,
                             offboard_target=d.port) as v:
+            cpu0 = None
+            while d.returncode is None and cpu0 is None:  # vehicle CPU from the arm onwards
+                if any("armed: flying" in line for line in d.err_lines):
+                    cpu0 = _cpu_s(v.pid)
+                time.sleep(0.005)
             doc = d.wait_json(600)
+            vcpu = _cpu_s(v.pid) - (cpu0 or 0.0)
             v.stop()
     steps = doc["flight_sim_s"] * 1000.0 / control_ms
     return {"steps": steps, "wall_s": doc["flight_wall_s"], "steps_per_s": steps / doc["flight_wall_s"],
-            "rtf": doc["real_time_factor"], "position_rms_m": doc["position_rms_m"]}
+            "rtf": doc["real_time_factor"], "position_rms_m": doc["position_rms_m"],
+            "daemon_cpu_us": doc["flight_cpu_s"] / steps * 1e6, "vehicle_cpu_us": vcpu / steps * 1e6}
 
 
 def _profiled_vehicle(args: list[str], out_path: str, offboard_port: int, gcs_port: int):
@@ -126,7 +141,9 @@ def main() -> int:
           f"{a.physics_hz} Hz physics, {a.duration_s:g} s helix, {a.repeats} flights")
     for i, r in enumerate(runs):
         print(f"  flight {i + 1}: {r['steps']:.0f} steps in {r['wall_s']:.2f} s = "
-              f"{r['steps_per_s']:.0f} steps/s, real-time factor {r['rtf']:.2f}")
+              f"{r['steps_per_s']:.0f} steps/s, real-time factor {r['rtf']:.2f}; CPU per step: "
+              f"daemon {r['daemon_cpu_us']:.0f} us, vehicle {r['vehicle_cpu_us']:.0f} us, "
+              f"step period {1e6 / r['steps_per_s']:.0f} us")
     print(f"median: {statistics.median(sps):.0f} steps/s (target >= 2500), real-time factor "
           f"{statistics.median(rtf):.2f}; load average {os.getloadavg()[0]:.2f}")
     if a.json:

@@ -436,11 +436,12 @@ class OffboardDaemon:
     def _fly(self, core: OffboardCore) -> None:
         a = self.args
         end_s = a.duration_s + max(a.hold_s, 0.0)
-        self._fly_wall = [time.perf_counter(), None]
+        self._fly_wall = [time.perf_counter(), None, time.process_time(), None]
         try:
             self._fly_loop(core, end_s)
         finally:
             self._fly_wall[1] = time.perf_counter()
+            self._fly_wall[3] = time.process_time()
 
     def _fly_loop(self, core: OffboardCore, end_s: float) -> None:
         a = self.args
@@ -471,6 +472,7 @@ class OffboardDaemon:
         if fw and fw[1] is not None and self.core and self.core.t_s == self.core.t_s:
             wall = fw[1] - fw[0]
             doc["flight_wall_s"] = wall
+            doc["flight_cpu_s"] = fw[3] - fw[2]
             doc["flight_sim_s"] = self.core.t_s
             doc["real_time_factor"] = self.core.t_s / wall if wall > 0 else None
         if a.log and self._log_rows:
