@@ -160,12 +160,16 @@ class OffboardDaemon:
         mode, host, port = parse_endpoint(args.connect)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        if mode == "udpin":
-            self.sock.bind((host, port))
-            self.peer = None
-        else:
-            self.sock.bind(("0.0.0.0", 0))
-            self.peer = (host, port)
+        try:
+            if mode == "udpin":
+                self.sock.bind((host, port))
+                self.peer = None
+            else:
+                self.sock.bind(("0.0.0.0", 0))
+                self.peer = (socket.gethostbyname(host), port)
+        except OSError as exc:
+            self.sock.close()
+            raise ConfigError(f"--connect {args.connect}: {exc.strerror or exc}") from None
         self.sock.setblocking(False)
         h, p = self.sock.getsockname()[:2]
         log(f"listening on {h}:{p}")  # port 0 in --connect: the one the system chose

@@ -138,6 +138,12 @@ def test_bad_command_line(argv, text, capsys):
     assert text in capsys.readouterr().err
 
 
+def test_port_in_use_is_a_clear_error(capsys):
+    with Peer() as busy:
+        assert cli_main(["offboard", "--connect", f"udpin:127.0.0.1:{busy.port}"]) == 2
+    assert "in use" in capsys.readouterr().err
+
+
 def test_bad_config_file(tmp_path, capsys):
     p = tmp_path / "c.toml"
     p.write_text("[cascade]\nobserver = 'magic'\n")
