@@ -237,7 +237,7 @@ def advance_rows(x, fcmd, prm, h, dist_rows, work):
     return on_ground
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")  # gimbal lock gives inf rates, not an exception
 def measure(x, out):
     """Paper-frame measurement of state x into out[0:15]:
 

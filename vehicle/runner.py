@@ -248,7 +248,10 @@ class VehicleProcess:
             for name, sched in self.streams.items():
                 link = self.gcs if name == "gcs" else self.offboard
                 for mid in sched.due(now):
-                    link.send(self.build(mid))
+                    try:
+                        link.send(self.build(mid))
+                    except Exception as exc:  # a stream must never stop the vehicle
+                        self.counters.note("telemetry_error", f"message {mid}: {exc}")
                 deadline = min(deadline, sched.next_deadline())
             if now - self._last_stats_s >= 1.0:
                 self._last_stats_s = now

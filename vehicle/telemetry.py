@@ -74,20 +74,25 @@ def _lat_lon(home: Home, north_m: float, east_m: float) -> tuple[int, int]:
     lat = home.lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
     east_radius_m = EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
     lon = home.lon_deg + math.degrees(east_m / east_radius_m)
-    return int(round(lat * 1e7)), int(round(lon * 1e7))
+    return _i32(lat * 1e7), _i32(lon * 1e7)
 
 
 def _i16(v: float) -> int:
+    """Rounded and saturated to int16; non-finite (a partial or diverged state) -> 0."""
     return 0 if not math.isfinite(v) else max(-32767, min(32767, int(round(v))))
+
+
+def _i32(v: float) -> int:
+    return 0 if not math.isfinite(v) else max(-2**31 + 1, min(2**31 - 1, int(round(v))))
 
 
 def global_position_int(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
     t = core.telemetry()
     x, y, z, vx, vy, vz = t.local_ned
     lat, lon = _lat_lon(home, x, y)
-    hdg = int(round(math.degrees(t.attitude[2]) * 100)) % 36000
+    hdg = _i32(math.degrees(t.attitude[2]) * 100) % 36000
     return mavlink.MAVLink_global_position_int_message(
-        t.time_boot_ms, lat, lon, int(round((home.alt_m - z) * 1000)), int(round(-z * 1000)),
+        t.time_boot_ms, lat, lon, _i32((home.alt_m - z) * 1000), _i32(-z * 1000),
         _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), hdg)
 
 
