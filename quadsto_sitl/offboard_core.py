@@ -16,12 +16,12 @@ Invalid samples (NaN/inf, absurd magnitudes, time going backwards) are skipped a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from .actuation import ActuationScales, controls_from_wrench, N_CONTROLS
-from .cascade import S_Z1H, S_Z2H, CascadeConfig, CascadeController
+from .cascade import S_Z1H, CascadeConfig, CascadeController
 from .frames import body_flu_from_frd, euler_paper_from_ned, euler_rates_from_body_rates, \
     unwrap_near, vec_paper_from_ned
 from .params import Airframe, ConfigError
