@@ -36,36 +36,34 @@ __all__ = ["render", "add_arguments", "run"]
 EXIT_OK, EXIT_USAGE, EXIT_NOTHING_HEARD = 0, 2, 3
 REFRESH_HZ = 8.0
 ZENOH_PERIOD_S = 1.0
-CHANNELS = ("roll", "pitch", "yaw", "x", "y", "z")
+MAX_LINK_ROWS = 10
+MAX_EVENT_ROWS = 5
 
 
 def _f(v, fmt="{:+.3f}") -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
 
 
-def _status_panel(st: MonitorState, snap: dict) -> Panel:
+def _status(snap: dict) -> Panel:
     hb = snap["heartbeat"]
-    t = Table.grid(padding=(0, 2))
-    t.add_column(style="bold")
-    t.add_column()
     if hb is None:
-        t.add_row("vehicle", "waiting for a HEARTBEAT...")
+        text = "waiting for a HEARTBEAT..."
     else:
         armed = "[bold green]ARMED[/]" if hb["armed"] else "[yellow]DISARMED[/]"
         status = hb["system_status"]
         status = f"[bold red]{status}[/]" if status in ("CRITICAL", "EMERGENCY") else status
-        t.add_row("vehicle", f"sysid {snap['sysid']}  {hb['type']} / {hb['autopilot']}")
-        t.add_row("mode", f"{hb['mode']}   {armed}   status {status}   "
-                          f"landed {snap['landed_state'] or '-'}")
-    t.add_row("boot time", _f(snap["time_boot_s"], "{:.3f} s"))
+        text = (f"sysid {snap['sysid']}  {hb['type']} / {hb['autopilot']}   boot time "
+                f"{_f(snap['time_boot_s'], '{:.3f} s')}\n"
+                f"{hb['mode']}   {armed}   status {status}   landed {snap['landed_state'] or '-'}")
     unhealthy = snap["sensors_unhealthy"]
-    t.add_row("health", "[red]" + ", ".join(unhealthy) + "[/]" if unhealthy else "all enabled ok")
-    return Panel(t, title="status", border_style="cyan")
+    text += "\nhealth: " + ("[red]" + ", ".join(unhealthy) + "[/]" if unhealthy
+                            else "all enabled sensors ok")
+    return Panel(text, title="vehicle", border_style="cyan")
 
 
 def _state_table(snap: dict) -> Table:
     t = Table(title="state: NED/FRD as sent, paper frame z up (NWU/FLU), controller's STO",
-              expand=True)
+              expand=True, padding=(0, 1))
     t.add_column("", no_wrap=True)
     for col in ("roll", "pitch", "yaw", "x", "y", "z"):
         t.add_column(col, justify="right")
@@ -85,52 +83,55 @@ def _state_table(snap: dict) -> Table:
     return t
 
 
-def _setpoint_table(snap: dict) -> Table:
-    t = Table(title="applied setpoint (ACTUATOR_CONTROL_TARGET group 0)", expand=True)
-    for col in ("roll torque", "pitch torque", "yaw torque", "thrust"):
-        t.add_column(col, justify="right")
+def _setpoint_line(snap: dict) -> str:
     sp = snap["setpoint"]
-    t.add_row(*(_f(v) for v in sp) if sp else ("-",) * 4)
-    return t
+    values = ("-" if sp is None else
+              f"roll {sp[0]:+.3f} pitch {sp[1]:+.3f} yaw {sp[2]:+.3f} thrust {sp[3]:.3f}")
+    return f"[bold]setpoint applied[/], normalised: {values}"
 
 
-def _disturbance_panel(snap: dict) -> Panel:
-    lines = [f"STATUSTEXT: {snap['disturbance']}"]
+def _disturbance_lines(snap: dict) -> str:
+    lines = [f"[bold]disturbances[/] STATUSTEXT: {snap['disturbance']}"]
     if snap["zenoh_active"] is not None:
-        lines.append(f"Zenoh query: {len(snap['zenoh_active'])} active")
-        for e in snap["zenoh_active"][:6]:
+        lines[0] += f";  Zenoh query: {len(snap['zenoh_active'])} active"
+        groups: dict[tuple, list[str]] = {}  # same waveform on several channels: one line
+        for e in snap["zenoh_active"]:
             where = e.get("channel") or f"{e.get('target')} {e.get('axis')}"
-            vals = ", ".join(f"{k}={v}" for k, v in e.items()
-                             if k not in ("type", "target", "channel", "axis"))
-            lines.append(f"  {e.get('type')} on {where}: {vals}")
-    return Panel("\n".join(lines), title="disturbances", border_style="yellow")
+            vals = " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                            for k, v in e.items()
+                            if k not in ("type", "target", "channel", "axis"))
+            groups.setdefault((e.get("type"), vals), []).append(where)
+        for (kind, vals), wheres in list(groups.items())[:6]:
+            lines.append(f"  {kind} on {', '.join(wheres)}: {vals}")
+    return "\n".join(lines)
 
 
-def _link_table(st: MonitorState, snap: dict) -> Table:
+def _link_table(snap: dict) -> Table:
     lk = snap["link"]
-    t = Table(title=f"link: {lk['messages']} messages, seq lost {lk['seq_lost']} "
-                    f"({lk['loss_fraction'] * 100:.2f} %), longest gap {lk['max_gap_s']:.2f} s, "
-                    f"vehicle silent {_f(lk['silent_s'], '{:.2f}')} s", expand=True)
+    t = Table(title=f"link: {lk['messages']} msgs, seq lost {lk['seq_lost']} "
+                    f"({lk['loss_fraction'] * 100:.2f} %), max gap {lk['max_gap_s']:.2f} s, "
+                    f"silent {_f(lk['silent_s'], '{:.2f}')} s", expand=True,
+              padding=(0, 1))
     t.add_column("message")
     t.add_column("rate (Hz)", justify="right")
     t.add_column("count", justify="right")
-    for kind, n in sorted(lk["counts"].items(), key=lambda kv: -kv[1])[:12]:
+    for kind, n in sorted(lk["counts"].items(), key=lambda kv: -kv[1])[:MAX_LINK_ROWS]:
         t.add_row(kind, f"{lk['rates_hz'][kind]:.1f}", str(n))
     return t
 
 
-def _events_panel(snap: dict) -> Panel:
-    ev = snap["events"][-6:]
-    text = "\n".join(f"{_f(t, '{:8.3f}')} {sev:8s} {msg}" for t, sev, msg in ev) or "(none)"
-    return Panel(text, title="STATUSTEXT", border_style="blue")
+def _events(snap: dict) -> str:
+    ev = snap["events"][-MAX_EVENT_ROWS:]
+    body = "\n".join(f"  {_f(t, '{:8.3f}')} {sev:8s} {msg}" for t, sev, msg in ev)
+    return "[bold]STATUSTEXT[/] (boot time, severity, text)\n" + (body or "  (none)")
 
 
 def render(st: MonitorState, now_s: float, source: str):
-    """The whole screen as one rich renderable."""
+    """The whole screen as one rich renderable (about 40 lines)."""
     snap = st.snapshot(now_s)
-    return Group(f"[bold]quadsto-gcs monitor[/] on {source}", _status_panel(st, snap),
-                 _state_table(snap), _setpoint_table(snap), _disturbance_panel(snap),
-                 _link_table(st, snap), _events_panel(snap))
+    return Group(f"[bold]quadsto-gcs monitor[/] on {source}", _status(snap), _state_table(snap),
+                 _setpoint_line(snap), _disturbance_lines(snap), _link_table(snap),
+                 _events(snap))
 
 
 # ---------------------------------------------------------------------------- CLI
@@ -225,6 +226,9 @@ def run(args) -> int:
     except Exception as exc:
         print(f"quadsto-gcs monitor: cannot open {args.connect}: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    if args.connect.startswith("udpin:"):  # say where we listen (port 0 = the kernel's pick)
+        host, port = conn.port.getsockname()[:2]
+        print(f"monitor: listening on {host}:{port}", file=sys.stderr, flush=True)
     st = MonitorState(sysid=args.sysid)
     zen = _ZenohPoller(args.zenoh, args.vehicle) if args.zenoh else None
     deadline = time.monotonic() + (args.duration_s if args.duration_s else math.inf)

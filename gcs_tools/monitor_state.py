@@ -19,6 +19,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from quadsto_sitl import frames
 
+from .tlog import add_statustext
+
 __all__ = ["LinkHealth", "MonitorState", "enum_name"]
 
 RATE_WINDOW_S = 2.0
@@ -114,6 +116,7 @@ class MonitorState:
     zenoh_sim_time_s: float | None = None
     vehicle_heard_s: float | None = None
     _chunks: dict = field(default_factory=dict)
+    _raw_events: list = field(default_factory=list)
 
     def feed(self, msg, now_s: float) -> None:
         kind = msg.get_type()
@@ -166,16 +169,14 @@ class MonitorState:
                                   for b in range(32) if bad & (1 << b)]
 
     def _on_statustext(self, m, now_s) -> None:
-        text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
-        chunk_id = getattr(m, "id", 0)
-        if chunk_id:  # MAVLink 2 chunked text: collect until a chunk shorter than 50 bytes
-            parts = self._chunks.setdefault(chunk_id, [])
-            parts.append(text)
-            if len(text.encode()) >= 50:
-                return
-            text = "".join(self._chunks.pop(chunk_id))
-        sev = enum_name("MAV_SEVERITY", m.severity, "MAV_SEVERITY_")
-        self.events.append((self.time_boot_s, sev, text))
+        raw = self._raw_events
+        n = len(raw)
+        add_statustext(raw, self._chunks, self.time_boot_s, m)  # joins chunks, drops copies
+        if len(raw) == n:
+            return
+        t, sev, text = raw[-1]
+        del raw[:-8]
+        self.events.append((t, enum_name("MAV_SEVERITY", sev, "MAV_SEVERITY_"), text))
         if (a := _DIST_APPLIED.search(text)) is not None:
             self.disturbance = f"{a.group(1)} entries since t={a.group(2)} s"
         elif (c := _DIST_CLEARED.search(text)) is not None:

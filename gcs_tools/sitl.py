@@ -199,10 +199,11 @@ class SitlVehicle:
 
 def start_vehicle(*args: str, out_dir: str | Path, offboard_port: int | None = None,
                   zenoh: bool = False, name: str = "quad1", ready_timeout_s: float = 60.0,
-                  forward_gcs_to: tuple[str, int] | None = None) -> SitlVehicle:
+                  forward_gcs_to: tuple[str, int] | None = None,
+                  zenoh_endpoint: str | None = None) -> SitlVehicle:
     """Start `quadsto-vehicle ARGS` on loopback: GCS link to a new recorder (gcs.tlog in
     out_dir; relaying to `forward_gcs_to` if given), its own tlog (vehicle.tlog), offboard
-    link to `offboard_port`, Zenoh if asked."""
+    link to `offboard_port`, Zenoh if asked (on `zenoh_endpoint`, default a free port)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     gcs = GcsRecorder(out / "gcs.tlog", forward_to=forward_gcs_to)
@@ -210,7 +211,7 @@ def start_vehicle(*args: str, out_dir: str | Path, offboard_port: int | None = N
     extra = ["--tlog", str(tlog), "--vehicle-name", name]
     endpoint = None
     if zenoh:
-        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        endpoint = zenoh_endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
         extra += ["--zenoh-endpoint", endpoint]
     try:
         handle = launch_vehicle(*extra, *args, gcs_target=gcs.port, offboard_target=offboard_port,
@@ -335,7 +336,8 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
         vehicle_args: tuple = (), daemon_args: tuple = (), disturbance: dict | None = None,
         zenoh: bool | None = None, timeout_s: float = 180.0, on_vehicle=None,
         on_running=None, keep_vehicle: bool = False, disturb_process: bool = False,
-        forward_gcs_to: tuple[str, int] | None = None) -> Flight:
+        forward_gcs_to: tuple[str, int] | None = None,
+        zenoh_endpoint: str | None = None) -> Flight:
     """Fly one trajectory with the offboard daemon; return when the daemon exits.
 
     disturbance : a document accepted by the vehicle before the daemon starts (give it a
@@ -346,6 +348,7 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
     disturb_process : put the disturbance with a `quadsto-gcs disturb` process instead of an
         in-process Zenoh session.
     forward_gcs_to : relay the GCS link to this (host, port), e.g. ("127.0.0.1", 14550).
+    zenoh_endpoint : the vehicle's Zenoh listen endpoint (default: a free port).
     """
     out = Path(out_dir)
     zenoh = bool(disturbance) if zenoh is None else zenoh
@@ -359,13 +362,14 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
         if disturbance is None:
             daemon = launch_offboard(*dargs)
             vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=daemon.port,
-                                    zenoh=zenoh, forward_gcs_to=forward_gcs_to)
+                                    zenoh=zenoh, forward_gcs_to=forward_gcs_to,
+                                    zenoh_endpoint=zenoh_endpoint)
             if on_vehicle is not None:
                 on_vehicle(vehicle)
         else:
             port = free_udp_port()
             vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=port, zenoh=True,
-                                    forward_gcs_to=forward_gcs_to)
+                                    forward_gcs_to=forward_gcs_to, zenoh_endpoint=zenoh_endpoint)
             if disturb_process:
                 event = push_disturbance_process(vehicle, disturbance, out / "disturbance.json")
             else:

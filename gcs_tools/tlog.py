@@ -23,7 +23,8 @@ from typing import BinaryIO, Iterator
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["TlogWriter", "TlogStats", "iter_tlog", "Flight", "load_flight", "TlogError"]
+__all__ = ["TlogWriter", "TlogStats", "iter_tlog", "Flight", "load_flight", "TlogError",
+           "add_statustext"]
 
 _TS = struct.Struct(">Q")
 _V1, _V2 = 0xFE, 0xFD
@@ -204,7 +205,7 @@ class Flight:
         return None
 
 
-def _statustext(out: list, chunks: dict, t_s: float, m) -> None:
+def add_statustext(out: list, chunks: dict, t_s: float, m) -> None:
     """Append a STATUSTEXT. MAVLink 2 chunks (id != 0) are joined by chunk_seq up to the one
     shorter than 50 bytes; copies (the same text on the other link) are dropped."""
     text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
@@ -278,7 +279,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
             armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             fl.armed.append((last_t, armed, int(m.system_status)))
         elif kind == "STATUSTEXT":
-            _statustext(fl.statustext, chunks, last_t, m)
+            add_statustext(fl.statustext, chunks, last_t, m)
     fl.att_t_s, fl.att = np.array(att_t), np.array(att).reshape(-1, 6)
     fl.pos_t_s, fl.pos = np.array(pos_t), np.array(pos).reshape(-1, 6)
     fl.act_t_s, fl.act = np.array(act_t), np.array(act).reshape(-1, 4)
