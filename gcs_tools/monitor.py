@@ -1,11 +1,12 @@
 """`quadsto-gcs monitor`: a live terminal view of a vehicle over MAVLink.
 
-Listens like a ground station (default `udpin:0.0.0.0:14550`, any pymavlink connection string
-works; a .tlog file is replayed at once and its final state shown) and shows mode, armed state, system status, attitude, position
-(NED as sent and in the paper frame), the setpoint the vehicle applied (ACTUATOR_CONTROL_TARGET),
-the offboard controller's STO estimates (DEBUG_FLOAT_ARRAY "sto", which the daemon sends to
-the vehicle and, with `--estimates-to`, to this port), active disturbances (from STATUSTEXT, or
-from the vehicle's Zenoh queryable with --zenoh) and link health (rates, sequence loss, gaps).
+Listens like a ground station (default `udpin:0.0.0.0:14550`; any pymavlink connection string
+works; a .tlog file is replayed at once and its final state shown) and shows mode, armed
+state, system status, attitude, position (NED as sent and in the paper frame), the setpoint
+the vehicle applied (ACTUATOR_CONTROL_TARGET), the offboard controller's STO estimates
+(DEBUG_FLOAT_ARRAY "sto", which the daemon sends to the vehicle and, with `--estimates-to`, to
+this port), active disturbances (from STATUSTEXT, or from the vehicle's Zenoh queryable with
+--zenoh) and link health (rates, sequence loss, gaps).
 
 It only listens (sends nothing), so it can run next to QGroundControl on another port (e.g.
 behind MAVProxy `--out`). --duration-s ends it for scripts; --json prints the final state.

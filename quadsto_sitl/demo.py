@@ -77,16 +77,19 @@ def run_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     doc = None if args.no_disturbance else case3_document(start_s=0.0, doc_id="demo-case3")
     vehicle_args = ("--clock", "realtime") if args.realtime else ()
-    con.print(f"[bold]quadsto-sitl demo[/]: vehicle ({'real time' if args.realtime else 'lockstep'}), "
-              f"offboard daemon (STO + BSMC), "
+    clock = "real time" if args.realtime else "lockstep"
+    con.print(f"[bold]quadsto-sitl demo[/]: vehicle ({clock}), offboard daemon (STO + BSMC), "
               f"{'case-3 disturbance over Zenoh' if doc else 'no disturbance'}; run folder {out}")
     if args.realtime:
         _watch_hint(con)
     t0 = time.monotonic()
     try:
         # estimates at every control step: the report's roll/pitch references are exact
+        daemon_args = ("--estimates-rate-hz", "1000")
+        if args.realtime:  # the STO estimates also go to whoever watches on 14550
+            daemon_args += ("--estimates-to", "%s:%d" % GCS_WATCH_ADDR)
         flight = sitl.fly(out, duration_s=args.duration_s, vehicle_args=vehicle_args,
-                          daemon_args=("--estimates-rate-hz", "1000"),
+                          daemon_args=daemon_args,
                           disturbance=doc, disturb_process=True,
                           forward_gcs_to=GCS_WATCH_ADDR if args.realtime else None,
                           on_running=_progress_until_done(con, args.duration_s, args.json),

@@ -25,7 +25,6 @@ from quadsto_sitl.metrics import tracking_metrics  # noqa: E402
 from quadsto_sitl.trajectories import Trajectory  # noqa: E402
 
 T_ARM_S = 2.0
-STATES = ("phi", "theta", "psi", "x", "y", "z")
 ERR_AMP = 0.02 * np.arange(1, 7)
 
 
@@ -194,7 +193,8 @@ def test_report_of_a_vehicle_tlog_reproduces_the_daemon_metrics(sitl_flight, tmp
     assert gcs_main(["report", str(flight.tlog), "--out", str(out), "--json",
                      "--duration-s", str(s["duration_s"])]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["t0_source"] == "first setpoint" and doc["t0_boot_s"] == pytest.approx(s["start_ms"] / 1000, abs=1e-9)
+    assert doc["t0_source"] == "first setpoint"
+    assert doc["t0_boot_s"] == pytest.approx(s["start_ms"] / 1000, abs=1e-9)
     assert doc["attitude_reference"].startswith("controller") and doc["observer_estimates"]
     for ch in ("phi", "theta", "psi", "x", "y", "z"):  # same samples, same sums
         for k in ("ise", "iae"):

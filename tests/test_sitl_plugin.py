@@ -33,7 +33,8 @@ def test_nominal_helix_tracks_and_the_tlog_gives_the_same_metrics(sitl_flight):
     assert s["position_rms_m"] < 0.05  # the cascade holds the helix after 5 s
     assert flight.vehicle_stats["armed"] and flight.vehicle_stats["failsafe"] is None
     an = flight.analysis()
-    assert an.t0_source == "first setpoint" and an.t0_boot_s == pytest.approx(s["start_ms"] / 1000, abs=1e-9)
+    assert an.t0_source == "first setpoint"
+    assert an.t0_boot_s == pytest.approx(s["start_ms"] / 1000, abs=1e-9)
     for ch in ("psi", "x", "y", "z"):  # same samples, same rule: same numbers
         assert an.metrics[ch]["ise"] == pytest.approx(s["ise"][ch], rel=1e-6)
         assert an.metrics[ch]["iae"] == pytest.approx(s["iae"][ch], rel=1e-6)
