@@ -10,6 +10,10 @@ the next step") and timestamps, on the same monotonic clock:
   includes the vehicle -> benchmark UDP hop (~0.1 ms on loopback);
 * applied event: the vehicle's "applied" event for that put, back over Zenoh.
 
+The vehicle's events carry its monotonic clock (same host, same clock), which splits the path
+into Zenoh in (put -> callback), waiting for the next step (callback -> poll) and the step plus
+the telemetry hop (poll -> telemetry received).
+
 The step reported by the event (sim time) is checked against the telemetry's time_boot_ms.
 Prints p50 / p99 / max in ms and the vehicle's own step-period jitter, next to a baseline
 measured in the same run: a bare Zenoh put -> subscriber callback between two sessions (what
@@ -201,6 +205,9 @@ def main() -> int:
     tel = Telemetry(off)
     client = None
     acts, events, mismatched, missed = [], [], 0, 0
+    parts: dict[str, list] = {"put -> vehicle callback (Zenoh in)": [],
+                              "callback -> poll at the next step": [],
+                              "poll -> telemetry of that step received": []}
     flood = None
     vehicle_stats = {}
     try:
@@ -219,18 +226,32 @@ def main() -> int:
                 tel.watch_after = time.monotonic()
             t_put = time.monotonic()
             corr = client.put(payload)
-            ev = client.wait_for(corr, 5.0, applied=True)
-            t_ev = time.monotonic()
+            ev, acc, t_ev = None, None, None
+            end = time.monotonic() + 5.0
+            while ev is None and time.monotonic() < end:
+                e = client.next_event(end - time.monotonic())
+                if e is None or e.get("id") != corr:
+                    continue
+                if e["event"] == "accepted":
+                    acc = e
+                elif e["event"] in ("applied", "superseded", "rejected"):
+                    ev, t_ev = e, time.monotonic()
             deadline = time.monotonic() + 2.0
             while tel.hit is None and time.monotonic() < deadline:
                 time.sleep(0.0005)
             hit = tel.hit
             if trial < 5:
                 continue
-            if ev is None or hit is None:
+            if ev is None or hit is None or acc is None or ev["event"] != "applied":
                 missed += 1
                 continue
             events.append((t_ev - t_put) * 1e3)
+            # the same monotonic clock on one host: split the path at the vehicle's events
+            parts["put -> vehicle callback (Zenoh in)"].append((acc["mono_s"] - t_put) * 1e3)
+            parts["callback -> poll at the next step"].append(
+                (ev["mono_s"] - acc["mono_s"]) * 1e3)
+            parts["poll -> telemetry of that step received"].append(
+                (hit[0] - ev["mono_s"]) * 1e3)
             acts.append((hit[0] - t_put) * 1e3)
             # the telemetry of step k+1 shows a force applied during step k -> k+1
             if hit[1] != int(round(ev["sim_time_s"] * 1000)) + 1:
@@ -257,6 +278,7 @@ def main() -> int:
               "put_to_acting_step_telemetry": percentiles(acts) if acts else None,
               "put_to_applied_event": percentiles(events) if events else None,
               "missed": missed, "step_mismatch": mismatched,
+              "breakdown": {k: percentiles(v) for k, v in parts.items() if v},
               "zenoh_baseline_put_to_callback": baseline, "loadavg_at_start": load,
               "flood": flood,
               "vehicle_step_jitter": vehicle_stats.get("realtime"),
@@ -272,6 +294,8 @@ def main() -> int:
         if e:
             print(f"put -> 'applied' event back:        p50 {e['p50_ms']:.3f} ms  "
                   f"p99 {e['p99_ms']:.3f} ms  max {e['max_ms']:.3f} ms")
+        for k, v in result["breakdown"].items():
+            print(f"  {k:<42} p50 {v['p50_ms']:.3f} ms  p99 {v['p99_ms']:.3f} ms")
         b = result["zenoh_baseline_put_to_callback"]
         print(f"baseline bare Zenoh put -> callback: p50 {b['p50_ms']:.3f} ms  "
               f"p99 {b['p99_ms']:.3f} ms  max {b['max_ms']:.3f} ms  (load avg "

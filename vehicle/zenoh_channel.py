@@ -20,7 +20,8 @@ Events (UTF-8 JSON on quadsto/<v>/events)::
 
     {"event": "accepted" | "rejected" | "applied" | "superseded",
      "action": "set" | "clear", "id": <correlation id or null>, "vehicle": "<v>",
-     "sim_time_s": <float>, "seq": <int>, "reason": <str, rejected only>,
+     "sim_time_s": <float>, "seq": <int>, "mono_s": <vehicle's monotonic clock, s>,
+     "reason": <str, rejected only>,
      "entries": <int>, "start_s": [<resolved start per entry>] (applied only)}
 
 The correlation id is the put's attachment (UTF-8 text, as `quadsto-gcs disturb` sends) or else
@@ -300,7 +301,8 @@ class DisturbanceChannel:
         """Queue an event for the publisher thread; caller holds self._lock."""
         self._seq += 1
         msg = {"event": event, "action": action, "id": corr, "vehicle": self.vehicle_name,
-               "sim_time_s": self._sim_time_s, "seq": self._seq, **extra}
+               "sim_time_s": self._sim_time_s, "seq": self._seq, "mono_s": time.monotonic(),
+               **extra}
         if len(self._outbox) >= self.max_outbox:
             self.stats["events_dropped"] += 1
             return
