@@ -112,3 +112,18 @@ def test_no_vehicle_exits_3():
     port = free_port()
     r = gcs("show", "--connect", endpoint(port), "--vehicle", "ghost", "--timeout-s", "1")
     assert r.returncode == 3 and r.stderr.decode().strip()
+
+
+def test_zenoh_config_file_replaces_the_default_session(vehicle, tmp_path):
+    ch, common = vehicle
+    connect = common[common.index("--connect") + 1]
+    cfg = tmp_path / "tool.json5"
+    cfg.write_text(f"{{ mode: 'client', connect: {{ endpoints: ['{connect}'] }},\n"
+                   "  scouting: { multicast: { enabled: false } } }\n")
+    r = gcs("show", "--zenoh-config", str(cfg), "--vehicle", NAME, "--timeout-s", "20")
+    assert r.returncode == 0, r.stderr.decode()
+    assert json.loads(r.stdout)["vehicle"] == NAME
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: ")
+    r = gcs("show", "--zenoh-config", str(bad), "--vehicle", NAME, "--timeout-s", "2")
+    assert r.returncode == 3 and "zenoh config" in r.stderr.decode()
