@@ -1,6 +1,7 @@
 """`quadsto-gcs monitor` against a live vehicle + daemon, read off a real terminal (tmux).
 
-The monitor runs in a tmux pane (a pseudo-terminal, 120x60); the vehicle (real time) sends it
+The monitor runs in a tmux pane (a pseudo-terminal, 120x60; a pexpect pty where tmux is not
+installed); the vehicle (real time) sends it
 its GCS link and the daemon its STO estimates; a case-3 document is put over Zenoh mid-flight.
 The test reads the screen (`tmux capture-pane`) until it shows the armed vehicle in OFFBOARD,
 the state rows, the controller's estimates, the disturbance from STATUSTEXT and from the
@@ -32,8 +33,6 @@ class Tmux:
     """A private tmux server (own socket) with one pane running `command`."""
 
     def __init__(self, command: str, width: int = 120, height: int = 60) -> None:
-        if shutil.which("tmux") is None:
-            pytest.skip("tmux is not installed")
         self.sock = f"qsmon-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         # the pane may start at tmux's default 80x24 before the window takes -x/-y: set the
         # pty size (and what Rich reads) before the command starts
@@ -71,6 +70,58 @@ class Tmux:
                        timeout=10)
 
 
+class Pty:
+    """Fallback without tmux: a pexpect pseudo-terminal; the screen is the last frame Rich
+    painted (the text after the last header, escape sequences removed)."""
+
+    _ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]|\x1b[()][AB012]|\r")
+
+    def __init__(self, command: str, width: int = 120, height: int = 60) -> None:
+        import threading
+
+        pexpect = pytest.importorskip("pexpect")
+        self.child = pexpect.spawn("/bin/sh", ["-c", command], dimensions=(height, width),
+                                   encoding="utf-8", codec_errors="replace",
+                                   env={**os.environ, "COLUMNS": str(width),
+                                        "LINES": str(height), "TERM": "xterm"})
+        self.pane_pid = self.child.pid
+        self._text = ""
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                chunk = self.child.read_nonblocking(65536, timeout=0.2)
+            except Exception as exc:  # TIMEOUT: keep reading; EOF: done
+                if type(exc).__name__ == "TIMEOUT":
+                    continue
+                return
+            with self._lock:
+                self._text = (self._text + chunk)[-400_000:]
+
+    def screen(self) -> str:
+        with self._lock:
+            text = self._ANSI.sub("", self._text)
+        i = text.rfind("quadsto-gcs monitor on")
+        return text[i:] if i >= 0 else text
+
+    wait_screen = Tmux.wait_screen
+
+    def close(self) -> None:
+        try:
+            os.kill(self.pane_pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        self.child.close(force=True)
+
+
+def terminal(command: str):
+    """tmux when installed (a real screen), else a pexpect pty."""
+    return Tmux(command) if shutil.which("tmux") else Pty(command)
+
+
 def _row(screen: str, label: str) -> list[float]:
     line = next(ln for ln in screen.splitlines() if label in ln)
     return [float(v) for v in re.findall(r"[-+]\d+\.\d+", line.split(label, 1)[1])]
@@ -84,7 +135,7 @@ def test_monitor_shows_a_live_flight_in_a_terminal(tmp_path):
     cmd = (f"cd {REPO} && MAVLINK20=1 {sys.executable} -m gcs_tools.cli monitor "
            f"--connect udpin:127.0.0.1:0 --zenoh {endpoint} --vehicle quad1 "
            f"--duration-s 90 2>{err}")
-    tm = Tmux(cmd)
+    tm = terminal(cmd)
     try:
         end = time.monotonic() + 30
         while time.monotonic() < end and "listening on" not in (
