@@ -31,13 +31,12 @@ from .cascade import CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, config_from_mappi
 from .observer import KINDS as OBSERVER_KINDS  # noqa: E402
 from .offboard_core import END_MODES, OffboardCore  # noqa: E402
 from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml  # noqa: E402
+from .telemetry_wire import ID_ATTITUDE, ID_LPOS, decode_telemetry  # noqa: E402
 from .trajectories import KINDS as TRAJECTORY_KINDS, Trajectory, figure8, helix, hover  # noqa: E402
 
 EXIT_OK, EXIT_USAGE, EXIT_VEHICLE = 0, 2, 3
 SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
 PERIOD_PARAM = "QS_CTRL_MS"
-ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
-ID_LPOS = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 LAND_LIMIT_S = 120.0  # simulated time allowed for --land-at-end to touch down
 
@@ -175,6 +174,7 @@ class OffboardDaemon:
         log(f"listening on {h}:{p}")  # port 0 in --connect: the one the system chose
         self.mav = mavlink.MAVLink(None, args.source_system, args.source_component)
         self.mav.robust_parsing = True
+        self._fast = not args.signing_key  # signed frames need pymavlink's verification
         if args.signing_key:
             self._setup_signing(signing_key(args.signing_key))
         self.est_peer = None
@@ -229,6 +229,12 @@ class OffboardDaemon:
                 return
             except OSError:
                 return
+            if self._fast:
+                frames = decode_telemetry(data)
+                if frames is not None:
+                    for mid, src, _comp, ms, v in frames:
+                        self._telemetry(mid, src, ms, v, addr)
+                    continue
             m = self.mav  # one datagram = whole frames: never join garbage to the next one
             m.buf = bytearray()
             m.buf_index = 0
@@ -262,19 +268,10 @@ class OffboardDaemon:
         if self.peer is None or self.peer != addr:
             self.peer = addr
         if mid == ID_ATTITUDE:
-            v = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
-            lp = self._lpos.pop(m.time_boot_ms, None)
-            if lp is None:
-                self._att = {m.time_boot_ms: v}
-            else:
-                self._sample(m.time_boot_ms, v, lp)
+            self._pair_attitude(m.time_boot_ms, (m.roll, m.pitch, m.yaw, m.rollspeed,
+                                                 m.pitchspeed, m.yawspeed))
         elif mid == ID_LPOS:
-            v = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
-            at = self._att.pop(m.time_boot_ms, None)
-            if at is None:
-                self._lpos = {m.time_boot_ms: v}
-            else:
-                self._sample(m.time_boot_ms, at, v)
+            self._pair_position(m.time_boot_ms, (m.x, m.y, m.z, m.vx, m.vy, m.vz))
         elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             critical = m.system_status == mavlink.MAV_STATE_CRITICAL
@@ -291,6 +288,33 @@ class OffboardDaemon:
             self.stats.statustext.append(m.text)
             if len(self.stats.statustext) > 200:
                 del self.stats.statustext[:100]
+
+    def _telemetry(self, mid: int, src: int, ms: int, v: tuple, addr) -> None:
+        """A fast-path ATTITUDE / LOCAL_POSITION_NED (see telemetry_wire)."""
+        if src != self.target or self.target == 0:
+            if self.target != 0:
+                self.stats.foreign_messages += 1
+            return
+        if self.peer != addr:
+            self.peer = addr
+        if mid == ID_ATTITUDE:
+            self._pair_attitude(ms, v)
+        else:
+            self._pair_position(ms, v)
+
+    def _pair_attitude(self, ms: int, v: tuple) -> None:
+        lp = self._lpos.pop(ms, None)
+        if lp is None:
+            self._att = {ms: v}
+        else:
+            self._sample(ms, v, lp)
+
+    def _pair_position(self, ms: int, v: tuple) -> None:
+        at = self._att.pop(ms, None)
+        if at is None:
+            self._lpos = {ms: v}
+        else:
+            self._sample(ms, at, v)
 
     # -- per sample -------------------------------------------------------------------------
     def _sample(self, ms: int, att: tuple, lpos: tuple) -> None:

@@ -1,0 +1,50 @@
+"""Fast path for the two telemetry messages the daemon reads every control step.
+
+A datagram holding only unsigned MAVLink 2 ATTITUDE / LOCAL_POSITION_NED frames with good CRCs
+is decoded here with one struct call per frame (~3x cheaper than pymavlink's parse_buffer, which
+stays the path for everything else: any other message, signed frames, bad CRCs, garbage).
+The values are exactly pymavlink's: the same little-endian float32 fields widened to float,
+trailing-zero truncation of MAVLink 2 payloads undone the same way.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+ID_LPOS = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_BODY = struct.Struct("<Iffffff")  # both messages: time_boot_ms + six float32
+_CRC_EXTRA = {ID_ATTITUDE: bytes([mavlink.MAVLink_attitude_message.crc_extra]),
+              ID_LPOS: bytes([mavlink.MAVLink_local_position_ned_message.crc_extra])}
+_PAD = b"\0" * _BODY.size
+_x25 = mavlink.x25crc
+
+
+def decode_telemetry(data: bytes) -> list[tuple[int, int, int, int, tuple]] | None:
+    """[(msgid, sysid, compid, time_boot_ms, six values), ...], or None: use parse_buffer."""
+    out = []
+    i = 0
+    n = len(data)
+    while i < n:
+        if n - i < 12 or data[i] != 0xFD or data[i + 2] != 0:  # not v2, or signed/flags
+            return None
+        plen = data[i + 1]
+        end = i + 10 + plen
+        if plen > _BODY.size or end + 2 > n:
+            return None
+        mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        extra = _CRC_EXTRA.get(mid)
+        if extra is None:
+            return None
+        crc = _x25(data[i + 1:end])
+        crc.accumulate(extra)
+        if crc.crc != data[end] | (data[end + 1] << 8):
+            return None
+        v = _BODY.unpack((data[i + 10:end] + _PAD)[:_BODY.size])
+        out.append((mid, data[i + 5], data[i + 6], v[0], v[1:]))
+        i = end + 2
+    return out or None
