@@ -32,6 +32,7 @@ import numpy as np
 from quadsto_sitl import figures, frames
 from quadsto_sitl.metrics import position_rms_m, tracking_metrics
 from quadsto_sitl.model import STATE_NAMES
+from quadsto_sitl.offboard import build_trajectory
 from quadsto_sitl.trajectories import KINDS, Trajectory
 
 from .tlog import Flight, TlogError, load_flight
@@ -238,7 +239,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="directory for report.md, metrics.json and figures (default: RUN_report)")
     p.add_argument("--json", action="store_true", help="print the metrics document as JSON")
     p.add_argument("--trajectory", default="helix", choices=tuple(KINDS),
-                   help="reference the flight is compared with (default helix)")
+                   help="reference the flight is compared with, as `quadsto-sitl offboard "
+                        "--trajectory` flies it (default helix)")
     p.add_argument("--t0", default="auto", metavar="auto|setpoint|arm|SECONDS",
                    help="trajectory time origin, vehicle boot time (default: first setpoint "
                         "with thrust, else arming)")
@@ -262,7 +264,7 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     tlog = Path(args.tlog)
     try:
-        an = analyse(load_flight(tlog, args.sysid), Trajectory(args.trajectory), args.t0,
+        an = analyse(load_flight(tlog, args.sysid), build_trajectory(args.trajectory), args.t0,
                      args.duration_s)
     except TlogError as exc:
         print(f"quadsto-gcs report: {exc}", file=sys.stderr)

@@ -323,11 +323,11 @@ class Flight:
     def analysis(self):
         """gcs_tools.report.analyse of the vehicle tlog over the daemon's trajectory window."""
         if self._analysis is None:
-            from quadsto_sitl.trajectories import Trajectory
+            from quadsto_sitl.offboard import build_trajectory
 
             from .report import analyse
             from .tlog import load_flight
-            self._analysis = analyse(load_flight(self.tlog), Trajectory(self.trajectory),
+            self._analysis = analyse(load_flight(self.tlog), build_trajectory(self.trajectory),
                                      duration_s=self.summary.get("duration_s"))
         return self._analysis
 

@@ -185,13 +185,16 @@ def test_bad_inputs_give_one_line_and_exit_2(tmp_path, capsys):
 # ------------------------------------------------------------------ live vehicle tlogs
 
 @pytest.mark.sitl
-def test_report_of_a_vehicle_tlog_reproduces_the_daemon_metrics(sitl_flight, tmp_path, capsys):
+@pytest.mark.parametrize("trajectory", ["helix", "figure8"])
+def test_report_of_a_vehicle_tlog_reproduces_the_daemon_metrics(sitl_flight, tmp_path, capsys,
+                                                                trajectory):
     # estimates every control step (4 ms): the tracked roll/pitch references are all in the tlog
-    flight = sitl_flight(duration_s=6.0, daemon_args=("--estimates-rate-hz", "250"))
+    flight = sitl_flight(duration_s=6.0, trajectory=trajectory,
+                         daemon_args=("--estimates-rate-hz", "250"))
     s = flight.summary
     out = tmp_path / "rep"
-    assert gcs_main(["report", str(flight.tlog), "--out", str(out), "--json",
-                     "--duration-s", str(s["duration_s"])]) == 0
+    assert gcs_main(["report", str(flight.tlog), "--out", str(out), "--json", "--trajectory",
+                     trajectory, "--duration-s", str(s["duration_s"])]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["t0_source"] == "first setpoint"
     assert doc["t0_boot_s"] == pytest.approx(s["start_ms"] / 1000, abs=1e-9)
