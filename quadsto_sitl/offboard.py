@@ -1,6 +1,7 @@
 """`quadsto-sitl offboard`: the STO + BSMC cascade flying a vehicle over MAVLink (PX4 offboard style).
 
-A thin shell around OffboardCore: a raw UDP socket and pymavlink's parser, a phase machine
+A thin shell around OffboardCore: a raw UDP socket, pymavlink's parser (with a fast path for
+the per-step telemetry, quadsto_sitl.telemetry_wire), a phase machine
 (heartbeat -> parameters -> pre-arm setpoint stream -> arm -> trajectory -> hold/land -> exit)
 and the outputs (DEBUG_FLOAT_ARRAY "sto" estimates, a CSV run log, a JSON summary). Every
 setpoint answers one telemetry sample and carries its time (time_usec = time_boot_ms * 1000),
