@@ -118,17 +118,23 @@ class DisturbClient:
         return corr
 
     def wait_for(self, corr: str, timeout_s: float, *, applied: bool = False) -> dict | None:
-        """The vehicle's answer to `corr`: its rejected event, else accepted (or applied)."""
+        """The vehicle's answer to `corr`: its rejected event, else accepted (or applied).
+
+        With applied=True and no "applied" in time, the "accepted" event if one came, else None.
+        """
         deadline = time.monotonic() + timeout_s
         want = ("applied", "superseded") if applied else ("accepted", "applied", "superseded")
+        accepted = None
         while True:
             ev = self.next_event(deadline - time.monotonic())
             if ev is None:
-                return None
+                return accepted
             if ev.get("id") != corr and corr not in (ev.get("ids") or ()):
                 continue
             if ev.get("event") == "rejected" or ev.get("event") in want:
                 return ev
+            if ev.get("event") == "accepted":
+                accepted = ev
 
     def send(self, payload: bytes, *, timeout_s: float = 5.0, clear: bool = False,
              applied: bool = False, corr_id: str | None = None) -> dict | None:
@@ -281,6 +287,11 @@ def run(args) -> int:
             payload, corr = _payload_for(args)
             ev = client.send(payload, timeout_s=timeout_s, corr_id=corr,
                              applied=getattr(args, "wait_applied", False))
+        if getattr(args, "wait_applied", False) and ev is not None and ev["event"] == "accepted":
+            print(f"quadsto-gcs disturb: accepted at sim time {ev['sim_time_s']:.6f} s but not "
+                  f"applied within {timeout_s:g} s: is the vehicle stepping? (in lockstep it "
+                  f"steps only when its controller answers)", file=sys.stderr)
+            return EXIT_NO_ANSWER
         return _report(ev, timeout_s)
     finally:
         client.close()

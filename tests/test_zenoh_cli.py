@@ -127,3 +127,12 @@ def test_zenoh_config_file_replaces_the_default_session(vehicle, tmp_path):
     bad.write_text("{ mode: ")
     r = gcs("show", "--zenoh-config", str(bad), "--vehicle", NAME, "--timeout-s", "2")
     assert r.returncode == 3 and "zenoh config" in r.stderr.decode()
+
+
+def test_wait_applied_on_a_vehicle_that_does_not_step_says_so():
+    port = free_port()
+    with DisturbanceChannel("qidle", endpoint=endpoint(port)):  # nobody calls poll()
+        r = gcs("step", "--connect", endpoint(port), "--vehicle", "qidle", "--channel", "x",
+                "--amplitude", "0.1", "--wait-applied", "--timeout-s", "2")
+    assert r.returncode == 3
+    assert "accepted at sim time 0.000000 s but not applied within 2 s" in r.stderr.decode()
