@@ -115,3 +115,25 @@ def test_controller_loss_in_real_time_triggers_failsafe_and_landing(sitl_flight)
     assert later is not None
     stats = flight.vehicle.stop()
     assert stats["failsafe"] == "land" or not stats["armed"]
+
+
+def test_gcs_relay_lets_a_ground_station_watch_and_talk(tmp_path):
+    """What `demo --realtime` does for QGroundControl on 14550, here on a free port."""
+    from gcs_tools import sitl
+    from vehicle.launch import Peer
+
+    with Peer() as qgc:
+        v = sitl.start_vehicle("--clock", "realtime", out_dir=tmp_path,
+                               forward_gcs_to=("127.0.0.1", qgc.port))
+        try:
+            hb = qgc.recv("HEARTBEAT", timeout_s=20)
+            assert hb is not None and hb.get_srcSystem() == 1  # relayed vehicle stream
+            recorder = ("127.0.0.1", v.gcs.port)
+            qgc.send_to(recorder, mavlink.MAVLink_param_request_read_message(
+                1, 1, b"COM_OF_LOSS_T", -1))
+            pv = qgc.recv("PARAM_VALUE", timeout_s=10,
+                          cond=lambda m: m.param_id == "COM_OF_LOSS_T")
+            assert pv is not None and pv.param_value == pytest.approx(1.0)  # answered back
+            assert v.gcs.relayed > 2 and v.gcs.wait_for("HEARTBEAT", timeout_s=5)
+        finally:
+            v.stop()
