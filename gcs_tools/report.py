@@ -14,6 +14,11 @@ frame) its roll/pitch references are used and its estimates plotted against the 
 otherwise roll and pitch are compared with what a perfectly tracking vehicle needs for the
 reference acceleration (differential flatness: thrust along ddr + g e3 at the reference yaw).
 
+Time origin: the controller's first SET_ACTUATOR_CONTROL_TARGET with thrust is exact (the
+vehicle's own tlog records it); a ground station's tlog (MAVProxy) only has the vehicle's
+ACTUATOR_CONTROL_TARGET stream (10 Hz) and HEARTBEAT (1 Hz, wall clock: in lockstep it dates
+arming coarsely), so its origin is as late as those streams' periods; `--t0 SECONDS` fixes it.
+
 Output: report.md, metrics.json and PNG figures (the same figure functions as the offline
 runs, quadsto_sitl.figures) in --out; --json prints the metrics document.
 """

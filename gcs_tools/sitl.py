@@ -280,6 +280,10 @@ def push_disturbance_process(vehicle: SitlVehicle, document: dict, path: str | P
         proc.kill()
         proc.communicate()
         raise SitlError(f"quadsto-gcs disturb did not finish in {timeout_s:g} s") from None
+    except BaseException:  # Ctrl-C: the client goes too
+        proc.kill()
+        proc.wait()
+        raise
     if proc.returncode == 0:
         return {"event": "accepted", "output": out.strip(), "pid": proc.pid}
     if proc.returncode == 1:

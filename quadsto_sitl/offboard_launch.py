@@ -125,5 +125,9 @@ def launch_offboard(*args: str, timeout_s: float = 60.0, env: dict | None = None
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             stdin=subprocess.DEVNULL, text=True, env=full_env)
     h = OffboardHandle(proc)
-    h.wait_port(timeout_s)
+    try:
+        h.wait_port(timeout_s)
+    except BaseException:  # Ctrl-C while waiting: do not leave the process behind
+        h.stop()
+        raise
     return h

@@ -141,7 +141,11 @@ def launch_vehicle(*args: str, gcs_target: int | None = None, offboard_target: i
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
                                 text=True, bufsize=1, env=full_env)
     handle = VehicleHandle(proc, err_path)
-    handle.wait_ready(timeout_s)
+    try:
+        handle.wait_ready(timeout_s)
+    except BaseException:  # Ctrl-C while waiting: do not leave the process behind
+        handle.stop()
+        raise
     return handle
 
 
