@@ -2,7 +2,9 @@
 
 Input the vehicle refuses is counted here (see ``Counters``): ``malformed`` (bad prefix, CRC,
 truncated frame, unknown id), ``mavlink1`` (a v1 frame), ``unsigned_rejected`` /
-``bad_signature`` (with a signing key), ``other_target`` (addressed to another system or
+``bad_signature`` / ``replayed`` (with a signing key; replayed = correctly signed but with a
+timestamp not newer than that stream's last one, i.e. a captured frame sent again),
+``other_target`` (addressed to another system or
 component), ``flood`` (a receive call hit its datagram budget, the rest waiting for the next
 call, or more than ``flood_rate`` datagrams arrived within one second).
 The link answers its configured target and, if a peer talks to it from another address
@@ -11,6 +13,7 @@ The link answers its configured target and, if a peer talks to it from another a
 
 from __future__ import annotations
 
+import hashlib
 import os
 import socket
 import time
@@ -34,7 +37,11 @@ UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_I
 class _MAVLink(mavlink.MAVLink):
     """pymavlink's parser, except that a packet failing the signature check does not move its
     stream's timestamp (pymavlink stores it before comparing signatures, so a forged packet
-    with a future timestamp would lock the real sender out)."""
+    with a future timestamp would lock the real sender out). Each failure is classified in
+    ``signature_failures`` ("replayed": the signature is right, the timestamp old;
+    "bad_signature": wrong key or tampered), in order, for the link to count."""
+
+    signature_failures: list
 
     def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 (pymavlink's)
         key = (msgbuf[-13], srcSystem, srcComponent)
@@ -46,6 +53,10 @@ class _MAVLink(mavlink.MAVLink):
                 stamps.pop(key, None)
             else:
                 stamps[key] = before
+            h = hashlib.sha256(self.signing.secret_key)
+            h.update(msgbuf[:-6])
+            genuine = h.digest()[:6] == bytes(msgbuf[-6:])
+            self.signature_failures.append("replayed" if genuine else "bad_signature")
         return ok
 
 
@@ -94,6 +105,7 @@ class Link:
         self.sock.setblocking(False)
         self.mav = _MAVLink(None, sysid, compid)
         self.mav.robust_parsing = True
+        self.mav.signature_failures = []
         self.signed = signing_key is not None
         if signing_key is not None:
             s = self.mav.signing
@@ -163,6 +175,7 @@ class Link:
         m.buf_index = 0
         m.expected_length = mavlink.HEADER_LEN_V1 + 2
         m.have_prefix_error = False
+        m.signature_failures.clear()
         try:
             msgs = m.parse_buffer(data) or []
         except Exception as exc:  # robust parsing should not raise; count it if it does
@@ -177,10 +190,16 @@ class Link:
                 if "signature" in reason.lower():
                     raw = bytes(msg.data) if hasattr(msg, "data") else b""
                     signed = len(raw) > 2 and raw[0] == mavlink.PROTOCOL_MARKER_V2 and raw[2] & 1
-                    self.counters.note("bad_signature" if signed else "unsigned_rejected",
-                                       f"{self.name}: {reason}")
+                    kind = "unsigned_rejected"
+                    if signed:
+                        fails = m.signature_failures
+                        kind = fails.pop(0) if fails else "bad_signature"
+                    self.counters.note(kind, f"{self.name}: {reason}")
                 else:
                     self.counters.note("malformed", f"{self.name}: {reason}")
+                continue
+            if msg.get_msgId() < 0:  # MAVLink_unknown: an id outside the dialect (CRC unchecked)
+                self.counters.note("malformed", f"{self.name}: unknown message id")
                 continue
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())

@@ -33,7 +33,10 @@ from .tlog import TlogWriter
 
 MAX_POLL_S = 0.05
 REJECT_COUNTERS = ("malformed", "mavlink1", "other_target", "bad_signature",
-                   "unsigned_rejected", "setpoint_nonfinite")
+                   "unsigned_rejected", "replayed", "setpoint_nonfinite")
+# Signing rejections are also announced by STATUSTEXT, at most once per second (what arrived
+# since the last announcement), so a flood of forgeries costs one message per second.
+SECURITY_COUNTERS = ("unsigned_rejected", "bad_signature", "replayed")
 
 
 class VehicleProcess:
@@ -71,6 +74,7 @@ class VehicleProcess:
         self._stop = False
         self._started_s = now
         self._last_stats_s = now
+        self._security_seen = (0, 0, 0)
 
     @staticmethod
     def _warm_up(airframe: Airframe, cfg: VehicleConfig) -> None:
@@ -122,6 +126,15 @@ class VehicleProcess:
             for m in tm.statustexts(severity, text, self._chunk_id):
                 for link in self.links:
                     link.send(m)
+
+    def announce_security(self) -> None:
+        """STATUSTEXT WARNING with the signing rejections since the last call (if any)."""
+        counts = tuple(self.counters.counts.get(n, 0) for n in SECURITY_COUNTERS)
+        new = [a - b for a, b in zip(counts, self._security_seen)]
+        if any(new):
+            self._security_seen = counts
+            self.statustext([("WARNING", f"Signing: rejected {new[0]} unsigned, {new[1]} bad "
+                              f"signature, {new[2]} replayed")])
 
     def publish_step(self) -> None:
         self.offboard.send(tm.attitude(self.core))
@@ -255,6 +268,7 @@ class VehicleProcess:
                 deadline = min(deadline, sched.next_deadline())
             if now - self._last_stats_s >= 1.0:
                 self._last_stats_s = now
+                self.announce_security()
                 self.write_stats_file()
                 if self.tlog is not None:
                     self.tlog.flush()
