@@ -34,7 +34,8 @@ from __future__ import annotations
 
 import pytest
 
-from . import sitl
+# gcs_tools.sitl (pymavlink, Zenoh, the launchers) is imported inside the fixtures: the plugin
+# itself loads in every pytest run of the environment it is installed in.
 
 
 class _Reaper:
@@ -72,6 +73,7 @@ def pytest_configure(config) -> None:
 @pytest.fixture
 def sitl_vehicle(tmp_path, _sitl_reaper):
     """Factory: start a vehicle process (see the module docstring)."""
+    from . import sitl
     count = [0]
 
     def start(*args: str, zenoh: bool = False, offboard_port: int | None = None,
@@ -102,6 +104,8 @@ def offboard_daemon(_sitl_reaper):
 def zenoh_disturber(_sitl_reaper):
     """Factory: a Zenoh disturbance handle on a vehicle started with zenoh=True."""
 
+    from . import sitl
+
     def open_(vehicle: sitl.SitlVehicle) -> sitl.Disturber:
         d = sitl.Disturber(vehicle)
         _sitl_reaper.add(d.close)
@@ -113,6 +117,7 @@ def zenoh_disturber(_sitl_reaper):
 @pytest.fixture
 def sitl_flight(tmp_path, _sitl_reaper):
     """Factory: fly a trajectory with the daemon; returns gcs_tools.sitl.Flight."""
+    from . import sitl
     count = [0]
 
     def run(**kw) -> sitl.Flight:
