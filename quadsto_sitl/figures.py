@@ -84,16 +84,31 @@ def path3d(path, pos, ref, title="3-D path", series=None) -> Path:
 
 
 def estimates(path, t, v_true, v_hat, title="STO velocity estimates") -> Path:
-    """Observer velocity estimates against the true velocities."""
+    """Observer velocity estimates against the true velocities.
+
+    The estimation error (estimate - truth) is drawn on a right-hand axis, in grey: where the
+    estimate sits on the truth, the curves alone would hide it.
+    """
     fig, axes = _grid(title)
     for j, ax in enumerate(axes):
         ax.plot(t, v_true[:, j], "k-", lw=1.2, label="true")
         ax.plot(t, v_hat[:, j], "r--", lw=1.0, label="STO estimate")
         ax.set_ylabel(RATE_LABELS[j])
         ax.grid(alpha=0.3)
+        err_ax = ax.twinx()
+        err = v_hat[:, j] - v_true[:, j]
+        err_ax.plot(t, err, color="0.6", lw=0.7, label="error (right axis)")
+        # Scale the error axis to the settled part: the initial transient would flatten it.
+        tail = np.abs(err[t >= t[0] + 0.1 * (t[-1] - t[0])]) if len(t) > 1 else np.abs(err)
+        lim = 1.5 * float(np.max(tail)) if tail.size and np.max(tail) > 0 else 0.0
+        if np.isfinite(lim) and lim > 0:
+            err_ax.set_ylim(-lim, lim)
+        err_ax.tick_params(axis="y", labelsize=7, colors="0.45")
+        if j == 0:
+            err_ax.legend(loc="lower right", fontsize=8)
     axes[2].set_xlabel("t [s]")
     axes[5].set_xlabel("t [s]")
-    axes[0].legend(loc="best", fontsize=8)
+    axes[0].legend(loc="upper right", fontsize=8)
     return _save(fig, Path(path))
 
 
