@@ -17,6 +17,7 @@ import hashlib
 import os
 import socket
 import time
+from collections import deque
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -34,14 +35,17 @@ UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_I
                          mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
 
-class _MAVLink(mavlink.MAVLink):
+class VerifyingMAVLink(mavlink.MAVLink):
     """pymavlink's parser, except that a packet failing the signature check does not move its
     stream's timestamp (pymavlink stores it before comparing signatures, so a forged packet
     with a future timestamp would lock the real sender out). Each failure is classified in
     ``signature_failures`` ("replayed": the signature is right, the timestamp old;
-    "bad_signature": wrong key or tampered), in order, for the link to count."""
+    "bad_signature": wrong key or tampered), in order, for the link to count (a bounded deque:
+    a user that never reads it keeps only the latest 64). The offboard daemon uses it too."""
 
-    signature_failures: list
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.signature_failures: deque[str] = deque(maxlen=64)
 
     def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 (pymavlink's)
         key = (msgbuf[-13], srcSystem, srcComponent)
@@ -103,9 +107,8 @@ class Link:
             pass
         self.sock.bind((bind[0], int(bind[1])))
         self.sock.setblocking(False)
-        self.mav = _MAVLink(None, sysid, compid)
+        self.mav = VerifyingMAVLink(None, sysid, compid)
         self.mav.robust_parsing = True
-        self.mav.signature_failures = []
         self.signed = signing_key is not None
         if signing_key is not None:
             s = self.mav.signing
@@ -121,6 +124,20 @@ class Link:
 
     def fileno(self) -> int:
         return self.sock.fileno()
+
+    def kernel_drops(self) -> int | None:
+        """Datagrams the kernel dropped because this socket's receive buffer was full (the
+        last column of /proc/net/udp for this socket's inode), or None where unavailable."""
+        try:
+            inode = str(os.fstat(self.sock.fileno()).st_ino)
+            with open("/proc/net/udp") as fh:
+                for line in fh:
+                    f = line.split()
+                    if len(f) > 12 and f[9] == inode:
+                        return int(f[-1])
+        except (OSError, ValueError):
+            return None
+        return None
 
     def close(self) -> None:
         self.sock.close()
@@ -193,7 +210,7 @@ class Link:
                     kind = "unsigned_rejected"
                     if signed:
                         fails = m.signature_failures
-                        kind = fails.pop(0) if fails else "bad_signature"
+                        kind = fails.popleft() if fails else "bad_signature"
                     self.counters.note(kind, f"{self.name}: {reason}")
                 else:
                     self.counters.note("malformed", f"{self.name}: {reason}")

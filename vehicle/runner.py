@@ -194,7 +194,8 @@ class VehicleProcess:
     def stats(self) -> dict:
         d = {"event": "stats", "steps": self.core.k, "sim_time_s": self.core.time_us / 1e6,
              "wall_s": self.now() - self._started_s, "armed": self.core.armed,
-             "failsafe": self.core.failsafe, "counters": self.counters.as_dict()}
+             "failsafe": self.core.failsafe, "counters": self.counters.as_dict(),
+             "kernel_drops": {link.name: link.kernel_drops() for link in self.links}}
         if self.realtime is not None:
             d["realtime"] = self.realtime.jitter_stats()
         if self.channel is not None:
