@@ -34,6 +34,7 @@ from .offboard_core import END_MODES, OffboardCore  # noqa: E402
 from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml  # noqa: E402
 from .telemetry_wire import ID_ATTITUDE, ID_LPOS, decode_telemetry  # noqa: E402
 from .trajectories import KINDS as TRAJECTORY_KINDS, Trajectory, figure8, helix, hover  # noqa: E402
+from vehicle.link import VerifyingMAVLink  # noqa: E402  (forged signatures leave no state)
 
 EXIT_OK, EXIT_USAGE, EXIT_VEHICLE = 0, 2, 3
 SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
@@ -173,7 +174,7 @@ class OffboardDaemon:
         self.sock.setblocking(False)
         h, p = self.sock.getsockname()[:2]
         log(f"listening on {h}:{p}")  # port 0 in --connect: the one the system chose
-        self.mav = mavlink.MAVLink(None, args.source_system, args.source_component)
+        self.mav = VerifyingMAVLink(None, args.source_system, args.source_component)
         self.mav.robust_parsing = True
         self._fast = not args.signing_key  # signed frames need pymavlink's verification
         if args.signing_key:
@@ -206,7 +207,9 @@ class OffboardDaemon:
         s.secret_key = key
         s.sign_outgoing = True
         s.link_id = 0
-        s.allow_unsigned_callback = lambda _mav, _msgid: True  # telemetry may come unsigned
+        # The vehicle signs everything it sends: unsigned or forged frames (spoofed telemetry,
+        # parameters, acks) are refused and counted in bad_packets.
+        s.allow_unsigned_callback = lambda _mav, _msgid: False
         s.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
 
     def send(self, msg, to=None) -> None:
@@ -282,9 +285,11 @@ class OffboardDaemon:
             self.vehicle_failsafe = critical
             self.failsafe_seen = self.failsafe_seen or critical
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
-            self.params[m.param_id] = float(m.param_value)
+            if m.param_id in SCALE_PARAMS or m.param_id == PERIOD_PARAM:  # only what it asks for
+                self.params[m.param_id] = float(m.param_value)
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
-            self.acks[m.command] = m.result
+            if m.command == CMD_ARM:  # the only command it sends; a flood cannot grow the dict
+                self.acks[m.command] = m.result
         elif mid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
             self.stats.statustext.append(m.text)
             if len(self.stats.statustext) > 200:
