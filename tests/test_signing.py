@@ -177,18 +177,22 @@ def test_gcs_link_unsigned_policy():
 
 ATTACKER = textwrap.dedent("""
     # An attacker on the same host: it listens to the GCS telemetry (an unsigned HEARTBEAT is
-    # enough to get the vehicle's GCS copies), then floods the offboard port with setpoints
-    # stamped for the steps about to come, half unsigned and half signed with a wrong key.
+    # enough to get the vehicle's GCS copies), then floods, for the steps about to come, half
+    # unsigned and half signed with a wrong key, either the vehicle's offboard port with
+    # setpoints (mode "setpoints") or the daemon's port with telemetry claiming to be the
+    # vehicle (mode "telemetry").
     import json, os, socket, sys, time
     os.environ["MAVLINK20"] = "1"
     from pymavlink.dialects.v20 import common as mavlink
     gcs, off, n_max, t_max, ctl_ms = (int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]),
                                       float(sys.argv[4]), int(sys.argv[5]))
+    telemetry = sys.argv[6] == "telemetry"
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     s.setblocking(False)
-    plain = mavlink.MAVLink(None, 245, 191)  # the daemon's identity
-    forged = mavlink.MAVLink(None, 245, 191)
+    ident = (1, 1) if telemetry else (245, 191)  # the vehicle's or the daemon's identity
+    plain = mavlink.MAVLink(None, *ident)
+    forged = mavlink.MAVLink(None, *ident)
     forged.signing.secret_key = bytes(range(32))
     forged.signing.sign_outgoing = True
     forged.signing.timestamp = int((time.time() - 1420070400) * 100_000) + 10**9
@@ -211,35 +215,40 @@ ATTACKER = textwrap.dedent("""
             for m in plain.parse_buffer(data) or []:
                 if m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
                     latest_ms = max(latest_ms, m.time_boot_ms)
-        for j in range(100):  # the next 100 steps: full thrust, full roll torque
-            stamp = (latest_ms + j * ctl_ms) * 1000
-            msg = mavlink.MAVLink_set_actuator_control_target_message(
-                stamp, 0, 1, 1, [1.0, -1.0, 1.0, 1.0, 0, 0, 0, 0])
+        for j in range(100):  # the next 100 steps
+            ms = latest_ms + j * ctl_ms
+            if telemetry:  # 30 degrees of roll, 2 m below where it is, falling
+                msgs = [mavlink.MAVLink_attitude_message(ms, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0),
+                        mavlink.MAVLink_local_position_ned_message(ms, 0.0, 0.0, 1.0, 0, 0, 3.0)]
+            else:  # full thrust, full torques
+                msgs = [mavlink.MAVLink_set_actuator_control_target_message(
+                    ms * 1000, 0, 1, 1, [1.0, -1.0, 1.0, 1.0, 0, 0, 0, 0])]
             mav, kind = (plain, "unsigned") if n % 2 else (forged, "wrong_key")
-            try:
-                s.sendto(msg.pack(mav), ("127.0.0.1", off))
-                sent[kind] += 1
-            except OSError:
-                pass
+            for msg in msgs:
+                try:
+                    s.sendto(msg.pack(mav), ("127.0.0.1", off))
+                    sent[kind] += 1
+                except OSError:
+                    pass
             n += 1
     print(json.dumps({"sent": sent, "latest_ms": latest_ms}), flush=True)
 """)
 
 
-def _run_attacker(v, n_max: int, t_max_s: float) -> subprocess.Popen:
-    gh, gp = v.gcs_addr
-    _, op = v.offboard_addr
-    return subprocess.Popen([sys.executable, "-c", ATTACKER, str(gp), str(op), str(n_max),
-                             str(t_max_s), "1"], stdout=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL)
+def _run_attacker(gcs_port: int, victim_port: int, n_max: int, t_max_s: float,
+                  mode: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", ATTACKER, str(gcs_port), str(victim_port),
+                             str(n_max), str(t_max_s), "1", mode], stdout=subprocess.PIPE,
+                            text=True, stdin=subprocess.DEVNULL)
 
 
-def _attacked_flight(signing: bool) -> tuple[dict, dict, dict]:
+def _attacked_flight(signing: bool, mode: str = "setpoints") -> tuple[dict, dict, dict]:
     key = ("--signing-key", KEY.hex()) if signing else ()
     with sitl((*VEHICLE_1KHZ, "--sensors", "partial", *key), ("--duration-s", "6", *key)
               ) as (d, v, _gcs):
         wait_for(lambda: any("armed: flying" in x for x in d.err_lines), 60, "never armed")
-        att = _run_attacker(v, 60_000, 20.0)
+        victim = v.offboard_addr[1] if mode == "setpoints" else d.port
+        att = _run_attacker(v.gcs_addr[1], victim, 60_000, 20.0, mode)
         try:
             out, _ = att.communicate(timeout=60)
         finally:
@@ -269,3 +278,12 @@ def test_the_same_attacker_wrecks_an_unsigned_flight():
     m = run_mirror(AF, helix(), CascadeConfig(), 6.0, MirrorSetup(start_ms=doc["start_ms"]))
     assert stats["counters"].get("unsigned_rejected", 0) == 0
     assert doc["iae"] != m["iae"]
+
+
+def test_spoofed_telemetry_cannot_steer_a_signed_daemon():
+    """The daemon refuses unsigned or forged telemetry that claims to come from the vehicle."""
+    doc, stats, att = _attacked_flight(signing=True, mode="telemetry")
+    assert att["sent"]["unsigned"] + att["sent"]["wrong_key"] >= 20_000 and att["latest_ms"] > 0
+    assert doc["bad_packets"] >= 1000
+    m = run_mirror(AF, helix(), CascadeConfig(), 6.0, MirrorSetup(start_ms=doc["start_ms"]))
+    assert doc["iae"] == m["iae"] and doc["ise"] == m["ise"]
