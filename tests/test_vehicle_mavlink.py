@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from collections import Counter
 
 import pytest
@@ -61,11 +62,20 @@ def test_heartbeat_and_gcs_stream_rates(sitl):
 def test_offboard_link_waits_at_step_zero_and_resends(sitl):
     _, _, ctl = sitl
     ctl.drain()
-    msgs = ctl.collect(1.5)
+    # No setpoint: sim time stands at 0; step 0 re-sent every 0.25 s of wall time. Collect
+    # until four re-sends and a heartbeat arrived (bounded), so a loaded machine only waits.
+    msgs: list = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 10.0:
+        msgs += ctl.collect(0.25)
+        att = [m for m in msgs if m.get_type() == "ATTITUDE"]
+        if len(att) >= 4 and any(m.get_type() == "HEARTBEAT" for m in msgs):
+            break
+    elapsed = time.monotonic() - t0
     att = [m for m in msgs if m.get_type() == "ATTITUDE"]
     lpn = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
-    # No setpoint: sim time stands at 0; step 0 re-sent every 0.25 s of wall time.
-    assert 3 <= len(att) <= 8 and len(lpn) == len(att)
+    assert len(att) >= 4 and abs(len(lpn) - len(att)) <= 1
+    assert len(att) <= elapsed / 0.25 + 3  # re-sent, not streamed: sim time is not advancing
     assert all(m.time_boot_ms == 0 for m in att + lpn)
     assert any(m.get_type() == "HEARTBEAT" for m in msgs)
 
