@@ -361,12 +361,13 @@ class OffboardDaemon:
             return
         if core.counters.accepted % self._est_every:
             return
-        data = [0.0] * 58
-        data[0:6] = core.velocity_estimate.tolist()
-        data[6:12] = core.position_estimate.tolist()
-        data[12:18] = core.reference.tolist()
-        data[18:24] = core.y.tolist()
-        msg = self.mav.debug_float_array_encode(ms * 1000, b"sto", 1, data)
+        data = np.zeros(58, dtype=np.float32)  # beyond float32 (a diverged estimate): inf,
+        with np.errstate(over="ignore"):        # which packs; a finite 1e39 crashed the daemon
+            data[0:6] = core.velocity_estimate
+            data[6:12] = core.position_estimate
+            data[12:18] = core.reference
+            data[18:24] = core.y
+        msg = self.mav.debug_float_array_encode(ms * 1000, b"sto", 1, data.tolist())
         self.send(msg)
         if self.est_peer:
             self.send(msg, self.est_peer)
