@@ -155,3 +155,31 @@ def test_real_time_flight_degrades_with_loss_but_flies():
     assert low["position_rms_m"] < 0.10  # a modest loss still tracks the helix
     assert high["missed_setpoints"] > low["missed_setpoints"] > 0
     assert high["telemetry_lost"] > low["telemetry_lost"] > 0
+
+
+def test_daemon_survives_estimates_beyond_float32():
+    """Found by bench_loss at 50 % loss: a diverged STO estimate (finite, > 3.4e38) made the
+    DEBUG_FLOAT_ARRAY pack raise OverflowError and killed the daemon in flight."""
+    import types
+
+    import numpy as np
+
+    from quadsto_sitl.cli import build_parser
+    from quadsto_sitl.offboard import OffboardDaemon, load_config
+
+    args = build_parser().parse_args(["offboard", "--connect", "udpin:127.0.0.1:0"])
+    airframe, cfg = load_config(args)
+    d = OffboardDaemon(args, airframe, cfg)
+    with Peer() as peer:
+        try:
+            d.peer, d._est_every = ("127.0.0.1", peer.port), 1
+            huge = np.full(6, 1e300)
+            core = types.SimpleNamespace(counters=types.SimpleNamespace(accepted=1),
+                                         velocity_estimate=huge, position_estimate=-huge,
+                                         reference=np.zeros(6), y=np.full(6, np.nan))
+            d._publish(5, core)
+            msg = peer.recv("DEBUG_FLOAT_ARRAY", 2.0)
+        finally:
+            d.close()
+    assert msg is not None and msg.data[0] == math.inf and msg.data[6] == -math.inf
+    assert math.isnan(msg.data[18]) and d.stats.estimates_sent == 1
