@@ -43,10 +43,13 @@ def lossy_flight(loss: float, *, seed: int = 1, duration_s: float = 10.0, delay_
                       seed=seed) as proxy, launch_vehicle(
                 "--clock", "realtime", "--control-ms", str(control_ms), "--sensors", "partial",
                 gcs_target=gcs.port, offboard_target=proxy.listen_port) as v:
-            doc = d.wait_json(60 + 3 * duration_s)
+            try:
+                doc = d.wait_json(60 + 3 * duration_s)
+            except RuntimeError as exc:  # the daemon died or hung: a row that says so
+                doc = {"error": f"daemon: {str(exc).splitlines()[0]}"}
             stats = v.stop()
     c = stats["counters"]
-    steps = stats["steps"]
+    steps = stats["steps"]  # (the vehicle is stopped by PID either way)
     fresh = c.get("setpoint_accepted", 0) + c.get("setpoint_ignored_disarmed", 0) + \
         c.get("setpoint_ignored_failsafe", 0)
     total = proxy.stats.to_peer + proxy.stats.to_vehicle
@@ -93,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{f('z')} {row['telemetry_lost']!s:>9} {row['missed_setpoints']:>10} "
               f"{row['steps']:>7} {str(row['failsafe'] or row['vehicle_failsafe_seen']):>9}"
               + (f"  error: {row['error']}" if row["error"] else ""), flush=True)
+    print("dropped: fraction of datagrams the proxy dropped (both directions); tlm lost: samples "
+          "missing in the daemon's time_boot_ms sequence; missed sp: vehicle steps run without a "
+          "fresh setpoint")
     if a.json:
         print(json.dumps(rows))
     return 0
