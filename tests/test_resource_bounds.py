@@ -13,6 +13,7 @@ vehicle   socket receive buffers     kernel (SO_RCVBUF 1 MiB); drops counted in 
           signing stream timestamps  only frames with a valid signature add a stream
           signature_failures         cleared per datagram
           STATUSTEXT                 sent at once, no queue; signing rejections summed 1/s
+          PARAM_REQUEST_LIST replies one full list per 0.5 s per link (param_list_throttled)
           stream schedule            fixed set of streamable ids
           real-time jitter record    preallocated, stops recording when full
           tlog                       written through (buffered file); only well-formed frames
@@ -183,3 +184,25 @@ def test_zenoh_channel_queues_stay_bounded_and_every_put_is_counted():
         assert any("more documents rejected" in t for _, t in events)
     finally:
         ch.close()
+
+
+@pytest.mark.sitl
+def test_parameter_list_flood_is_not_amplified():
+    """An unsigned-allowed PARAM_REQUEST_LIST costs a whole table of replies: a flood of them
+    gets one list per 0.5 s per link, the rest counted."""
+    n = 2000
+    with Peer() as gcs, Peer() as ctl, Peer() as flood:
+        with launch_vehicle(gcs_target=gcs.port, offboard_target=ctl.port) as v:
+            req = mavlink.MAVLink_param_request_list_message(1, 1).pack(flood.mav)
+            for _ in range(n):
+                flood.send_raw(v.gcs_addr, req)
+            flood.send_to(v.gcs_addr, mavlink.MAVLink_param_request_read_message(
+                1, 1, b"QS_CTRL_MS", -1))
+            got = flood.collect(3.0, "PARAM_VALUE")
+            stats = v.stop()
+    c = stats["counters"]
+    lists = c["gcs.rx_datagrams"] - 1 - c.get("param_list_throttled", 0)
+    table = got[0].param_count
+    assert 1 <= lists <= 8  # a few 0.5 s windows at most, however slow the machine
+    assert c["param_list_throttled"] + lists + 1 == c["gcs.rx_datagrams"]
+    assert len(got) <= lists * table + 1 and any(m.param_id == "QS_CTRL_MS" for m in got)

@@ -4,6 +4,8 @@ Every COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK: ARM_DISARM (400), GET_HOME_PO
 GET_MESSAGE_INTERVAL (510), SET_MESSAGE_INTERVAL (511), REQUEST_MESSAGE (512; 148
 AUTOPILOT_VERSION, 242 HOME_POSITION and every streamable message), REQUEST_AUTOPILOT_
 CAPABILITIES (520); anything else MAV_RESULT_UNSUPPORTED. MAVLink FTP gets a NAK.
+PARAM_REQUEST_LIST is answered at most once per PARAM_LIST_INTERVAL_S per link (counted
+``param_list_throttled``): one request is a whole table of replies.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 MSGID_BY_STREAM_PARAM = STREAM_PARAMS
 STREAM_PARAM_BY_MSGID = {v: k for k, v in STREAM_PARAMS.items()}
+PARAM_LIST_INTERVAL_S = 0.5
 
 
 def handle(proc: VehicleProcess, link: Link, msg) -> None:
@@ -128,6 +131,15 @@ def _send_param(proc: VehicleProcess, link: Link, index: int) -> None:
 
 
 def _param_list(proc: VehicleProcess, link: Link, msg) -> None:
+    # One request costs len(params) replies and may come unsigned: answer at most one full list
+    # per PARAM_LIST_INTERVAL_S per link, so a flood of requests cannot multiply into a flood
+    # of replies (ground stations ask once, MAVProxy again after 2 s; single reads are free).
+    now = proc.now()
+    if now - link.param_list_s < PARAM_LIST_INTERVAL_S:
+        proc.counters.note("param_list_throttled", f"{link.name}: list requested again within "
+                           f"{PARAM_LIST_INTERVAL_S:g} s")
+        return
+    link.param_list_s = now
     for i in range(len(proc.params)):
         _send_param(proc, link, i)
 

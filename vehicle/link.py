@@ -100,6 +100,7 @@ class Link:
         self._window_n = 0
         self.target = (target[0], int(target[1]))
         self.last_sender: tuple[str, int] | None = None
+        self.param_list_s = -1e18  # monotonic time of the last full parameter list sent
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
