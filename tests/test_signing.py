@@ -17,7 +17,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
@@ -85,7 +84,7 @@ def test_key_is_never_logged(tmp_path):
 
 
 def test_signed_accepted_unsigned_wrong_and_replayed_rejected():
-    with Peer() as gcs, Peer() as ctl, Peer(signing_key=KEY) as good, \
+    with Peer() as gcs, Peer(signing_key=KEY) as good, \
             Peer(signing_key=WRONG) as wrong, Peer() as unsigned:
         # The forger even claims the real peer's identity and a later timestamp.
         wrong.mav.srcSystem, wrong.mav.srcComponent = good.mav.srcSystem, good.mav.srcComponent
