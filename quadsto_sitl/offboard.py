@@ -11,7 +11,6 @@ stream (the vehicle's failsafe acts) and the stream resumes with the telemetry.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -32,6 +31,7 @@ from .cascade import CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, config_from_mappi
 from .observer import KINDS as OBSERVER_KINDS  # noqa: E402
 from .offboard_core import END_MODES, OffboardCore  # noqa: E402
 from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml  # noqa: E402
+from .signing import SigningKeyError, parse_signing_key  # noqa: E402
 from .telemetry_wire import ID_ATTITUDE, ID_LPOS, decode_telemetry  # noqa: E402
 from .trajectories import KINDS as TRAJECTORY_KINDS, Trajectory, figure8, helix, hover  # noqa: E402
 from vehicle.link import VerifyingMAVLink  # noqa: E402  (forged signatures leave no state)
@@ -89,22 +89,11 @@ def add_offboard_parser(subparsers) -> None:
 
 
 def signing_key(text: str) -> bytes:
-    """32-byte key: 64 hex digits, a file holding them (or 32 raw bytes), else SHA-256 of the
-    text as a passphrase (as MAVProxy does)."""
-    t = text.strip()
-    if len(t) != 64 and os.path.isfile(t):
-        raw = Path(t).read_bytes()
-        if len(raw) == 32:
-            return raw
-        t = raw.decode("ascii", "replace").strip()
-    if len(t) == 64:
-        try:
-            return bytes.fromhex(t)
-        except ValueError:
-            pass
-    if not t:
-        raise ConfigError("--signing-key must not be empty")
-    return hashlib.sha256(t.encode()).digest()
+    """The daemon's --signing-key (see quadsto_sitl.signing), as a configuration error if bad."""
+    try:
+        return parse_signing_key(text)
+    except SigningKeyError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def parse_endpoint(text: str) -> tuple[str, str, int]:

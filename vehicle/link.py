@@ -22,6 +22,8 @@ from collections import deque
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from quadsto_sitl.signing import parse_signing_key  # noqa: E402
+
 from .counters import Counters  # noqa: E402
 from .tlog import TlogWriter  # noqa: E402
 
@@ -65,21 +67,8 @@ class VerifyingMAVLink(mavlink.MAVLink):
 
 
 def parse_key(text: str) -> bytes:
-    """A 32-byte signing key from 64 hex digits or a file holding them (or 32 raw bytes)."""
-    t = text.strip()
-    if len(t) != 64 and os.path.exists(t):
-        with open(t, "rb") as fh:
-            raw = fh.read()
-        if len(raw) == 32:
-            return raw
-        t = raw.decode("ascii", "replace").strip()
-    try:
-        key = bytes.fromhex(t)
-    except ValueError:
-        raise ValueError("signing key must be 64 hex digits or a file holding them") from None
-    if len(key) != 32:
-        raise ValueError(f"signing key must be 32 bytes (64 hex digits), got {len(key)} bytes")
-    return key
+    """The vehicle's --signing-key (see quadsto_sitl.signing)."""
+    return parse_signing_key(text)
 
 
 class Link:
