@@ -13,10 +13,11 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import threading
+
+from .procs import stop_process
 
 _LISTEN = re.compile(r"offboard: listening on ([\d.]+):(\d+)")
 
@@ -85,15 +86,7 @@ class OffboardHandle:
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """SIGTERM by PID, wait, SIGKILL if needed."""
-        if self.proc.poll() is None:
-            try:
-                os.kill(self.pid, signal.SIGTERM)
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                os.kill(self.pid, signal.SIGKILL)
-                self.proc.wait(timeout_s)
-            except ProcessLookupError:
-                pass
+        stop_process(self.proc, timeout_s)
 
     def __enter__(self) -> "OffboardHandle":
         return self

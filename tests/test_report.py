@@ -22,6 +22,7 @@ from gcs_tools.cli import main as gcs_main  # noqa: E402
 from gcs_tools.tlog import TlogError, TlogStats, TlogWriter, iter_tlog, load_flight  # noqa: E402
 from quadsto_sitl import frames  # noqa: E402
 from quadsto_sitl.metrics import tracking_metrics  # noqa: E402
+from quadsto_sitl.procs import stop_process  # noqa: E402
 from quadsto_sitl.trajectories import Trajectory  # noqa: E402
 
 T_ARM_S = 2.0
@@ -238,16 +239,7 @@ def _wait_line(proc, needle: str, timeout_s: float) -> list[str]:
 
 
 def _stop(proc) -> None:
-    import signal
-    import subprocess
-
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(10)
+    stop_process(proc)
 
 
 @pytest.mark.sitl

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import subprocess
 import threading
 import time
@@ -15,6 +14,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from quadsto_sitl.procs import stop_process  # noqa: E402
 from vehicle.launch import free_udp_port, launch_vehicle  # noqa: E402
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
@@ -42,12 +42,7 @@ def test_mavproxy_connects_loads_params_shows_mode_and_attitude(tmp_path):
                     break
                 time.sleep(0.1)
         finally:
-            os.kill(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait(10)
+            stop_process(proc)
             reader.join(10)
         text = "".join(lines)
         stats = v.stop()

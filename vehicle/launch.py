@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -25,6 +24,8 @@ from collections import deque
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from quadsto_sitl.procs import stop_process  # noqa: E402
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -94,15 +95,7 @@ class VehicleHandle:
 
     def stop(self, timeout_s: float = 10.0) -> dict | None:
         """SIGTERM the process (by PID), wait, SIGKILL if needed; returns its stats line."""
-        if self.proc.poll() is None:
-            try:
-                os.kill(self.pid, signal.SIGTERM)
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                os.kill(self.pid, signal.SIGKILL)
-                self.proc.wait(timeout_s)
-            except ProcessLookupError:
-                pass
+        stop_process(self.proc, timeout_s)
         self._reader.join(timeout_s)
         return self.final_stats
 
