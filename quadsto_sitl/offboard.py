@@ -3,10 +3,19 @@
 A thin shell around OffboardCore: a raw UDP socket, pymavlink's parser (with a fast path for
 the per-step telemetry, quadsto_sitl.telemetry_wire), a phase machine
 (heartbeat -> parameters -> pre-arm setpoint stream -> arm -> trajectory -> hold/land -> exit)
-and the outputs (DEBUG_FLOAT_ARRAY "sto" estimates, a CSV run log, a JSON summary). Every
+and the outputs (DEBUG_FLOAT_ARRAY "sto" estimates, a CSV run log written as it goes, a JSON
+summary). Every
 setpoint answers one telemetry sample and carries its time (time_usec = time_boot_ms * 1000),
 which is what the vehicle's lockstep waits for. No telemetry, no setpoints: a gap stops the
 stream (the vehicle's failsafe acts) and the stream resumes with the telemetry.
+
+A vehicle that restarts in flight (its time_boot_ms goes back by more than RESTART_BACK_MS on
+RESTART_CONFIRM samples in a row) or is disarmed in flight by something else than the daemon
+(a HEARTBEAT without SAFETY_ARMED, not in failsafe, after an armed one) no longer obeys: the
+daemon logs it, then either re-arms it (parameters read again, pre-arm stream, ARM, a fresh
+OffboardCore flying the trajectory from the new arming; `--on-vehicle-restart rearm`, the
+default) or exits with status 3 (`exit`). The summary's metrics are the last segment's; the
+telemetry counters are totals over every segment.
 """
 
 from __future__ import annotations
@@ -41,10 +50,25 @@ SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
 PERIOD_PARAM = "QS_CTRL_MS"
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 LAND_LIMIT_S = 120.0  # simulated time allowed for --land-at-end to touch down
+RESTART_BACK_MS = 1000  # time_boot_ms this far below the last accepted one: a new vehicle clock
+RESTART_CONFIRM = 3     # ... on this many samples in a row (one stray packet is not a reboot)
+ON_RESTART = ("rearm", "exit")
+_TOTAL_KEYS = ("telemetry_received", "telemetry_accepted", "telemetry_rejected", "telemetry_lost",
+               "resyncs", "duplicates")
+LOG_FLUSH_ROWS = 1000   # the CSV log is flushed at least this often (and at exit)
 
 
 class VehicleError(RuntimeError):
     """The vehicle did not answer as needed (no heartbeat, no parameters, arming refused)."""
+
+
+@dataclass
+class VehicleEvent:
+    """The vehicle stopped obeying in flight: restarted (clock went back) or disarmed."""
+
+    kind: str          # "restarted" or "disarmed"
+    detail: str
+    old_ms: int | None  # last time_boot_ms the flight used
 
 
 def add_offboard_parser(subparsers) -> None:
@@ -83,6 +107,11 @@ def add_offboard_parser(subparsers) -> None:
                    help="DEBUG_FLOAT_ARRAY 'sto' rate in simulated time (0: off)")
     p.add_argument("--estimates-to", metavar="HOST:PORT",
                    help="also send the estimates to this UDP address (e.g. a GCS)")
+    p.add_argument("--on-vehicle-restart", choices=ON_RESTART, default="rearm",
+                   help="vehicle restarted or disarmed in flight: re-arm and fly again (default) "
+                        "or exit with status 3")
+    p.add_argument("--max-vehicle-restarts", type=int, default=10,
+                   help="with rearm: give up (status 3) after this many")
     p.add_argument("--log", metavar="FILE.csv", help="write the run log (every control step)")
     p.add_argument("--json", action="store_true", help="print one JSON object on exit")
     p.set_defaults(func=run_offboard)
@@ -135,7 +164,10 @@ class Stats:
     bad_packets: int = 0
     foreign_messages: int = 0
     telemetry_gaps: int = 0
-    samples_before_params: int = 0  # answered with idle setpoints before the core existed
+    samples_before_params: int = 0  # answered with idle setpoints while no core flew (before
+    #                                  the parameters, or after the vehicle stopped obeying)
+    vehicle_restarts: int = 0       # in flight: time_boot_ms started again
+    vehicle_disarmed: int = 0       # in flight: disarmed by someone else, same clock
     statustext: list = field(default_factory=list)
 
 
@@ -188,7 +220,19 @@ class OffboardDaemon:
         self._last_sample_wall = None
         self._last_hb_sent = 0.0
         self._est_every = 0
-        self._log_rows: list[np.ndarray] = []
+        self._log = None           # the CSV run log, open while rows are written
+        self._log_rows = 0
+        self._log_flushed = 0.0
+        # Restart / disarm-in-flight detection (see the module docstring).
+        self._in_flight = False    # armed by the daemon and flying, not disarmed by it
+        self._armed_hb_seen = False  # an armed HEARTBEAT since the daemon armed
+        self._back_count = 0
+        self._last_idle_ms = 0
+        self._back_ms: int | None = None  # a sample older than the last used one, in flight
+        self.vehicle_event: VehicleEvent | None = None
+        self._done_totals = dict.fromkeys(_TOTAL_KEYS, 0)
+        self._done_rejected: dict[str, int] = {}
+        self.segments: list[dict] = []
 
     # -- wire -------------------------------------------------------------------------------
     def _setup_signing(self, key: bytes) -> None:
@@ -266,8 +310,16 @@ class OffboardDaemon:
         elif mid == ID_LPOS:
             self._pair_position(m.time_boot_ms, (m.x, m.y, m.z, m.vx, m.vy, m.vz))
         elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            if m._header.srcComponent != 1:
+                return
             self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             critical = m.system_status == mavlink.MAV_STATE_CRITICAL
+            if self._in_flight:
+                if self.armed:
+                    self._armed_hb_seen = True
+                elif self._armed_hb_seen and not critical and self.vehicle_event is None:
+                    # Not its failsafe (CRITICAL, handled by the vehicle), not the daemon's doing.
+                    self._vehicle_stopped_obeying("disarmed", "HEARTBEAT without SAFETY_ARMED")
             if critical and not self.vehicle_failsafe:
                 log("vehicle reports failsafe (system_status CRITICAL): it ignores setpoints "
                     "until re-armed")
@@ -319,9 +371,23 @@ class OffboardDaemon:
             log(f"telemetry back after {now - self._last_sample_wall:.2f} s: resynchronising")
         self._last_sample_wall = now
         core = self.core
-        if core is None:  # parameters not read yet: idle setpoints keep lockstep moving
+        if core is not None and self._in_flight and self.vehicle_event is None:
+            last = core.last_accepted_ms
+            if last is not None and ms < last:
+                self._back_ms = ms  # a clock going back at all: with a disarm, a reboot
+            if last is not None and ms + RESTART_BACK_MS < last:
+                self._back_count += 1
+                if self._back_count >= RESTART_CONFIRM:
+                    self._vehicle_stopped_obeying(
+                        "restarted", f"time_boot_ms went back from {last} to {ms}")
+            else:
+                self._back_count = 0
+        if core is None or self.vehicle_event is not None:
+            # No core yet (parameters not read) or the vehicle stopped obeying: idle setpoints
+            # keep its lockstep moving.
             self._send_controls(ms, (0.0,) * 8)
             self.stats.samples_before_params += 1
+            self._last_idle_ms = ms
             return
         controls = core.process(ms, att, lpos)
         if controls is None:
@@ -330,6 +396,13 @@ class OffboardDaemon:
         if core.flying and core.last_accepted_ms == ms:
             self._publish(ms, core)
 
+    def _vehicle_stopped_obeying(self, kind: str, detail: str) -> None:
+        core = self.core
+        self.vehicle_event = VehicleEvent(kind, detail, core.last_accepted_ms if core else None)
+        t = core.t_s if core is not None else float("nan")
+        log(f"vehicle {kind} in flight ({detail}) at t = {t:.3f} s of the trajectory: "
+            "it no longer obeys the setpoints")
+
     def _send_controls(self, ms: int, controls) -> None:
         msg = self.mav.set_actuator_control_target_encode(ms * 1000, 0, self.target, 1, controls)
         self.send(msg)
@@ -337,15 +410,7 @@ class OffboardDaemon:
 
     def _publish(self, ms: int, core: OffboardCore) -> None:
         if self.args.log:
-            row = np.empty(29)
-            row[0] = core.t_s
-            row[1] = ms
-            row[2:8] = core.y
-            row[8:14] = core.velocity_estimate
-            row[14:20] = core.position_estimate
-            row[20:26] = core.reference
-            row[26:29] = core.controls[0:3]
-            self._log_rows.append(row)
+            self._write_log_row(ms, core)
         if self._est_every <= 0:
             return
         if core.counters.accepted % self._est_every:
@@ -361,6 +426,38 @@ class OffboardDaemon:
         if self.est_peer:
             self.send(msg, self.est_peer)
         self.stats.estimates_sent += 1
+
+    # -- run log ----------------------------------------------------------------------------
+    def _write_log_row(self, ms: int, core: OffboardCore) -> None:
+        """One CSV row per control step, written (buffered) as it goes: nothing kept in memory."""
+        f = self._log
+        if f is None:
+            if self._log_rows:  # closed at exit: a late sample is not appended
+                return
+            try:
+                f = self._log = open(self.args.log, "w", buffering=1 << 16)
+            except OSError as exc:
+                log(f"--log {self.args.log}: {exc.strerror or exc}; run log disabled")
+                self.args.log = None
+                return
+            f.write(LOG_HEADER + "\n")
+        vals = (core.t_s, ms, *core.y, *core.velocity_estimate, *core.position_estimate,
+                *core.reference, *core.controls[0:3])
+        f.write(",".join(["%.9g" % v for v in vals]) + "\n")  # = np.savetxt(fmt="%.9g")
+        self._log_rows += 1
+        if self._log_rows % LOG_FLUSH_ROWS == 0:
+            now = time.monotonic()
+            if now - self._log_flushed >= 1.0:
+                self._log_flushed = now
+                f.flush()
+
+    def _close_log(self) -> None:
+        f, self._log = self._log, None
+        if f is not None:
+            try:
+                f.close()
+            except OSError as exc:
+                log(f"--log {self.args.log}: {exc.strerror or exc}")
 
     # -- phases -----------------------------------------------------------------------------
     def _heartbeat(self) -> None:
@@ -427,6 +524,27 @@ class OffboardDaemon:
         self._wait("vehicle heartbeat", lambda: self.target != 0 and self.peer is not None,
                    a.heartbeat_timeout_s)
         log(f"vehicle sysid {self.target} at {self.peer[0]}:{self.peer[1]}")
+        while True:
+            core = self._segment()
+            if self.vehicle_event is None:
+                break
+            self._vehicle_event_handled()
+        self._in_flight = False  # what follows is the daemon's own doing
+        if a.disarm_at_exit or (a.end == "land" and core.landed):
+            reason, self.stop_reason = self.stop_reason, None
+            try:
+                self.command(CMD_ARM, 0.0, "disarm", 1.0 if reason else a.arm_timeout_s)
+                log("disarmed")
+            except (VehicleError, KeyboardInterrupt) as exc:
+                log(f"disarm: {exc}")
+            finally:
+                self.stop_reason = self.stop_reason or reason
+        return self.summary()
+
+    def _segment(self) -> OffboardCore:
+        """Parameters, a fresh core, the pre-arm stream, ARM, then fly until done or the vehicle
+        stops obeying (self.vehicle_event set)."""
+        a = self.args
         scales, vehicle_period = self.read_parameters()
         period = 1.0 / a.control_rate_hz if a.control_rate_hz else (vehicle_period or 0.001)
         log(f"scales: thrust {scales.max_thrust_n:g} N, torque {scales.max_torque_nm}; "
@@ -444,18 +562,59 @@ class OffboardDaemon:
                                "or start the vehicle with --sensors full")
         self.command(CMD_ARM, 1.0, "arm", a.arm_timeout_s)
         core.start()
-        log("armed: flying the trajectory")
+        self._armed_hb_seen = False
+        self._back_count = 0
+        self._back_ms = None
+        self._in_flight = True
+        log("armed: flying the trajectory" if not self.segments else
+            f"re-armed: flying the trajectory again (segment {len(self.segments) + 1})")
         self._fly(core)
-        if a.disarm_at_exit or (a.end == "land" and core.landed):
-            reason, self.stop_reason = self.stop_reason, None
-            try:
-                self.command(CMD_ARM, 0.0, "disarm", 1.0 if reason else a.arm_timeout_s)
-                log("disarmed")
-            except (VehicleError, KeyboardInterrupt) as exc:
-                log(f"disarm: {exc}")
-            finally:
-                self.stop_reason = self.stop_reason or reason
-        return self.summary()
+        return core
+
+    def _vehicle_event_handled(self) -> None:
+        """Close the segment the vehicle stopped obeying; exit (VehicleError) or get ready to
+        re-arm: parameters read again, no core until then (idle setpoints)."""
+        a = self.args
+        ev, core = self.vehicle_event, self.core
+        self._in_flight = False
+        if ev.kind == "disarmed":
+            # Whether it rebooted shows in its clock: look at its next sample (bounded wait).
+            self.core = None
+            n0 = self.stats.samples_before_params
+            t_end = time.monotonic() + 2.0 + a.telemetry_timeout_s
+            while self.stats.samples_before_params == n0 and time.monotonic() < t_end \
+                    and not self.stop_reason:
+                self._heartbeat()
+                self.poll(0.05)
+            ms = self._last_idle_ms if self.stats.samples_before_params > n0 else None
+            if ms is not None and ev.old_ms is not None and ms < ev.old_ms:
+                self._back_ms = ms
+            if self._back_ms is not None:
+                ev.kind, ev.detail = "restarted", f"{ev.detail}; time_boot_ms went back from " \
+                    f"{ev.old_ms} to {self._back_ms}"
+        if ev.kind == "restarted":
+            self.stats.vehicle_restarts += 1
+        else:
+            self.stats.vehicle_disarmed += 1
+        m = core.metrics()
+        self.segments.append({"ended_by": f"vehicle {ev.kind}", "detail": ev.detail,
+                              "start_ms": m["start_ms"], "last_ms": ev.old_ms, "t_s": core.t_s,
+                              "steps": m["steps"], "position_rms_m": m["position_rms_m"]})
+        for k in _TOTAL_KEYS:
+            self._done_totals[k] += m[k]
+        for k, v in m["rejected"].items():
+            self._done_rejected[k] = self._done_rejected.get(k, 0) + v
+        self.core = None
+        if a.on_vehicle_restart == "exit":
+            raise VehicleError(f"vehicle restarted/disarmed in flight ({ev.kind}: {ev.detail})")
+        n = self.stats.vehicle_restarts + self.stats.vehicle_disarmed
+        if n > a.max_vehicle_restarts:
+            raise VehicleError(f"vehicle restarted/disarmed in flight {n} times "
+                               f"(--max-vehicle-restarts {a.max_vehicle_restarts})")
+        log(f"vehicle {ev.kind} ({ev.detail}): reading its parameters again, then re-arming")
+        self.params.clear()
+        self.armed = False
+        self.vehicle_event = None
 
     def _fly(self, core: OffboardCore) -> None:
         a = self.args
@@ -469,7 +628,7 @@ class OffboardDaemon:
 
     def _fly_loop(self, core: OffboardCore, end_s: float) -> None:
         a = self.args
-        while not self.stop_reason:
+        while not self.stop_reason and self.vehicle_event is None:
             if core.flying and core.t_s >= end_s and (a.end != "land" or core.landed):
                 break
             if core.flying and core.t_s >= end_s + LAND_LIMIT_S:
@@ -485,13 +644,22 @@ class OffboardDaemon:
         m = self.core.metrics() if self.core else {}
         s = self.stats
         if m:
+            for k in _TOTAL_KEYS:  # totals over every segment; the metrics are the last one's
+                m[k] += self._done_totals[k]
+            for k, v in self._done_rejected.items():
+                m["rejected"][k] += v
+        elif self.segments:
+            m = {**self._done_totals, "rejected": dict(self._done_rejected)}
+        if m:
             m["telemetry_received"] += s.samples_before_params
         doc = {**m, "setpoints_sent": s.setpoints_sent, "estimates_sent": s.estimates_sent,
                "bad_packets": s.bad_packets, "foreign_messages": s.foreign_messages,
                "telemetry_gaps": s.telemetry_gaps, "estimator": self.cfg.estimator,
                "controller": self.cfg.controller, "observer": self.cfg.observer,
                "trajectory": a.trajectory, "duration_s": a.duration_s,
-               "stopped_by": self.stop_reason, "vehicle_failsafe_seen": self.failsafe_seen}
+               "stopped_by": self.stop_reason, "vehicle_failsafe_seen": self.failsafe_seen,
+               "vehicle_restarts": s.vehicle_restarts, "vehicle_disarmed_in_flight": s.vehicle_disarmed,
+               "segments": self.segments}
         fw = getattr(self, "_fly_wall", None)
         if fw and fw[1] is not None and self.core and self.core.t_s == self.core.t_s:
             wall = fw[1] - fw[0]
@@ -500,19 +668,20 @@ class OffboardDaemon:
             doc["flight_sim_s"] = self.core.t_s
             doc["real_time_factor"] = self.core.t_s / wall if wall > 0 else None
         if a.log and self._log_rows:
-            header = ("t_s,time_boot_ms," + ",".join(f"y_{n}" for n in _N) + ","
-                      + ",".join(f"vhat_{n}" for n in _N) + "," + ",".join(f"zhat_{n}" for n in _N)
-                      + "," + ",".join(f"ref_{n}" for n in _N) + ",ctl_roll,ctl_pitch,ctl_yaw")
-            np.savetxt(a.log, np.vstack(self._log_rows), delimiter=",", header=header,
-                       comments="", fmt="%.9g")
+            self._close_log()
             doc["log"] = str(Path(a.log))
+            doc["log_rows"] = self._log_rows
         return doc
 
     def close(self) -> None:
+        self._close_log()
         self.sock.close()
 
 
 _N = ("phi", "theta", "psi", "x", "y", "z")
+LOG_HEADER = ("t_s,time_boot_ms," + ",".join(f"y_{n}" for n in _N) + ","
+              + ",".join(f"vhat_{n}" for n in _N) + "," + ",".join(f"zhat_{n}" for n in _N)
+              + "," + ",".join(f"ref_{n}" for n in _N) + ",ctl_roll,ctl_pitch,ctl_yaw")
 
 
 def log(text: str) -> None:

@@ -102,9 +102,8 @@ def test_vehicle_killed_and_restarted_daemon_notices_and_follows_the_new_stream(
 
     The daemon counts the gap, sends nothing into it, survives the new vehicle's clock
     starting again at 0 (samples older than its last one are refused as stale, never flown
-    on), and keeps answering every sample, so the new vehicle's lockstep runs. (It does not
-    re-arm the new vehicle yet: it flies on against a disarmed vehicle and exits 0; the change
-    it needs is described in the issue-7 report.)
+    on), and keeps answering every sample, so the new vehicle's lockstep runs; it sees the
+    restart and re-arms the new vehicle (tests/test_offboard_restart.py flies it through).
     """
     args = (*VEHICLE_1KHZ, "--sensors", "partial")
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "8") as d:
@@ -128,7 +127,8 @@ def test_vehicle_killed_and_restarted_daemon_notices_and_follows_the_new_stream(
     assert doc["setpoints_sent"] == doc["telemetry_received"]  # every sample answered, no more
     c = stats["counters"]
     assert stats["steps"] > 100  # the new vehicle's lockstep ran on the daemon's replies
-    assert c.get("setpoint_ignored_disarmed", 0) > 100  # it starts disarmed, as after a boot
+    assert c.get("setpoint_ignored_disarmed", 0) > 0  # it starts disarmed, as after a boot
+    assert doc["vehicle_restarts"] == 1 and stats["armed"]  # ... and the daemon re-armed it
 
 
 def test_lockstep_through_a_lossy_link_is_exact():
