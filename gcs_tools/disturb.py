@@ -16,6 +16,7 @@ import argparse
 import json
 import queue
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -44,7 +45,10 @@ class DisturbClient:
     mode : str
         Zenoh mode when no config file is given ("client" or "peer").
     max_events : int
-        Events buffered for the caller; older ones are dropped beyond this.
+        Events buffered for the caller (>= 1). A tool that never reads them keeps at most this
+        many, the newest: each older one pushed out is counted in `events_dropped`. Every
+        event that arrived is counted in `events_received`, payloads that are not a JSON
+        object in `events_bad`.
     """
 
     def __init__(self, vehicle_name: str, *, connect: str | None = DEFAULT_CONNECT,
@@ -54,7 +58,12 @@ class DisturbClient:
         self.keys = keys(vehicle_name)
         self._config = make_config(mode=mode, connect=[connect] if connect else None,
                                    config_path=config_path)
-        self._events: queue.Queue = queue.Queue(maxsize=max_events)
+        if int(max_events) < 1:
+            raise ValueError(f"max_events must be >= 1, got {max_events!r}")
+        self._events: queue.Queue = queue.Queue(maxsize=int(max_events))
+        self._count_lock = threading.Lock()  # Zenoh may call back from several threads
+        self.events_received = 0
+        self.events_bad = 0
         self.events_dropped = 0
         self._session = None
         self._sub = None
@@ -85,20 +94,32 @@ class DisturbClient:
         self.close()
 
     def _on_event(self, sample) -> None:
-        try:
-            ev = json.loads(sample.payload.to_bytes())
-        except ValueError:
-            return
-        while True:
+        with self._count_lock:
+            self.events_received += 1
             try:
-                self._events.put_nowait(ev)
+                ev = json.loads(sample.payload.to_bytes())
+            except (ValueError, UnicodeDecodeError):
+                ev = None
+            if not isinstance(ev, dict):
+                self.events_bad += 1
                 return
-            except queue.Full:
+            # Bounded: the oldest event gives way (counted). The lock makes the drop-then-put
+            # atomic against other callbacks; next_event() only takes, so this ends.
+            while True:
                 try:
-                    self._events.get_nowait()
-                    self.events_dropped += 1
-                except queue.Empty:
-                    pass
+                    self._events.put_nowait(ev)
+                    return
+                except queue.Full:
+                    try:
+                        self._events.get_nowait()
+                        self.events_dropped += 1
+                    except queue.Empty:
+                        pass
+
+    @property
+    def events_pending(self) -> int:
+        """Events buffered and not yet read (at most max_events)."""
+        return self._events.qsize()
 
     def wait_alive(self, timeout_s: float) -> bool:
         return wait_alive(self._session, self.vehicle_name, timeout_s)
