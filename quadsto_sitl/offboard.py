@@ -703,6 +703,8 @@ def run_offboard(args) -> int:
         raise ConfigError("--duration-s must be a finite number > 0")
     if args.control_rate_hz is not None and not args.control_rate_hz > 0:
         raise ConfigError("--control-rate-hz must be > 0")
+    if args.max_vehicle_restarts < 0:
+        raise ConfigError("--max-vehicle-restarts must be >= 0")
     airframe, cfg = load_config(args)
     warm_up(airframe, cfg, args.trajectory)
     daemon = OffboardDaemon(args, airframe, cfg)

@@ -7,6 +7,7 @@ with its clock starting again at 0 and disarmed, as after a reboot).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 
@@ -90,3 +91,38 @@ def test_vehicle_restarted_in_flight_with_exit_option_is_exit_3():
     assert doc["vehicle_restarts"] == 1
     assert doc["segments"][0]["ended_by"] == "vehicle restarted"
     assert not stats["armed"]  # never re-armed
+
+
+def test_vehicle_disarmed_in_flight_by_someone_else_is_counted_and_rearmed():
+    """A GCS disarms the flying vehicle (same clock, no reboot): counted apart, re-armed."""
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", "10",
+                                        "--trajectory", "hover") as d:
+        with launch_vehicle(*VEHICLE, gcs_target=gcs.port, offboard_target=d.port) as v:
+            assert gcs.recv("HEARTBEAT", 60, _autopilot_hb(True)) is not None, "never armed"
+            assert gcs.recv("LOCAL_POSITION_NED", 30, lambda m: m.z < -0.8) is not None
+            gcs.send_to(v.gcs_addr, gcs.mav.command_long_encode(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0))
+            assert gcs.recv("HEARTBEAT", 30, _autopilot_hb(False)) is not None, "not disarmed"
+            assert gcs.recv("HEARTBEAT", 60, _autopilot_hb(True)) is not None, "not re-armed"
+            doc = d.wait_json(120)
+            stats = v.stop()
+    err = d.stderr()
+    assert d.returncode == 0 and doc.get("error") is None, err[-2000:]
+    assert "vehicle disarmed in flight" in err and "re-armed" in err
+    assert doc["vehicle_disarmed_in_flight"] == 1 and doc["vehicle_restarts"] == 0
+    assert doc["segments"][0]["ended_by"] == "vehicle disarmed"
+    assert doc["steps"] == 10000 and doc["start_ms"] > doc["segments"][0]["last_ms"]
+    assert doc["setpoints_sent"] == doc["telemetry_received"]
+    assert doc["position_rms_m"] < 0.05  # flew the hover again from where it fell
+    assert stats["armed"] and stats["failsafe"] is None
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--on-vehicle-restart", "ignore"], "--on-vehicle-restart"),
+    (["--max-vehicle-restarts", "-1"], "--max-vehicle-restarts"),
+])
+def test_bad_restart_options(argv, text, capsys):
+    from quadsto_sitl.cli import main as cli_main
+
+    with pytest.raises(SystemExit) if "ignore" in argv else contextlib.nullcontext():
+        assert cli_main(["offboard", *argv]) == 2
+    assert text in capsys.readouterr().err
