@@ -52,6 +52,7 @@ CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 LAND_LIMIT_S = 120.0  # simulated time allowed for --land-at-end to touch down
 RESTART_BACK_MS = 1000  # time_boot_ms this far below the last accepted one: a new vehicle clock
 RESTART_CONFIRM = 3     # ... on this many samples in a row (one stray packet is not a reboot)
+REORDER_MS = 50        # a sample older than this is no reordering on the link: a new clock
 ON_RESTART = ("rearm", "exit")
 _TOTAL_KEYS = ("telemetry_received", "telemetry_accepted", "telemetry_rejected", "telemetry_lost",
                "resyncs", "duplicates")
@@ -373,7 +374,7 @@ class OffboardDaemon:
         core = self.core
         if core is not None and self._in_flight and self.vehicle_event is None:
             last = core.last_accepted_ms
-            if last is not None and ms < last:
+            if last is not None and ms + REORDER_MS < last:
                 self._back_ms = ms  # a clock going back at all: with a disarm, a reboot
             if last is not None and ms + RESTART_BACK_MS < last:
                 self._back_count += 1
@@ -587,7 +588,7 @@ class OffboardDaemon:
                 self._heartbeat()
                 self.poll(0.05)
             ms = self._last_idle_ms if self.stats.samples_before_params > n0 else None
-            if ms is not None and ev.old_ms is not None and ms < ev.old_ms:
+            if ms is not None and ev.old_ms is not None and ms + REORDER_MS < ev.old_ms:
                 self._back_ms = ms
             if self._back_ms is not None:
                 ev.kind, ev.detail = "restarted", f"{ev.detail}; time_boot_ms went back from " \
@@ -735,6 +736,9 @@ def run_offboard(args) -> int:
 
 
 def _print_summary(doc: dict) -> None:
+    if doc.get("vehicle_restarts") or doc.get("vehicle_disarmed_in_flight"):
+        print(f"vehicle restarted {doc['vehicle_restarts']} and disarmed "
+              f"{doc['vehicle_disarmed_in_flight']} time(s) in flight; metrics of the last segment")
     if "position_rms_m" in doc:
         print(f"position RMS over [5 s, end]: {doc['position_rms_m'] * 100:.3f} cm")
         for k in ("ise", "iae", "rms"):
