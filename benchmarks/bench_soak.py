@@ -9,8 +9,9 @@ then). Every `--sample-s` it records the resident memory (VmRSS) of both process
 
 Prints, at the end:
 
-* memory: RSS of vehicle and daemon over time, growth after the first minute (warm-up:
-  caches, allocator arenas) and its slope;
+* memory: RSS of vehicle and daemon over time, growth after the warm-up (``--warmup-s``,
+  default 60 s: caches, allocator arenas) and its slope, end to end and least squares (the
+  latter is the one to read in a short run: ``--minutes 3 --sample-s 5``);
 * telemetry gaps: as the daemon counts them (no sample for > its telemetry timeout), samples
   it lost (holes in time_boot_ms), and on the GCS side the largest ATTITUDE inter-arrival and
   how many exceeded 3 nominal periods;
@@ -20,6 +21,11 @@ Prints, at the end:
 * disturbances: documents put, accepted, applied, rejected; the daemon's tracking RMS.
 
     python benchmarks/bench_soak.py [--minutes 10] [--control-ms 4] [--json]
+    python benchmarks/bench_soak.py --minutes 3 --sample-s 5 --warmup-s 30   # RSS slope only
+
+A vehicle slope near 0 is the expected result (0.01 MiB/min at 3 min, 4 ms, 1 kHz); it was
++0.6 MiB/min while the per-second stats file computed jitter statistics in record-sized
+temporaries (see vehicle/clock.py).
 
 Loopback only, free ports, every process stopped by its PID.
 """
@@ -131,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--physics-hz", type=int, default=1000)
     ap.add_argument("--disturb-every-s", type=float, default=3.0)
     ap.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period")
+    ap.add_argument("--warmup-s", type=float, default=60.0,
+                    help="RSS samples before this are warm-up, left out of the slope")
     ap.add_argument("--json", action="store_true", help="also print one JSON object")
     a = ap.parse_args(argv)
     if not (a.minutes > 0 and math.isfinite(a.minutes)):
@@ -184,16 +192,27 @@ def main(argv: list[str] | None = None) -> int:
     return report(a, soak_s, wall_s, rss, summary, vstats, gcs, puts)
 
 
-def _growth(rss, col: int, after_s: float = 60.0) -> tuple[float, float, float, float]:
-    """(first, last, growth after warm-up, slope per minute) in MiB for one column."""
+def _lsq_slope(pts) -> float:
+    """Least-squares slope (MiB/min) of (t_s, MiB) points; nan with fewer than 3."""
+    if len(pts) < 3:
+        return math.nan
+    mt = sum(t for t, _ in pts) / len(pts)
+    mr = sum(r for _, r in pts) / len(pts)
+    den = sum((t - mt) ** 2 for t, _ in pts)
+    return math.nan if den <= 0 else 60.0 * sum((t - mt) * (r - mr) for t, r in pts) / den
+
+
+def _growth(rss, col: int, after_s: float = 60.0) -> tuple[float, float, float, float, float]:
+    """(first, last, growth after warm-up, slope per minute, least-squares slope per minute)
+    in MiB for one column."""
     pts = [(row[0], row[1 + col] / 1024) for row in rss if row[1 + col] is not None]
     if not pts:
-        return (math.nan,) * 4
+        return (math.nan,) * 5
     warm = [p for p in pts if p[0] >= after_s] or pts
     slope = 0.0
     if len(warm) >= 2 and warm[-1][0] > warm[0][0]:
         slope = (warm[-1][1] - warm[0][1]) / ((warm[-1][0] - warm[0][0]) / 60.0)
-    return pts[0][1], pts[-1][1], warm[-1][1] - warm[0][1], slope
+    return pts[0][1], pts[-1][1], warm[-1][1] - warm[0][1], slope, _lsq_slope(warm)
 
 
 def report(a, soak_s, wall_s, rss, summary, vstats, gcs, puts) -> int:
@@ -213,10 +232,10 @@ def report(a, soak_s, wall_s, rss, summary, vstats, gcs, puts) -> int:
     for t, rv, rd in rss[::step] + ([rss[-1]] if (len(rss) - 1) % step else []):
         f = lambda k: f"{k / 1024:9.1f}" if k is not None else "     gone"  # noqa: E731
         print(f"{t:8.0f} {f(rv)} {f(rd)}")
-    gv, gd = _growth(rss, 0), _growth(rss, 1)
+    gv, gd = _growth(rss, 0, a.warmup_s), _growth(rss, 1, a.warmup_s)
     for name, g in (("vehicle", gv), ("daemon", gd)):
-        print(f"{name}: {g[0]:.1f} -> {g[1]:.1f} MiB; after the first minute {g[2]:+.2f} MiB "
-              f"({g[3]:+.3f} MiB/min)")
+        print(f"{name}: {g[0]:.1f} -> {g[1]:.1f} MiB; after {a.warmup_s:g} s {g[2]:+.2f} MiB "
+              f"({g[3]:+.3f} MiB/min end to end, {g[4]:+.3f} MiB/min least squares)")
     print("\ntelemetry")
     print(f"daemon: gaps {summary.get('telemetry_gaps')}, samples lost "
           f"{summary.get('telemetry_lost')}, received {summary.get('telemetry_received')}, "
@@ -247,7 +266,9 @@ def report(a, soak_s, wall_s, rss, summary, vstats, gcs, puts) -> int:
           f"{summary.get('vehicle_failsafe_seen')}")
     if a.json:
         print(json.dumps({"wall_s": wall_s, "rss": rss, "vehicle_growth_mib": gv[2],
-                          "daemon_growth_mib": gd[2], "summary": summary, "vehicle": vstats,
+                          "daemon_growth_mib": gd[2],
+                          "vehicle_slope_mib_per_min": gv[4], "daemon_slope_mib_per_min": gd[4],
+                          "summary": summary, "vehicle": vstats,
                           "gcs_attitude": gcs.n_attitude, "gcs_late": late, "puts": puts}))
     return 0 if summary.get("error") is None else 1
 
