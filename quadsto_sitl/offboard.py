@@ -212,6 +212,7 @@ class OffboardDaemon:
         self.armed = False
         self.vehicle_failsafe = False
         self.failsafe_seen = False
+        self.failsafe_in_flight = False
         self.params: dict[str, float] = {}
         self.acks: dict[int, int] = {}
         self.core: OffboardCore | None = None
@@ -326,6 +327,9 @@ class OffboardDaemon:
                     "until re-armed")
             self.vehicle_failsafe = critical
             self.failsafe_seen = self.failsafe_seen or critical
+            # A failsafe while flying a vehicle this daemon armed: what followed was not obeyed.
+            self.failsafe_in_flight = self.failsafe_in_flight or (
+                critical and self._in_flight and self._armed_hb_seen)
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
             if m.param_id in SCALE_PARAMS or m.param_id == PERIOD_PARAM:  # only what it asks for
                 self.params[m.param_id] = float(m.param_value)
@@ -659,6 +663,7 @@ class OffboardDaemon:
                "controller": self.cfg.controller, "observer": self.cfg.observer,
                "trajectory": a.trajectory, "duration_s": a.duration_s,
                "stopped_by": self.stop_reason, "vehicle_failsafe_seen": self.failsafe_seen,
+               "vehicle_failsafe_in_flight": self.failsafe_in_flight,
                "vehicle_restarts": s.vehicle_restarts, "vehicle_disarmed_in_flight": s.vehicle_disarmed,
                "segments": self.segments}
         fw = getattr(self, "_fly_wall", None)
@@ -723,6 +728,12 @@ def run_offboard(args) -> int:
         except VehicleError as exc:
             log(f"error: {exc}")
             doc = {**daemon.summary(), "error": str(exc)}
+            code = EXIT_VEHICLE
+        if code == EXIT_OK and daemon.failsafe_in_flight:
+            # Never report success for a flight the vehicle stopped obeying.
+            msg = "the vehicle entered failsafe in flight and ignored the setpoints after it"
+            log(f"error: {msg}")
+            doc = {**doc, "error": msg}
             code = EXIT_VEHICLE
         if args.json:
             print(json.dumps(doc), flush=True)

@@ -64,7 +64,9 @@ def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises(
     assert 300 <= doc["telemetry_lost"] <= 420  # ~1.5 s of 4 ms samples
     assert doc["setpoints_sent"] == doc["telemetry_received"]  # nothing sent into the gap
     assert stats["failsafe"] == "land" or not stats["armed"]  # the vehicle's failsafe acted
-    assert doc["vehicle_failsafe_seen"]
+    assert doc["vehicle_failsafe_seen"] and doc["vehicle_failsafe_in_flight"]
+    # the daemon does not call a flight the vehicle stopped obeying a success
+    assert d.returncode == 3 and "failsafe in flight" in doc["error"]
 
 
 def test_garbage_and_foreign_traffic_are_counted_and_harmless():
