@@ -21,7 +21,20 @@ def _add_simulate(sub) -> None:
     p.add_argument("--disturbance", metavar="FILE.json", help="disturbance document (replaces the scenario's)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write run.json, the logged trajectories and figures")
+    p.add_argument("--engine", choices=("paper", "cascade"), default="paper",
+                   help="with --sweep-metrics: the sweep engine to run (default paper)")
+    p.add_argument("--sweep-metrics", metavar="SETTLE_S,DIVERGE", type=_sweep_metrics_arg,
+                   help="also run the sweep kernel and print its metric row (what `sweep` "
+                        "records): settled window start and divergence bound")
     p.set_defaults(func=cmd_simulate)
+
+
+def _sweep_metrics_arg(text: str) -> tuple[float, float]:
+    try:
+        settle, diverge = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected SETTLE_S,DIVERGE (e.g. 5.0,10.0), got {text!r}") from None
+    return settle, diverge
 
 
 def _add_paper(sub) -> None:
@@ -36,10 +49,24 @@ def cmd_simulate(args) -> int:
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
+    if args.sweep_metrics and args.disturbance:
+        raise ConfigError("--sweep-metrics takes the disturbance from the scenario, not --disturbance")
+    if args.engine != "paper" and not args.sweep_metrics:
+        raise ConfigError(f"--engine {args.engine} needs --sweep-metrics (it runs without logs)")
+    sweep_row = None
+    if args.sweep_metrics:
+        from .sweep.batch import run_one
+        sweep_row, _ = run_one(args.scenario, args.overrides, args.engine, *args.sweep_metrics)
+    if args.engine != "paper":
+        doc = {"scenario": sc.resolved(), "engine": args.engine, "sweep_metrics": sweep_row}
+        print(json.dumps(doc) if args.json else json.dumps(sweep_row, indent=2))
+        return 0
     res = run_scenario(sc)
     doc = {"scenario": sc.resolved(), "metrics": metrics_from_sums(res.ise, res.iae, res.rms),
            "steps": res.steps, "loop_wall_s": res.loop_wall_s,
            "steps_per_s": res.steps / res.loop_wall_s if res.loop_wall_s > 0 else None}
+    if sweep_row is not None:
+        doc["sweep_metrics"] = sweep_row
     if args.out:
         doc["out"] = str(_write_run(Path(args.out), sc, res, doc))
     if args.json:
@@ -137,7 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_paper(sub)
-    for mod_name, fn in (("offboard", "add_offboard_parser"), ("demo", "add_demo_parser")):
+    for mod_name, fn in (("offboard", "add_offboard_parser"), ("demo", "add_demo_parser"),
+                         ("sweep.cli", "add_sweep_parser")):
         try:
             mod = __import__(f"quadsto_sitl.{mod_name}", fromlist=[fn])
         except ModuleNotFoundError as exc:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import disturbances
+from . import disturbances, uncertainty
 from .controllers import BsmcGains, StcGains
 from .engine import CONTROLLERS, INTEGRATORS, RunResult, run_arrays
 from .observer import KINDS as OBSERVER_KINDS
@@ -24,7 +24,8 @@ from .params import Airframe, ConfigError, from_mapping, load_airframe, load_tom
 from .trajectories import Trajectory
 
 BUILTIN = ("case1", "case2", "case3", "stc")
-SECTIONS = ("scenario", "sim", "controller", "observer", "trajectory", "disturbance", "airframe")
+SECTIONS = ("scenario", "sim", "controller", "observer", "trajectory", "disturbance", "airframe",
+            "plant", "sensor")
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,8 @@ class Scenario:
     airframe: Airframe
     disturbance: disturbances.DisturbanceSet
     disturbance_file: str | None = None
+    plant: uncertainty.PlantConfig = uncertainty.PlantConfig()
+    sensor: uncertainty.SensorConfig = uncertainty.SensorConfig()
 
     def resolved(self) -> dict:
         """The whole configuration as plain data (what --json prints)."""
@@ -140,7 +143,8 @@ class Scenario:
              "controller": asdict(self.controller), "observer": asdict(self.observer),
              "trajectory": asdict(self.trajectory), "airframe": asdict(self.airframe),
              "disturbance": {"file": self.disturbance_file,
-                             "document": self.disturbance.to_document()}}
+                             "document": self.disturbance.to_document()},
+             **uncertainty.resolved(self.plant, self.sensor)}
         d["trajectory"]["center_m"] = list(d["trajectory"]["center_m"])
         return d
 
@@ -218,9 +222,10 @@ def build_scenario(data: dict, base_dir: Path = Path("."), where: str = "scenari
     base = load_airframe(base_dir / air_file if air_file else None)
     airframe = from_mapping(Airframe, {**asdict(base), **_floatify(Airframe, air_d)}, f"{where} [airframe]")
     dist_d = dict(data.get("disturbance", {}))
-    unknown = sorted(set(dist_d) - {"file"})
+    unknown = sorted(set(dist_d) - {"file", *uncertainty.DISTURBANCE_FIELDS})
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) in [disturbance]: {', '.join(unknown)}")
+        raise ConfigError(f"{where}: unknown key(s) in [disturbance]: {', '.join(unknown)}; "
+                          f"known: file, {', '.join(uncertainty.DISTURBANCE_FIELDS)}")
     dfile = disturbance_file or (str(base_dir / dist_d["file"]) if dist_d.get("file") else None)
     dset = disturbances.EMPTY
     if dfile:
@@ -228,12 +233,23 @@ def build_scenario(data: dict, base_dir: Path = Path("."), where: str = "scenari
             dset = disturbances.load_document_file(dfile).resolved(0.0)
         except disturbances.DisturbanceError as exc:
             raise ConfigError(f"disturbance file {dfile}: {exc}") from None
+    dset = uncertainty.override_disturbance(
+        dset, {k: v for k, v in dist_d.items() if k in uncertainty.DISTURBANCE_FIELDS})
+    plant = uncertainty.plant_from_mapping(data.get("plant", {}))
+    sensor = uncertainty.sensor_from_mapping(data.get("sensor", {}))
     return Scenario(meta.get("name", Path(where).stem), meta.get("description", ""), sim, ctrl,
-                    obs, traj, airframe, dset, dfile)
+                    obs, traj, airframe, dset, dfile, plant, sensor)
 
 
 def run_scenario(sc: Scenario) -> RunResult:
-    """Run one scenario with the compiled offline engine."""
+    """Run one scenario with the compiled offline engine.
+
+    A plant that differs from the model, or sensor noise, runs through the sweep's kernel
+    (same arithmetic, plant and model apart); the paper's scenarios never do.
+    """
+    if not (sc.plant.is_nominal and sc.sensor.is_off):
+        from .sweep.paper_kernel import run_scenario_logged
+        return run_scenario_logged(sc)
     lam, alpha, off_p, off_v = sc.observer.arrays()
     return run_arrays(sc.sim.n_steps, sc.sim.dt, sc.sim.control_every, INTEGRATORS[sc.sim.integrator],
                       sc.airframe.as_array(), sc.trajectory.code, sc.trajectory.as_array(),

@@ -1,0 +1,123 @@
+"""One chunk of runs -> result columns: what a local worker process or a Dask worker executes.
+
+A task is plain data (the base scenario's name or path, the engine, the metric settings, the
+criteria and, per run, its index, seed and `--set` overrides), so it pickles small and any
+worker that has the package can run it. Each run's scenario is built by `load_scenario`, exactly
+as `quadsto-sitl simulate --scenario BASE --set ...` builds it, and run by the engine's compiled
+kernel with no per-step logs; its metrics are accumulated inside the kernel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..scenario import Scenario, load_scenario
+from .spec import STATES
+
+def _paper_metrics(sc: Scenario, settle_s: float, diverge: float):
+    from . import paper_kernel as pk
+    return pk.run_metrics(sc, settle_s, diverge)
+
+
+def _cascade_metrics(sc: Scenario, settle_s: float, diverge: float):
+    from . import cascade_kernel as ck
+    return ck.run_metrics(sc, settle_s, diverge)
+
+
+ENGINE_KERNELS = {"paper": _paper_metrics, "cascade": _cascade_metrics}
+
+
+def metrics_row(m: np.ndarray) -> dict:
+    """The table's metric columns from a kernel's metrics vector (layout of paper_kernel.M_*)."""
+    from .paper_kernel import (M_CTRL_STEPS, M_DIVERGED, M_IAE, M_ISE, M_MAX_ABS,
+                               M_POS_SSE_SETTLED, M_SAT_STEPS, M_SETTLED_STEPS, M_SSE,
+                               M_SSE_SETTLED, M_STEPS)
+    n = max(m[M_STEPS], 1.0)
+    ns = m[M_SETTLED_STEPS]
+    row = {}
+    for i, s in enumerate(STATES):
+        row[f"ise_{s}"] = float(m[M_ISE + i])
+        row[f"iae_{s}"] = float(m[M_IAE + i])
+        row[f"rms_{s}"] = float(math.sqrt(m[M_SSE + i] / n))
+        row[f"rms_settled_{s}"] = float(math.sqrt(m[M_SSE_SETTLED + i] / ns)) if ns > 0 else math.nan
+        row[f"max_abs_err_{s}"] = float(m[M_MAX_ABS + i])
+    row["rms_settled_max"] = max(row[f"rms_settled_{s}"] for s in STATES)
+    row["position_rms_settled_m"] = float(math.sqrt(m[M_POS_SSE_SETTLED] / ns)) if ns > 0 else math.nan
+    row["saturation_frac"] = float(m[M_SAT_STEPS] / max(m[M_CTRL_STEPS], 1.0))
+    row["diverged"] = bool(m[M_DIVERGED] > 0.5)
+    row["steps"] = int(m[M_STEPS])
+    return row
+
+
+def success(row: dict, criteria) -> bool:
+    """Not diverged, and every criterion (metric, max, min) holds."""
+    if row["diverged"]:
+        return False
+    for metric, hi, lo in criteria:
+        v = float(row[metric])
+        if not math.isfinite(v) or (hi is not None and v > hi) or (lo is not None and v < lo):
+            return False
+    return True
+
+
+def run_one(base: str, overrides, engine: str, settle_s: float, diverge: float) -> tuple[dict, float]:
+    """(metric columns, loop wall time) of one run."""
+    sc = load_scenario(base, list(overrides))
+    m, wall = ENGINE_KERNELS[engine](sc, settle_s, diverge)
+    return metrics_row(m), wall
+
+
+_warm: set[str] = set()
+
+
+def _warm_up(task: dict) -> None:
+    """Load the compiled kernel once per process (a few steps), so no run's wall time has it."""
+    if task["engine"] in _warm or not task["runs"]:
+        return
+    run_one(task["base"], list(task["runs"][0][4]) + ["sim.duration_s=0.01"], task["engine"],
+            task["settle_s"], task["diverge_abs_error"])
+    _warm.add(task["engine"])
+
+
+def run_chunk(task: dict) -> dict:
+    """Run every run of the task; return {column: list} with one entry per run, in task order."""
+    _warm_up(task)
+    cols: dict[str, list] = {"run": [], "sample": [], "seed": []}
+    keys = task["vary_keys"]
+    for k in keys:
+        cols[k] = []
+    for run, sample, seed, values, overrides in task["runs"]:
+        row, wall = run_one(task["base"], overrides, task["engine"], task["settle_s"],
+                            task["diverge_abs_error"])
+        row["success"] = success(row, task["criteria"])
+        row["wall_s"] = wall
+        cols["run"].append(run)
+        cols["sample"].append(sample)
+        cols["seed"].append(seed)
+        for k, v in zip(keys, values):
+            cols[k].append(v)
+        for k, v in row.items():
+            cols.setdefault(k, []).append(v)
+    return {"chunk": task["chunk"], "columns": cols}
+
+
+def make_tasks(spec, runs, chunk_runs: int) -> list[dict]:
+    """Cut the planned runs into tasks of `chunk_runs` consecutive runs."""
+    crit = [(c.metric, c.max, c.min) for c in spec.criteria]
+    keys = [v.key for v in spec.vary]
+    tasks = []
+    for c, lo in enumerate(range(0, len(runs), chunk_runs)):
+        part = runs[lo:lo + chunk_runs]
+        tasks.append({"chunk": c, "base": spec.base, "engine": spec.engine,
+                      "settle_s": spec.settle_s, "diverge_abs_error": spec.diverge_abs_error,
+                      "criteria": crit, "vary_keys": keys,
+                      "runs": [(p.run, p.sample, p.seed, [v for _, v in p.values], list(p.overrides))
+                               for p in part]})
+    return tasks
+
+
+def auto_chunk(runs: int, workers: int) -> int:
+    """About 8 tasks per worker (balance and little resubmission when one dies), 1..50 runs."""
+    return max(1, min(50, math.ceil(runs / max(1, 8 * workers))))

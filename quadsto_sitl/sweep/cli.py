@@ -1,0 +1,106 @@
+"""`quadsto-sitl sweep SPEC.toml [--out DIR] [--workers N] [--dask tcp://HOST:PORT] [--resume] [--json]`.
+
+Bad input (the spec, the folder, the options) is a ConfigError: one line, exit 2, and nothing
+is written. An unreachable or lost Dask scheduler exits 3. Heavy imports stay inside the
+command so `quadsto-sitl --help` stays quick.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def add_sweep_parser(sub) -> None:
+    p = sub.add_parser("sweep", help="Monte-Carlo / grid robustness sweep over scenario keys")
+    p.add_argument("spec", metavar="SPEC.toml", help="the sweep specification")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: sweeps/<name>)")
+    p.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: all cores)")
+    p.add_argument("--dask", metavar="tcp://HOST:PORT", help="run the chunks on this Dask scheduler")
+    p.add_argument("--resume", action="store_true", help="continue the same sweep in DIR")
+    p.add_argument("--json", action="store_true", help="print summary.json on stdout")
+    p.set_defaults(func=cmd_sweep)
+
+
+def _progress(total: int, done: int, quiet: bool):
+    from rich.console import Console
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn,
+                               TextColumn, TimeElapsedColumn, TimeRemainingColumn)
+    from rich.text import Text
+
+    class RunsPerSecond(ProgressColumn):
+        def render(self, task):
+            return Text(f"{task.speed:.1f} runs/s" if task.speed else "- runs/s")
+
+    prog = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), RunsPerSecond(),
+                    TextColumn("ETA"), TimeRemainingColumn(), TimeElapsedColumn(),
+                    console=Console(stderr=True), disable=quiet)
+    task = prog.add_task("runs", total=total, completed=done)
+    return prog, task
+
+
+def cmd_sweep(args) -> int:
+    from ..params import ConfigError
+    from . import batch, executors, report, sampling, store
+    from .spec import load_spec
+
+    spec = load_spec(args.spec)
+    plans = sampling.plan(spec)
+    sampling.validate(spec, plans)
+    if args.dask and args.workers is not None:
+        raise ConfigError("--workers is for the local pool; a Dask cluster has its own workers")
+    if args.dask:
+        executors.check_address(args.dask)
+    workers = executors.local_workers(args.workers)
+    out = Path(args.out) if args.out else Path("sweeps") / spec.name
+    spec_hash = spec.spec_hash()
+    client = executors.connect(args.dask) if args.dask else None
+    try:
+        n_workers = executors.dask_workers(client) if client else workers
+        chunk = spec.chunk_runs or batch.auto_chunk(spec.runs, n_workers)
+        st = store.open_store(out, spec_hash, spec.to_dict(), chunk, args.resume)
+        tasks = batch.make_tasks(spec, plans, st.chunk_runs)
+        done = st.done(tasks)
+        pending = [t for t in tasks if t["chunk"] not in done]
+        n_done = sum(len(t["runs"]) for t in tasks if t["chunk"] in done)
+        results = executors.run_dask(pending, client) if client else executors.run_local(pending, workers)
+        prog, bar = _progress(spec.runs, n_done, quiet=not sys.stderr.isatty())
+        t0 = time.perf_counter()
+        with prog:
+            for res in results:
+                st.write_chunk(res)
+                prog.advance(bar, len(res["columns"]["run"]))
+        wall = time.perf_counter() - t0
+    except executors.ClusterError as exc:
+        print(f"quadsto-sitl sweep: error: {exc}", file=sys.stderr)
+        return executors.EXIT_CLUSTER
+    finally:
+        if client is not None:
+            client.close()
+    table = st.finish(len(tasks))
+    executor = f"dask {args.dask} ({n_workers} workers)" if args.dask else f"local pool ({workers} processes)"
+    ran = sum(len(t["runs"]) for t in pending)
+    summary = report.summarize(spec, spec_hash, table, plans, wall, executor)
+    summary["runs_run_now"] = ran
+    summary["runs_per_s"] = ran / wall if wall > 0 and ran else None
+    report.write(out, spec, summary, table)
+    summary["out"] = str(out)
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        _print(summary)
+    return 0
+
+
+def _print(s: dict) -> None:
+    from rich.console import Console
+
+    con = Console()
+    rate = f"{s['runs_per_s']:.1f} runs/s" if s["runs_per_s"] else "nothing left to run"
+    con.print(f"[bold]{s['name']}[/]: {s['successes']}/{s['runs']} runs succeed "
+              f"({100 * s['success_rate']:.1f} %), {s['diverged']} diverged; {rate}")
+    for g in s["by_grid_point"]:
+        con.print(f"  {g['point']}: {100 * g['success_rate']:.1f} % of {g['runs']}")
+    con.print(f"table {s['out']}/runs.parquet, report {s['out']}/report.md")

@@ -1,0 +1,205 @@
+"""The paper engine's loop (engine.run_loop) with the plant apart from the controller's model.
+
+Same arithmetic, in the same order, as `engine.run_loop` (it calls the engine's compiled step
+functions), so a scenario whose plant equals its model gives the same numbers to the last bit.
+What it adds, all off by default:
+
+- the plant integrates with its own packed airframe `ap_plant` (mass, inertias), the observer
+  and the controller keep the model's `ap`;
+- the applied input is the command delayed by `delay_steps` physics steps, then passed through
+  a first-order lag of time constant `lag_s` (thrust and the three torques);
+- seeded Gaussian noise on the measured channels (numba's Mersenne Twister, seeded per run);
+- metrics beyond ISE/IAE/RMS, accumulated on the fly into `m` (indices M_*): RMS over
+  t >= settle_s, maximum |error|, 3-D settled position RMS, the fraction of control steps whose
+  rotor forces (the '+' mixer of u1..u4, `rigidbody.mix`) leave [0, max_rotor_thrust_n] (the
+  paper model applies them unclamped), and divergence: an |error| above `diverge_bound` or a
+  non-finite one stops the run.
+
+Logs are optional (`log_every` = 0: none), so a sweep runs without per-step memory.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import njit
+
+from ..controllers import bsmc_accel, paper_inputs, stc_accel
+from ..engine import CONTROLLERS, INTEGRATORS, RunResult, _accel_total, _rk4
+from ..model import known_accel
+from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
+from ..rigidbody import mix, pack_params
+from ..trajectories import reference
+
+# The metrics vector `m` of one run.
+M_ISE, M_IAE, M_SSE, M_SSE_SETTLED, M_MAX_ABS = 0, 6, 12, 18, 24  # six each
+M_POS_SSE_SETTLED, M_STEPS, M_SETTLED_STEPS, M_SAT_STEPS, M_CTRL_STEPS, M_DIVERGED = range(30, 36)
+N_METRICS = 36
+
+
+@njit(cache=True)
+def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, traj_kind, traj_p,
+              ctrl_kind, gains, use_observer, observer_kind, lam, alpha, offset_pos, offset_vel,
+              table, float32_meas, x0, lag_s, delay_steps, noise, noise_seed, settle_s,
+              diverge_bound, log_every, m):
+    """Run the closed loop, metrics into m (zeroed here); return the logs (empty if log_every=0)."""
+    m[:] = 0.0
+    x = x0.copy()
+    q = np.empty(6)
+    vtrue = np.empty(6)
+    for i in range(6):
+        q[i] = x[2 * i]
+        vtrue[i] = x[2 * i + 1]
+    z1h = q + offset_pos
+    z2h = vtrue + offset_vel
+    w = np.zeros(6)
+    u = np.zeros(6)
+    u[0] = ap[0] * ap[1]  # the model's hover thrust until the first control update
+    ua = u.copy()  # what the plant gets
+    nb = delay_steps + 1
+    buf = np.empty((nb, 6))
+    for j in range(nb):
+        buf[j, :] = u
+    lag_a = 1.0 - math.exp(-dt / lag_s) if lag_s > 0.0 else 1.0
+    noisy = False
+    for i in range(6):
+        if noise[i] > 0.0:
+            noisy = True
+    if noisy:
+        np.random.seed(noise_seed)
+    y = np.empty(6)
+    vhat = np.empty(6)
+    acc = np.empty(6)
+    f = np.empty(6)
+    r = np.empty(6)
+    dr = np.empty(6)
+    ddr = np.empty(6)
+    dx = np.empty(12)
+    d12 = np.zeros(12)
+    f_rot = np.empty(4)
+    applied = np.empty(4)
+    n_log = (n_steps + log_every - 1) // log_every if log_every > 0 else 0
+    log_t = np.empty(n_log)
+    log_x = np.empty((n_log, 12))
+    log_r = np.empty((n_log, 6))
+    log_vhat = np.empty((n_log, 6))
+    log_u = np.empty((n_log, 6))
+    h = dt * control_every
+    for k in range(n_steps):
+        t = k * dt
+        reference(traj_kind, traj_p, t, r, dr, ddr)
+        settled = t >= settle_s
+        bad = False
+        for i in range(6):
+            q[i] = x[2 * i]
+            vtrue[i] = x[2 * i + 1]
+            e = r[i] - q[i]
+            m[M_ISE + i] += e * e * dt
+            m[M_IAE + i] += abs(e) * dt
+            m[M_SSE + i] += e * e
+            ae = abs(e)
+            if not ae <= diverge_bound:  # also NaN
+                bad = True
+            elif ae > m[M_MAX_ABS + i]:
+                m[M_MAX_ABS + i] = ae
+            if settled:
+                m[M_SSE_SETTLED + i] += e * e
+                if i >= 3:
+                    m[M_POS_SSE_SETTLED] += e * e
+        m[M_STEPS] += 1.0
+        if settled:
+            m[M_SETTLED_STEPS] += 1.0
+        if bad:
+            m[M_DIVERGED] = 1.0
+            break
+        if k % control_every == 0:
+            for i in range(6):
+                yi = q[i]
+                if noisy:
+                    yi += noise[i] * np.random.standard_normal()
+                y[i] = np.float32(yi) if float32_meas else yi
+            if use_observer:
+                if observer_kind == IMPLICIT and k > 0:
+                    known_accel(y, z2h, u, ap, f)
+                    sto_implicit_step(z1h, z2h, y, f, lam, alpha, h)
+                vhat[:] = z2h
+            else:
+                for i in range(6):
+                    vhat[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            for i in range(6):
+                e = r[i] - y[i]
+                de = dr[i] - vhat[i]
+                if ctrl_kind == 0:
+                    acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+                else:
+                    acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+            paper_inputs(y, vhat, acc, ap, u)
+            if use_observer and observer_kind != IMPLICIT:
+                known_accel(y, z2h, u, ap, f)
+                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h)
+            m[M_CTRL_STEPS] += 1.0
+            if mix(u[0], u[1], u[2], u[3], prm_plant, f_rot, applied) > 0:
+                m[M_SAT_STEPS] += 1.0
+        if log_every > 0 and k % log_every == 0:
+            j = k // log_every
+            log_t[j] = t
+            log_x[j, :] = x
+            log_r[j, :] = r
+            log_vhat[j, :] = vhat
+            log_u[j, :] = u
+        buf[k % nb, :] = u
+        src = buf[(k + 1) % nb]
+        for i in range(6):
+            if i < 4 and lag_s > 0.0:
+                ua[i] += lag_a * (src[i] - ua[i])
+            else:
+                ua[i] = src[i]
+        if integrator == 0:
+            _accel_total(x, ua, table, t, ap_plant, dx, d12)
+            for i in range(12):
+                x[i] += dt * dx[i]
+        else:
+            x = _rk4(x, ua, table, t, dt, ap_plant)
+    return log_t, log_x, log_r, log_vhat, log_u
+
+
+def scenario_args(sc) -> tuple:
+    """paper_run's arguments up to (not including) settle_s, from a scenario.Scenario."""
+    lam, alpha, off_p, off_v = sc.observer.arrays()
+    plant_air = sc.plant.airframe(sc.airframe)
+    s = sc.sensor
+    noise = np.array([s.noise_angle_rad] * 3 + [s.noise_position_m] * 3, dtype=np.float64)
+    c = np.ascontiguousarray
+    return (int(sc.sim.n_steps), float(sc.sim.dt), int(sc.sim.control_every),
+            int(INTEGRATORS[sc.sim.integrator]), sc.airframe.as_array(), plant_air.as_array(),
+            pack_params(plant_air), int(sc.trajectory.code), c(sc.trajectory.as_array(), np.float64),
+            int(CONTROLLERS[sc.controller.kind]), c(sc.controller.gains(), np.float64),
+            bool(sc.observer.enabled), int(OBSERVER_KINDS[sc.observer.kind]), lam, alpha, off_p,
+            off_v, c(sc.disturbance.table, np.float64), bool(sc.sim.float32_measurements),
+            np.zeros(12), float(sc.plant.motor_time_constant_s), sc.plant.delay_steps(sc.sim.dt),
+            noise, int(s.seed))
+
+
+def run_metrics(sc, settle_s: float, diverge_bound: float) -> tuple[np.ndarray, float]:
+    """One run without logs: (metrics vector m, loop wall time in s)."""
+    m = np.zeros(N_METRICS)
+    args = scenario_args(sc)
+    t0 = time.perf_counter()
+    paper_run(*args, float(settle_s), float(diverge_bound), 0, m)
+    return m, time.perf_counter() - t0
+
+
+def run_scenario_logged(sc, diverge_bound: float = math.inf) -> RunResult:
+    """What scenario.run_scenario returns, for a plant apart from its model or noisy sensors."""
+    m = np.zeros(N_METRICS)
+    args = scenario_args(sc)
+    t0 = time.perf_counter()
+    lt, lx, lr, lv, lu = paper_run(*args, math.inf, float(diverge_bound), int(sc.sim.log_every), m)
+    wall = time.perf_counter() - t0
+    n = int(m[M_STEPS])
+    rms = np.sqrt(m[M_SSE:M_SSE + 6] / max(n, 1))
+    keep = lt.size if n >= sc.sim.n_steps else (n + sc.sim.log_every - 1) // sc.sim.log_every
+    return RunResult(m[M_ISE:M_ISE + 6].copy(), m[M_IAE:M_IAE + 6].copy(), rms, n, wall,
+                     lt[:keep], lx[:keep], lr[:keep], lv[:keep], lu[:keep])
