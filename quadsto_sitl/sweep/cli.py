@@ -19,6 +19,8 @@ def add_sweep_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default: sweeps/<name>)")
     p.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: all cores)")
     p.add_argument("--dask", metavar="tcp://HOST:PORT", help="run the chunks on this Dask scheduler")
+    p.add_argument("--dask-timeout-s", type=float, default=10.0, metavar="S",
+                   help="how long to try to reach the scheduler (default 10)")
     p.add_argument("--resume", action="store_true", help="continue the same sweep in DIR")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.set_defaults(func=cmd_sweep)
@@ -56,7 +58,7 @@ def cmd_sweep(args) -> int:
     workers = executors.local_workers(args.workers)
     out = Path(args.out) if args.out else Path("sweeps") / spec.name
     spec_hash = spec.spec_hash()
-    client = executors.connect(args.dask) if args.dask else None
+    client = executors.connect(args.dask, args.dask_timeout_s) if args.dask else None
     try:
         n_workers = executors.dask_workers(client) if client else workers
         chunk = spec.chunk_runs or batch.auto_chunk(spec.runs, n_workers)

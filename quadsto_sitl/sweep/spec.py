@@ -259,6 +259,9 @@ def load_spec(path: str | Path) -> SweepSpec:
     if not isinstance(base, str) or not base:
         raise ConfigError(f"{where} [sweep]: base must be one of {', '.join(BUILTIN)} or a scenario file")
     if base not in BUILTIN:
+        if not base.endswith(".toml"):
+            raise ConfigError(f"{where} [sweep]: unknown base scenario {base!r}; use one of "
+                              f"{', '.join(BUILTIN)} or a .toml file")
         base = str((path.parent / base).resolve())
     engine = sw.get("engine", "paper")
     if engine not in ENGINES:
