@@ -58,8 +58,9 @@ def cmd_sweep(args) -> int:
     workers = executors.local_workers(args.workers)
     out = Path(args.out) if args.out else Path("sweeps") / spec.name
     spec_hash = spec.spec_hash()
-    client = executors.connect(args.dask, args.dask_timeout_s) if args.dask else None
+    client = None
     try:
+        client = executors.connect(args.dask, args.dask_timeout_s) if args.dask else None
         n_workers = executors.dask_workers(client) if client else workers
         chunk = spec.chunk_runs or batch.auto_chunk(spec.runs, n_workers)
         st = store.open_store(out, spec_hash, spec.to_dict(), chunk, args.resume)

@@ -80,7 +80,7 @@ def run_dask(tasks: list[dict], client, retries: int = 3) -> Iterator[dict]:
     futs = [client.submit(run_chunk, t, key=f"quadsto-sweep-{token}-{t['chunk']}",
                           retries=retries, pure=False) for t in tasks]
     try:
-        for f in dask_completed(futs):
+        for f in dask_completed(futs, loop=client.loop):
             try:
                 yield f.result()
             except OSError as exc:

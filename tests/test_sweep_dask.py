@@ -1,0 +1,117 @@
+"""`quadsto-sitl sweep --dask`: a real scheduler and two workers on loopback.
+
+The table equals the local one bit for bit; a worker SIGKILLed mid-sweep costs no run and
+no duplicate row; an unreachable scheduler is one line and exit 3.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from sweep_support import REPO, cli, env, same_table, table, write_spec
+from zenoh_support import free_port
+
+from quadsto_sitl.procs import stop_process
+
+distributed = pytest.importorskip("distributed")
+pytestmark = pytest.mark.slow
+
+
+def _dask(*args, log=None):
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_" + args[0], *args[1:]],
+                            env=env(), cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=log or subprocess.DEVNULL)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    d = tmp_path_factory.mktemp("dask")
+    sched_file = d / "scheduler.json"
+    procs = [_dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                   "--scheduler-file", str(sched_file))]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        workers = [_dask("worker", address, "--nworkers", "1", "--nthreads", "1", "--no-nanny",
+                         "--no-dashboard", "--host", "127.0.0.1") for _ in range(2)]
+        procs += workers
+        with distributed.Client(address, timeout="30s") as c:
+            c.wait_for_workers(2, timeout=60)
+        yield address, workers, d
+    finally:
+        for p in reversed(procs):
+            stop_process(p)
+
+
+@pytest.fixture(scope="module")
+def local_table(tmp_path_factory):
+    d = tmp_path_factory.mktemp("local")
+    p = cli("sweep", write_spec(d, chunk=1, duration=3.0), "--out", d / "out", "--workers", 2)
+    assert p.returncode == 0, p.stderr
+    return table(d / "out")
+
+
+def test_dask_table_equals_local_bit_for_bit(cluster, local_table):
+    address, _, d = cluster
+    out = d / "same"
+    p = cli("sweep", write_spec(d, chunk=1, duration=3.0), "--out", out, "--dask", address, "--json")
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["executor"] == f"dask {address} (2 workers)"
+    assert same_table(table(out), local_table)
+
+
+def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
+    address, workers, d = cluster
+    out = d / "killed"
+    # 24 tasks of one 60 s flight each (120,000 steps): long enough to kill a worker mid-task
+    spec = write_spec(d, runs=24, chunk=1, duration=60.0, name="killed.toml")
+    p = cli("sweep", spec, "--out", tmp_path / "local", "--workers", 2)
+    assert p.returncode == 0, p.stderr
+    sweep = subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec),
+                              "--out", str(out), "--dask", address], env=env(), cwd=REPO,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        with distributed.Client(address, timeout="30s") as c:
+            pid_of = c.run(os.getpid)  # {worker address: pid}
+            deadline = time.monotonic() + 120
+            victim = None
+            while victim is None and time.monotonic() < deadline and sweep.poll() is None:
+                n_done = len(list((out / "chunks").glob("*.parquet"))) if (out / "chunks").exists() else 0
+                busy = {pid_of.get(a) for a, keys in c.processing().items() if keys}
+                if n_done >= 1:
+                    for w in workers:
+                        if w.poll() is None and w.pid in busy:
+                            victim = w
+                            break
+                time.sleep(0.02)
+            assert victim is not None, "no worker was busy mid-sweep"
+            os.kill(victim.pid, signal.SIGKILL)
+            victim.wait(10)
+            n_at_kill = n_done
+        _, err = sweep.communicate(timeout=300)
+    finally:
+        stop_process(sweep)
+    assert sweep.returncode == 0, err
+    assert n_at_kill < 24
+    t = table(out)
+    assert t.column("run").to_pylist() == list(range(24))  # every run, none twice
+    assert same_table(t, table(tmp_path / "local"))
+
+
+def test_scheduler_down_is_one_line_and_exit_3(tmp_path):
+    port = free_port()  # nothing listens there
+    p = cli("sweep", write_spec(tmp_path, runs=2), "--out", tmp_path / "o",
+            "--dask", f"tcp://127.0.0.1:{port}", "--dask-timeout-s", 2)
+    assert p.returncode == 3, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr
+    assert lines[0].startswith(f"quadsto-sitl sweep: error: cannot reach the Dask scheduler at tcp://127.0.0.1:{port}")
+    assert not (tmp_path / "o").exists()
