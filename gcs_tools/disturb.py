@@ -246,6 +246,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         w.add_argument("--print", action="store_true", help="print the document sent")
         w.add_argument("--wait-applied", action="store_true")
 
+    sc = sub.add_parser("schema", help="print the document's JSON Schema (draft 2020-12); "
+                                       "no network")
+    sc.add_argument("--disturbance-bounds", default=None, metavar="TOML",
+                    help="the bounds the vehicle was started with (default: the built-in ones)")
+    sc.add_argument("--out", default=None, metavar="FILE", help="write it here, not to stdout")
     sub.add_parser("clear", parents=[common], help="remove every active disturbance")
     sub.add_parser("show", parents=[common], help="print the active set and simulated time")
     wt = sub.add_parser("watch", parents=[common], help="print the vehicle's events (JSON lines)")
@@ -280,8 +285,31 @@ def _payload_for(args) -> tuple[bytes, str | None]:
     return text.encode(), corr
 
 
+def _schema(args) -> int:
+    from quadsto_sitl.disturbance_schema import document_schema
+    from quadsto_sitl.disturbances import DisturbanceError, load_bounds
+    from quadsto_sitl.params import ConfigError
+    try:
+        bounds = load_bounds(args.disturbance_bounds)
+    except (ConfigError, DisturbanceError) as exc:
+        print(f"quadsto-gcs disturb schema: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    text = json.dumps(document_schema(bounds), indent=2) + "\n"
+    if args.out is None:
+        sys.stdout.write(text)
+        return EXIT_OK
+    try:
+        Path(args.out).write_text(text)
+    except OSError as exc:
+        print(f"quadsto-gcs disturb schema: {args.out}: {exc.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+    return EXIT_OK
+
+
 def run(args) -> int:
     """Execute `quadsto-gcs disturb ACTION`; returns the exit status."""
+    if args.action == "schema":
+        return _schema(args)
     connect = args.connect or (None if args.zenoh_config else DEFAULT_CONNECT)
     timeout_s = args.timeout_s if args.timeout_s is not None else (
         None if args.action == "watch" else 5.0)

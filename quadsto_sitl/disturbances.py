@@ -68,7 +68,8 @@ from numba import njit
 
 __all__ = [
     "DisturbanceError", "DisturbanceBounds", "Disturbance", "DisturbanceSet", "EMPTY",
-    "parse_document", "parse_mapping", "load_document_file", "load_bounds", "evaluate",
+    "parse_document", "decode_payload", "parse_mapping", "load_document_file", "load_bounds",
+    "evaluate",
     "case3_document",
     "case3_set", "NCOL", "NOISE_COMPONENTS", "CHANNELS", "AXES", "TARGETS", "TYPES",
 ]
@@ -239,6 +240,14 @@ def parse_document(payload: bytes | bytearray | memoryview | str,
     DisturbanceError
         With the reason; nothing of the document is kept.
     """
+    return parse_mapping(decode_payload(payload, bounds), bounds)
+
+
+def decode_payload(payload: bytes | bytearray | memoryview | str,
+                   bounds: DisturbanceBounds = DisturbanceBounds()):
+    """The JSON value of a payload, checked as far as JSON goes (size, UTF-8, syntax, no
+    NaN/Infinity, no duplicate keys); what the value must be is parse_mapping's (and the JSON
+    Schema's, `disturbance_schema`) concern. Raises DisturbanceError."""
     if isinstance(payload, str):
         raw = payload.encode("utf-8", errors="surrogatepass")
     elif isinstance(payload, (bytes, bytearray, memoryview)):
@@ -264,7 +273,7 @@ def parse_document(payload: bytes | bytearray | memoryview | str,
                                f"column {exc.colno}") from None
     except RecursionError:
         raise DisturbanceError("not valid JSON: nested too deeply") from None
-    return parse_mapping(data, bounds)
+    return data
 
 
 def load_document_file(path: str | Path,
@@ -281,6 +290,16 @@ def load_document_file(path: str | Path,
         return parse_document(raw, bounds)
     except DisturbanceError as exc:
         raise DisturbanceError(f"{path}: {exc}") from None
+
+
+def _did_you_mean(unknown, known) -> str:
+    """' (did you mean 'x'?)' for the first unknown name close to a known one, else ''."""
+    import difflib
+    for name in unknown:
+        close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.6)
+        if close:
+            return f" (did you mean {close[0]!r}?)"
+    return ""
 
 
 def _type_name(v) -> str:
@@ -328,7 +347,8 @@ def parse_mapping(data, bounds: DisturbanceBounds = DisturbanceBounds()) -> Dist
         raise DisturbanceError(f"document must be a JSON object, got {_type_name(data)}")
     unknown = sorted(set(data) - set(_DOC_FIELDS))
     if unknown:
-        raise DisturbanceError(f"unknown document field(s) {', '.join(map(repr, unknown))}; "
+        raise DisturbanceError(f"unknown document field(s) {', '.join(map(repr, unknown))}"
+                               f"{_did_you_mean(unknown, _DOC_FIELDS)}; "
                                f"known: {', '.join(_DOC_FIELDS)}")
     if "version" not in data:
         raise DisturbanceError(f"missing field 'version' (must be {SCHEMA_VERSION})")
@@ -369,7 +389,8 @@ def _parse_entry(e, i: int, b: DisturbanceBounds) -> Disturbance:
     unknown = sorted(set(e) - set(_COMMON_FIELDS) - set(spec))
     if unknown:
         raise DisturbanceError(
-            f"{here}: unknown field(s) {', '.join(map(repr, unknown))}; a {typ} takes "
+            f"{here}: unknown field(s) {', '.join(map(repr, unknown))}"
+            f"{_did_you_mean(unknown, list(spec) + list(_COMMON_FIELDS))}; a {typ} takes "
             f"{', '.join(list(spec) + list(_COMMON_FIELDS[1:]))}")
     target = _choice(e.get("target", "accel"), f"{here}.target", TARGETS)
     if target == "accel":
@@ -422,6 +443,8 @@ def _parse_entry(e, i: int, b: DisturbanceBounds) -> Disturbance:
         _time(kw["length_s"], f"{here}.length_s", b, positive=True)
     if "seed" in e:
         s = e["seed"]
+        if isinstance(s, float) and s.is_integer():
+            s = int(s)  # JSON has one number type: 7.0 is the integer 7 (as JSON Schema says)
         if isinstance(s, bool) or not isinstance(s, int):
             raise DisturbanceError(f"{here}.seed must be an integer, got {_type_name(s)} "
                                    f"({s!r})")

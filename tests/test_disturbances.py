@@ -78,6 +78,52 @@ def test_integers_accepted_as_numbers():
     assert s.entries[0].amplitude == 1.0 and isinstance(s.entries[0].amplitude, float)
 
 
+# Every document the accepting tests in this file use (test_disturbance_schema checks that the
+# JSON Schema accepts each of them and rejects each of REJECTS).
+ACCEPTS = [
+    doc(sin_entry()),
+    doc(),
+    doc(sin_entry(phase_rad=0.3, bias=0.1, start_s=1.0, duration_s=2.0),
+        {"type": "step", "target": "force", "axis": "x", "amplitude": 2.0},
+        {"type": "gust", "target": "torque", "axis": "y", "amplitude": 0.1, "length_s": 0.5},
+        {"type": "noise", "channel": "roll", "amplitude": 0.2, "cutoff_hz": 3.0, "seed": 7},
+        id="abc"),
+    doc(sin_entry(), sin_entry(start_s=4.0)),
+    doc({"type": "step", "channel": "x", "amplitude": 1, "start_s": 0}),
+    doc(sin_entry(channel="pitch", amplitude=0.5, frequency_hz=0.25, phase_rad=0.5, bias=0.1,
+                  start_s=2.0, duration_s=3.0)),
+    doc({"type": "step", "channel": "roll", "amplitude": 0.3, "start_s": 1.0},
+        {"type": "step", "target": "force", "axis": "z", "amplitude": -2.0, "start_s": 0.0},
+        {"type": "gust", "target": "torque", "axis": "x", "amplitude": 0.4, "length_s": 2.0,
+         "start_s": 1.0},
+        {"type": "step", "target": "torque", "axis": "z", "amplitude": 0.05, "start_s": 0.0}),
+    doc({"type": "noise", "channel": "y", "amplitude": 0.7, "cutoff_hz": 4.0, "seed": 42,
+         "start_s": 0.0}),
+    doc({"type": "noise", "channel": "y", "amplitude": 0.7, "cutoff_hz": 4.0, "seed": 7.0}),
+    doc(sin_entry(amplitude=30.0, bias=-20.0)),  # peak 50: at the bound, accepted
+    doc(sin_entry(), id=None),
+]
+
+
+@pytest.mark.parametrize("payload", ACCEPTS)
+def test_accepted_examples(payload):
+    s = parse_document(payload)
+    assert d.parse_mapping(s.to_document()) == s
+
+
+def test_integral_float_seed_is_the_integer():
+    s = parse_document(doc({"type": "noise", "channel": "y", "amplitude": 0.7, "cutoff_hz": 4.0,
+                            "seed": 7.0}))
+    assert s.entries[0].seed == 7 and isinstance(s.entries[0].seed, int)
+
+
+def test_unknown_field_suggests_the_close_name():
+    with pytest.raises(DisturbanceError, match=r"'amplitud'.*did you mean 'amplitude'"):
+        parse_document(doc(sin_entry(amplitud=1.0)))
+    with pytest.raises(DisturbanceError, match=r"'disturbance'.*did you mean 'disturbances'"):
+        parse_document('{"version": 1, "disturbance": []}')
+
+
 # ------------------------------------------------------------------------------ rejecting
 
 REJECTS = [
