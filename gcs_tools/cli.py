@@ -14,6 +14,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
     "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
     "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
+    "export": ("gcs_tools.export", "convert a .tlog to MCAP (Foxglove, PlotJuggler) or CSV"),
 }
 
 
