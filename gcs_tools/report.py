@@ -18,6 +18,8 @@ Time origin: the controller's first SET_ACTUATOR_CONTROL_TARGET with thrust is e
 vehicle's own tlog records it); a ground station's tlog (MAVProxy) only has the vehicle's
 ACTUATOR_CONTROL_TARGET stream (10 Hz) and HEARTBEAT (1 Hz, wall clock: in lockstep it dates
 arming coarsely), so its origin is as late as those streams' periods; `--t0 SECONDS` fixes it.
+Applied thrust while the vehicle is disarmed or in failsafe (its landing) is no controller's: a
+log with no controller setpoint at all is said so plainly and exits 4 (with --t0 auto|setpoint).
 
 Output: report.md, metrics.json and PNG figures (the same figure functions as the offline
 runs, quadsto_sitl.figures) in --out; --json prints the metrics document.
@@ -45,7 +47,7 @@ from .tlog import Flight, TlogError, load_flight
 __all__ = ["FlightAnalysis", "analyse", "write_report", "add_arguments", "run"]
 
 G_MPS2 = 9.81
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_SETPOINTS = 0, 2, 4
 STO_ARRAY_NAME = "sto"  # offboard daemon: [0:6] v_hat, [6:12] z1_hat, [12:18] references
 STO_VHAT = slice(0, 6)
 
@@ -111,16 +113,26 @@ def _paper_states(fl: Flight, t_base: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return q, v
 
 
+class NoSetpointsError(TlogError):
+    """The log holds no controller setpoint: there is no controlled flight to analyse."""
+
+
 def _time_origin(fl: Flight, t0: str) -> tuple[float, str]:
     if t0 not in ("auto", "setpoint", "arm"):
         return float(t0), "given"
     sp, arm = fl.first_setpoint_time_s(), fl.arm_time_s()
     if t0 in ("auto", "setpoint") and sp is not None:
         return sp, "first setpoint"
-    if t0 in ("auto", "arm") and arm is not None:
+    if t0 in ("auto", "setpoint"):
+        raise NoSetpointsError(
+            f"this log holds no controller setpoints (no SET_ACTUATOR_CONTROL_TARGET, and no "
+            f"applied thrust from system {fl.sysid} while armed outside failsafe): no "
+            f"controlled flight to compare with a trajectory"
+            + ("; give --t0 arm or --t0 SECONDS to compare from there anyway"
+               if arm is not None else ""))
+    if arm is not None:
         return arm, "arming"
-    raise TlogError(f"no {'setpoint or arming' if t0 == 'auto' else t0} in this tlog to use as "
-                    f"the time origin; give --t0 SECONDS")
+    raise TlogError("no arming in this tlog to use as the time origin; give --t0 SECONDS")
 
 
 def flat_attitude(ddr_xyz: np.ndarray, psi: float) -> tuple[float, float]:
@@ -271,9 +283,15 @@ def run(args) -> int:
     try:
         an = analyse(load_flight(tlog, args.sysid), build_trajectory(args.trajectory), args.t0,
                      args.duration_s)
+    except NoSetpointsError as exc:
+        print(f"quadsto-gcs report: {tlog}: {exc}", file=sys.stderr)
+        return EXIT_NO_SETPOINTS
     except TlogError as exc:
         print(f"quadsto-gcs report: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if an.flight.first_setpoint_time_s() is None:
+        print(f"quadsto-gcs report: note: {tlog} holds no controller setpoints; compared from "
+              f"{an.t0_source} as asked", file=sys.stderr)
     out = Path(args.out) if args.out else tlog.with_name(tlog.stem + "_report")
     doc = write_report(an, out, tlog.name, extra_doc={"source": str(tlog)})
     if args.json:

@@ -195,14 +195,37 @@ class Flight:
         return None
 
     def first_setpoint_time_s(self) -> float | None:
-        """Measurement time of the first setpoint with thrust: the controller's own
+        """Measurement time of the first controller setpoint with thrust: the controller's own
         (SET_ACTUATOR_CONTROL_TARGET, exact) if logged, else the first applied one the vehicle
-        reported (ACTUATOR_CONTROL_TARGET, as late as that stream's period)."""
-        for t, c in ((self.cmd_t_s, self.cmd), (self.act_t_s, self.act)):
-            nz = np.flatnonzero(c[:, 3] > 0) if c.size else []
-            if len(nz):
-                return float(t[nz[0]])
+        reported (ACTUATOR_CONTROL_TARGET, as late as that stream's period) outside failsafe
+        (the failsafe's own landing thrust is no controller's)."""
+        nz = np.flatnonzero(self.cmd[:, 3] > 0) if self.cmd.size else []
+        if len(nz):
+            return float(self.cmd_t_s[nz[0]])
+        for k in (np.flatnonzero(self.act[:, 3] > 0) if self.act.size else []):
+            if self._controlled_at(float(self.act_t_s[k])):
+                return float(self.act_t_s[k])
         return None
+
+    def _controlled_at(self, t_s: float) -> bool:
+        """Whether the vehicle was outside failsafe at boot time t_s: no "Failsafe: ..."
+        STATUSTEXT (sent at the very step) without its "Failsafe cleared" / "landing complete"
+        since, and the latest HEARTBEAT (1 Hz, so it lags) not CRITICAL or EMERGENCY."""
+        in_failsafe = False
+        for t, _, text in self.statustext:
+            if t > t_s:
+                break
+            if text.startswith("Failsafe:"):
+                in_failsafe = True
+            elif text.startswith(("Failsafe cleared", "Failsafe landing complete")):
+                in_failsafe = False
+        status = None
+        for t, _, st in self.armed:
+            if t > t_s:
+                break
+            status = st
+        return not in_failsafe and status not in (mavlink2.MAV_STATE_CRITICAL,
+                                                  mavlink2.MAV_STATE_EMERGENCY)
 
 
 def add_statustext(out: list, chunks: dict, t_s: float, m) -> None:

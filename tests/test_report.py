@@ -279,3 +279,58 @@ def test_report_reads_a_tlog_written_by_mavproxy(sitl_flight, tmp_path):
     auto = report.analyse(fl, Trajectory("helix"))  # origin from the logged setpoint stream
     assert auto.t0_source in ("first setpoint", "arming")
     assert s["start_ms"] / 1000 <= auto.t0_boot_s
+
+
+def _no_controller_tlog(path):
+    """A GCS arms the vehicle, nothing controls it: failsafe at 1 s lands with its own thrust."""
+    mav = m2.MAVLink(None, srcSystem=1, srcComponent=1)
+    wall = 1.75e9
+    with TlogWriter(path) as w:
+        for k in range(300):
+            tb = k * 0.01
+            armed = 0.5 <= tb < 2.8
+            status = (m2.MAV_STATE_STANDBY if not armed else
+                      m2.MAV_STATE_CRITICAL if tb >= 1.5 else m2.MAV_STATE_ACTIVE)
+            ms = int(round(tb * 1000))
+            w.write_message(_packed(mav, mav.attitude_encode(ms, 0, 0, 0, 0, 0, 0)), wall + tb)
+            w.write_message(_packed(mav, mav.local_position_ned_encode(ms, 0, 0, 0, 0, 0, 0)),
+                            wall + tb)
+            if k % 10 == 0:
+                w.write_message(_packed(mav, mav.heartbeat_encode(
+                    m2.MAV_TYPE_QUADROTOR, 12, m2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0,
+                    status)), wall + tb)
+            thrust = 0.4 if status == m2.MAV_STATE_CRITICAL else 0.0
+            w.write_message(_packed(mav, mav.actuator_control_target_encode(
+                ms * 1000, 0, [0.0, 0.0, 0.0, thrust, 0.0, 0.0, 0.0, 0.0])), wall + tb)
+
+
+def test_a_log_without_controller_setpoints_is_said_plainly_and_exits_4(tmp_path, capsys):
+    path = tmp_path / "nc.tlog"
+    _no_controller_tlog(path)
+    fl = load_flight(path)
+    assert fl.act[:, 3].max() > 0 and fl.first_setpoint_time_s() is None  # failsafe thrust only
+    assert gcs_main(["report", str(path), "--out", str(tmp_path / "r")]) == 4
+    err = capsys.readouterr().err
+    assert "nc.tlog: this log holds no controller setpoints" in err and "--t0 arm" in err
+    assert not (tmp_path / "r").exists()
+    # asked explicitly, it compares from the arming and notes the missing controller
+    assert gcs_main(["report", str(path), "--t0", "arm", "--out", str(tmp_path / "r")]) == 0
+    assert "holds no controller setpoints" in capsys.readouterr().err
+
+
+@pytest.mark.sitl
+def test_a_real_vehicle_armed_without_a_controller_gives_exit_4(sitl_vehicle, tmp_path, capsys):
+    v = sitl_vehicle("--clock", "realtime", "--setpoint-timeout-s", "0.5")
+    rec = v.gcs
+    rec.wait_for("HEARTBEAT", timeout_s=20.0)
+    rec.send(m2.MAVLink_command_long_message(v.sysid, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                             1, 0, 0, 0, 0, 0, 0))
+    rec.wait_for("HEARTBEAT", lambda m: m.system_status == m2.MAV_STATE_CRITICAL,
+                 timeout_s=20.0)
+    rec.wait_for("ACTUATOR_CONTROL_TARGET", lambda m: m.controls[3] > 0, timeout_s=10.0)
+    path = rec.tlog.path
+    v.stop()
+    fl = load_flight(path)
+    assert fl.act[:, 3].max() > 0 and fl.first_setpoint_time_s() is None
+    assert gcs_main(["report", str(path), "--out", str(tmp_path / "r")]) == 4
+    assert "no controller setpoints" in capsys.readouterr().err
