@@ -3,7 +3,7 @@
 One control step, compiled (`cascade_step`), from the six measured channels
 [phi theta psi x y z] (paper frame) to the thrust and three body torques:
 
-1. STO on the six channels (the lead's observer.py; implicit discretisation by default, the
+1. STO on the six channels (observer.py; implicit discretisation by default, the
    paper's explicit Euler selectable) or the measured rates, giving v_hat.
 2. Position channels x, y, z: BSMC (or STC) law -> desired acceleration a = [ax, ay, az + g].
 3. a is limited (vertical component >= `min_vertical_accel`, tilt <= `max_tilt_rad`);
@@ -32,29 +32,33 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .controllers import BsmcGains, StcGains, bsmc_accel, paper_inputs, stc_accel
-from .model import known_accel, thrust_direction
+from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gains_table, \
+    paper_inputs, stc_accel
+from .kernel_util import clamp, packed_layout, sign
+from .model import STATE_NAMES, known_accel, thrust_direction
 from .observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
 from .params import P_G, P_M, Airframe, ConfigError
 from .trajectories import reference
 
-BSMC, STC = 0, 1
-CONTROLLERS = {"bsmc": BSMC, "stc": STC}
 FILTER, STD = 0, 1
 DIFFERENTIATORS = {"filter": FILTER, "std": STD}
 ESTIMATORS = ("sto", "measured")
 
-# Packed scalar configuration (cascade_step's `cp`).
-(C_CTRL, C_USE_OBS, C_OBS_KIND, C_DIFF, C_TILT, C_AZMIN, C_TMAX, C_TAU_R, C_TAU_P, C_TAU_Y,
- C_WF, C_ZF, C_STD_L, C_LATE, C_ROUND32, C_LAYER) = range(16)
-N_CP = 16
+# Packed scalar configuration (cascade_step's `cp`), filled by CascadeConfig.packed.
+CP = packed_layout("CP", (
+    "controller", "use_observer", "observer_kind", "differentiator", "max_tilt", "min_az",
+    "thrust_max", ("torque_max", 3), "filter_omega", "filter_zeta", "std_lipschitz",
+    "late_start", "round32", "boundary_layer"))
 
-# Packed controller state (cascade_step's `st`).
-S_Z1H, S_Z2H, S_U, S_W = 0, 6, 12, 18          # STO estimates, applied input u6, STC integrals
-S_FILT = 24                                     # phi_d, theta_d: (x, dx, ddx) each -> 6
-S_ISE, S_IAE, S_SSE = 30, 36, 42                # metrics per state
-S_LATE_SSE, S_LATE_N, S_N = 48, 49, 50          # 3-D position sum of squares, counts
-N_STATE = 51
+# Packed controller state (cascade_step's `st`): controller state first, then the metrics, so
+# that a resynchronisation (`st[:ST.ise] = 0`) forgets the one and keeps the other.
+ST = packed_layout("ST", (
+    ("z1h", 6), ("z2h", 6),      # STO estimates
+    ("u", 6),                    # applied input [u1..u4, ux, uy]
+    ("w", 6),                    # STC integral states
+    ("filt", 6),                 # phi_d, theta_d command filters: (x, dx, ddx) each
+    ("ise", 6), ("iae", 6), ("sse", 6),   # metrics per state
+    "late_sse", "late_n", "n"))  # 3-D position sum of squares over t >= late_start, counts
 
 # Levant's 2nd-order differentiator coefficients (Levant 2003, n = 2).
 _STD_L0, _STD_L1, _STD_L2 = 3.0, 1.5, 1.1
@@ -109,46 +113,30 @@ class CascadeConfig:
             raise ConfigError("cascade.max_tilt_rad must be < pi/2")
 
     def gains_array(self) -> np.ndarray:
-        """(6, 3) gains per channel in the engine's order: bsmc (gamma, kappa, rho), stc (c, k1, k2)."""
-        g = np.empty((6, 3))
+        """(6, 3) gains per channel [phi theta psi x y z] (controllers.gains_table)."""
         if self.controller == "bsmc":
-            rows = [self.attitude, self.attitude, self.yaw] + [self.position] * 3
-            for i, b in enumerate(rows):
-                g[i] = (b.gamma1, b.kappa1, b.rho1)
-        else:
-            rows = [self.attitude_stc, self.attitude_stc, self.yaw_stc] + [self.position_stc] * 3
-            for i, s in enumerate(rows):
-                g[i] = (s.c, s.k1, s.k2)
-        return g
+            return gains_table([self.attitude, self.attitude, self.yaw] + [self.position] * 3)
+        return gains_table([self.attitude_stc, self.attitude_stc, self.yaw_stc]
+                           + [self.position_stc] * 3)
 
     def packed(self, airframe: Airframe, thrust_scale_n: float, torque_scale_nm) -> np.ndarray:
         """Scalar configuration for the kernel; scales are the vehicle's normalisation limits."""
-        cp = np.zeros(N_CP)
-        cp[C_CTRL] = CONTROLLERS[self.controller]
-        cp[C_USE_OBS] = 1.0 if self.estimator == "sto" else 0.0
-        cp[C_OBS_KIND] = OBSERVER_KINDS[self.observer]
-        cp[C_DIFF] = DIFFERENTIATORS[self.differentiator]
-        cp[C_TILT] = self.max_tilt_rad
-        cp[C_AZMIN] = self.min_vertical_accel_mps2
-        cp[C_TMAX] = thrust_scale_n
-        cp[C_TAU_R], cp[C_TAU_P], cp[C_TAU_Y] = torque_scale_nm
-        cp[C_WF] = self.filter_omega_rad_s
-        cp[C_ZF] = self.filter_zeta
-        cp[C_STD_L] = self.std_lipschitz
-        cp[C_LATE] = self.late_start_s
-        cp[C_ROUND32] = 1.0 if self.round_float32 else 0.0
-        cp[C_LAYER] = self.position_boundary_layer_mps
+        cp = np.zeros(CP.size)
+        cp[CP.controller] = CONTROLLERS[self.controller]
+        cp[CP.use_observer] = 1.0 if self.estimator == "sto" else 0.0
+        cp[CP.observer_kind] = OBSERVER_KINDS[self.observer]
+        cp[CP.differentiator] = DIFFERENTIATORS[self.differentiator]
+        cp[CP.max_tilt] = self.max_tilt_rad
+        cp[CP.min_az] = self.min_vertical_accel_mps2
+        cp[CP.thrust_max] = thrust_scale_n
+        cp[CP.torque_max:CP.torque_max + 3] = torque_scale_nm
+        cp[CP.filter_omega] = self.filter_omega_rad_s
+        cp[CP.filter_zeta] = self.filter_zeta
+        cp[CP.std_lipschitz] = self.std_lipschitz
+        cp[CP.late_start] = self.late_start_s
+        cp[CP.round32] = 1.0 if self.round_float32 else 0.0
+        cp[CP.boundary_layer] = self.position_boundary_layer_mps
         return cp
-
-
-@njit(cache=True)
-def _clamp(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else (hi if v > hi else v)
-
-
-@njit(cache=True)
-def _sgn(v: float) -> float:
-    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
 @njit(cache=True)
@@ -165,7 +153,7 @@ def _bsmc_layer(e, de, ddr, gamma, kappa, rho, layer):
     if layer <= 0.0:
         return bsmc_accel(e, de, ddr, gamma, kappa, rho)
     s = de + gamma * e
-    return bsmc_accel(e, de, ddr, gamma, 0.0, rho) + kappa * _clamp(s / layer, -1.0, 1.0)
+    return bsmc_accel(e, de, ddr, gamma, 0.0, rho) + kappa * clamp(s / layer, -1.0, 1.0)
 
 
 @njit(cache=True)
@@ -183,15 +171,15 @@ def _desired_tilt(acc_x, acc_y, acc_z, psi, g, tilt_max, az_min):
     norm = math.sqrt(hx * hx + hy * hy + az * az)
     nx, ny = hx / norm, hy / norm
     sp, cpsi = math.sin(psi), math.cos(psi)
-    phi_d = math.asin(_clamp(nx * sp - ny * cpsi, -1.0, 1.0))
-    theta_d = math.asin(_clamp((nx * cpsi + ny * sp) / math.cos(phi_d), -1.0, 1.0))
+    phi_d = math.asin(clamp(nx * sp - ny * cpsi, -1.0, 1.0))
+    theta_d = math.asin(clamp((nx * cpsi + ny * sp) / math.cos(phi_d), -1.0, 1.0))
     return phi_d, theta_d, az
 
 
 @njit(cache=True)
 def _shape(st, j, raw, h, first, kind, wf, zf, lip):
     """Advance the command filter / differentiator j (0 phi_d, 1 theta_d) on `raw`."""
-    b = S_FILT + 3 * j
+    b = ST.filt + 3 * j
     if first:
         st[b], st[b + 1], st[b + 2] = raw, 0.0, 0.0
         return
@@ -205,10 +193,10 @@ def _shape(st, j, raw, h, first, kind, wf, zf, lip):
         st[b] += h * st[b + 1]
     else:
         e0 = st[b] - raw
-        v0 = -_STD_L0 * lip ** (1.0 / 3.0) * abs(e0) ** (2.0 / 3.0) * _sgn(e0) + st[b + 1]
+        v0 = -_STD_L0 * lip ** (1.0 / 3.0) * abs(e0) ** (2.0 / 3.0) * sign(e0) + st[b + 1]
         e1 = st[b + 1] - v0
-        v1 = -_STD_L1 * math.sqrt(lip) * math.sqrt(abs(e1)) * _sgn(e1) + st[b + 2]
-        v2 = -_STD_L2 * lip * _sgn(st[b + 2] - v1)
+        v1 = -_STD_L1 * math.sqrt(lip) * math.sqrt(abs(e1)) * sign(e1) + st[b + 2]
+        v2 = -_STD_L2 * lip * sign(st[b + 2] - v1)
         st[b] += h * v0
         st[b + 1] += h * v1
         st[b + 2] += h * v2
@@ -223,22 +211,22 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     ----------
     cp, gains, lam, alpha, ap : packed configuration, gains (6, 3), STO gains, airframe.
     traj_kind, traj_p : trajectory code and parameters (trajectories.reference).
-    st : float64[N_STATE] controller state; `first` resets it from this measurement.
+    st : float64[ST.size] controller state; `first` resets it from this measurement.
     y : measured [phi theta psi x y z] (paper frame); vmeas: measured rates (estimator measured).
     t : trajectory time (s); h : time since the previous step (s), also the metric weight.
     r, vhat : out, the references tracked and the velocity estimates used (6 each).
     wrench : out, [thrust_n, tau_roll, tau_pitch, tau_yaw] (FLU, N m), as sent.
     """
-    z1h = st[S_Z1H:S_Z1H + 6]
-    z2h = st[S_Z2H:S_Z2H + 6]
-    u = st[S_U:S_U + 6]
-    w = st[S_W:S_W + 6]
-    use_obs = cp[C_USE_OBS] > 0.5
-    implicit = int(cp[C_OBS_KIND]) == IMPLICIT
-    rnd = cp[C_ROUND32] > 0.5
+    z1h = st[ST.z1h:ST.z1h + 6]
+    z2h = st[ST.z2h:ST.z2h + 6]
+    u = st[ST.u:ST.u + 6]
+    w = st[ST.w:ST.w + 6]
+    use_obs = cp[CP.use_observer] > 0.5
+    implicit = int(cp[CP.observer_kind]) == IMPLICIT
+    rnd = cp[CP.round32] > 0.5
     f = np.empty(6)
     if first:
-        st[:S_ISE] = 0.0  # controller state only; metrics survive a resynchronisation
+        st[:ST.ise] = 0.0  # controller state only; metrics survive a resynchronisation
         for i in range(6):
             z1h[i] = y[i]
             z2h[i] = 0.0
@@ -252,7 +240,7 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     ddr = np.empty(6)
     reference(traj_kind, traj_p, t, r, dr, ddr)
     acc = np.empty(6)
-    stc = int(cp[C_CTRL]) == STC
+    stc = int(cp[CP.controller]) == STC
     # Position loop.
     for i in range(3, 6):
         e = r[i] - y[i]
@@ -260,15 +248,15 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
         if stc:
             acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
         else:
-            acc[i] = _bsmc_layer(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], cp[C_LAYER])
+            acc[i] = _bsmc_layer(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], cp[CP.boundary_layer])
     g = ap[P_G]
-    phi_d, theta_d, az = _desired_tilt(acc[3], acc[4], acc[5], y[2], g, cp[C_TILT], cp[C_AZMIN])
+    phi_d, theta_d, az = _desired_tilt(acc[3], acc[4], acc[5], y[2], g, cp[CP.max_tilt], cp[CP.min_az])
     acc[5] = az - g
-    kind = int(cp[C_DIFF])
-    _shape(st, 0, phi_d, h, first, kind, cp[C_WF], cp[C_ZF], cp[C_STD_L])
-    _shape(st, 1, theta_d, h, first, kind, cp[C_WF], cp[C_ZF], cp[C_STD_L])
+    kind = int(cp[CP.differentiator])
+    _shape(st, 0, phi_d, h, first, kind, cp[CP.filter_omega], cp[CP.filter_zeta], cp[CP.std_lipschitz])
+    _shape(st, 1, theta_d, h, first, kind, cp[CP.filter_omega], cp[CP.filter_zeta], cp[CP.std_lipschitz])
     for j in range(2):
-        b = S_FILT + 3 * j
+        b = ST.filt + 3 * j
         r[j], dr[j], ddr[j] = st[b], st[b + 1], st[b + 2]
     # Attitude loop.
     for i in range(3):
@@ -280,11 +268,11 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
             acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
     paper_inputs(y, vhat, acc, ap, u)
     # Limits, then the command exactly as it will be applied (float32 on the wire).
-    tmax = cp[C_TMAX]
-    u[0] = _r32(_clamp(u[0], 0.0, tmax) / tmax, rnd) * tmax
+    tmax = cp[CP.thrust_max]
+    u[0] = _r32(clamp(u[0], 0.0, tmax) / tmax, rnd) * tmax
     for j in range(3):
-        lim = cp[C_TAU_R + j]
-        u[1 + j] = _r32(_clamp(u[1 + j], -lim, lim) / lim, rnd) * lim
+        lim = cp[CP.torque_max + j]
+        u[1 + j] = _r32(clamp(u[1 + j], -lim, lim) / lim, rnd) * lim
     ux, uy = thrust_direction(y[0], y[1], y[2])
     u[4] = ux
     u[5] = uy
@@ -296,14 +284,14 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     # Metrics from what the controller saw.
     for i in range(6):
         e = r[i] - y[i]
-        st[S_ISE + i] += e * e * h
-        st[S_IAE + i] += abs(e) * h
-        st[S_SSE + i] += e * e
-    st[S_N] += 1.0
-    if t >= cp[C_LATE]:
+        st[ST.ise + i] += e * e * h
+        st[ST.iae + i] += abs(e) * h
+        st[ST.sse + i] += e * e
+    st[ST.n] += 1.0
+    if t >= cp[CP.late_start]:
         ex, ey, ez = r[3] - y[3], r[4] - y[4], r[5] - y[5]
-        st[S_LATE_SSE] += ex * ex + ey * ey + ez * ez
-        st[S_LATE_N] += 1.0
+        st[ST.late_sse] += ex * ex + ey * ey + ez * ez
+        st[ST.late_n] += 1.0
 
 
 @dataclass
@@ -333,13 +321,23 @@ class CascadeController:
         self.lam = np.array(self.config.sto_lambda, dtype=np.float64)
         self.alpha = np.array(self.config.sto_alpha, dtype=np.float64)
         self.ap = self.airframe.as_array()
-        self.traj_kind = int(self.trajectory.code)
-        self.traj_p = self.trajectory.as_array()
-        self.state = np.zeros(N_STATE)
+        self.set_trajectory(self.trajectory)
+        self.state = np.zeros(ST.size)
         self.r = np.zeros(6)
         self.vhat = np.zeros(6)
         self.wrench = np.zeros(4)
         self.started = False
+
+    def set_trajectory(self, trajectory) -> None:
+        """Track `trajectory` from the next step on (its own clock: the caller's `t_s`)."""
+        self.trajectory = trajectory
+        self.traj_kind = int(trajectory.code)
+        self.traj_p = trajectory.as_array()
+
+    @property
+    def position_estimate(self) -> np.ndarray:
+        """STO estimates of [phi theta psi x y z] (a view into the state)."""
+        return self.state[ST.z1h:ST.z1h + 6]
 
     def reset(self, metrics: bool = True) -> None:
         """Forget the observer and filters (the next step restarts them); optionally the metrics."""
@@ -357,17 +355,16 @@ class CascadeController:
 
     def metrics(self) -> dict:
         """ISE, IAE, RMS per state and the 3-D position RMS over t >= late_start_s."""
-        from .model import STATE_NAMES
         st = self.state
-        n = max(st[S_N], 1.0)
+        n = max(st[ST.n], 1.0)
         out = {"ise": {}, "iae": {}, "rms": {}}
         for i, name in enumerate(STATE_NAMES):
-            out["ise"][name] = float(st[S_ISE + i])
-            out["iae"][name] = float(st[S_IAE + i])
-            out["rms"][name] = float(math.sqrt(st[S_SSE + i] / n))
-        ln = st[S_LATE_N]
-        out["position_rms_m"] = float(math.sqrt(st[S_LATE_SSE] / ln)) if ln > 0 else float("nan")
-        out["steps"] = int(st[S_N])
+            out["ise"][name] = float(st[ST.ise + i])
+            out["iae"][name] = float(st[ST.iae + i])
+            out["rms"][name] = float(math.sqrt(st[ST.sse + i] / n))
+        ln = st[ST.late_n]
+        out["position_rms_m"] = float(math.sqrt(st[ST.late_sse] / ln)) if ln > 0 else float("nan")
+        out["steps"] = int(st[ST.n])
         return out
 
 

@@ -23,7 +23,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .kernel_util import sign
 from .params import P_A1, P_A2, P_A3, P_B1, P_B2, P_B3, P_G, P_M, ConfigError
+
+BSMC, STC = 0, 1
+CONTROLLERS = {"bsmc": BSMC, "stc": STC}
 
 
 @dataclass(frozen=True)
@@ -56,16 +60,23 @@ class StcGains:
                 raise ConfigError(f"controller.stc_{k} must be a finite number >= 0, got {v!r}")
 
 
-@njit(cache=True)
-def _sign(v: float) -> float:
-    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+def gains_table(rows) -> np.ndarray:
+    """(6, 3) per-channel gains in the order the compiled laws take them.
+
+    rows: six BsmcGains (-> gamma1, kappa1, rho1) or six StcGains (-> c, k1, k2), channels
+    [phi theta psi x y z]. The one place that order is written.
+    """
+    g = np.empty((6, 3))
+    for i, b in enumerate(rows):
+        g[i] = (b.gamma1, b.kappa1, b.rho1) if isinstance(b, BsmcGains) else (b.c, b.k1, b.k2)
+    return g
 
 
 @njit(cache=True)
 def bsmc_accel(e: float, de: float, ddr: float, gamma: float, kappa: float, rho: float) -> float:
     """BSMC desired acceleration of one channel."""
     s = de + gamma * e
-    return ddr + gamma * de + kappa * _sign(s) + rho * s
+    return ddr + gamma * de + kappa * sign(s) + rho * s
 
 
 @njit(cache=True)
@@ -73,7 +84,7 @@ def stc_accel(e: float, de: float, ddr: float, c: float, k1: float, k2: float,
               w: np.ndarray, i: int, h: float) -> float:
     """STC desired acceleration of channel i; advances its integral state w[i] by step h."""
     s = de + c * e
-    sg = _sign(s)
+    sg = sign(s)
     acc = ddr + c * de + k1 * math.sqrt(abs(s)) * sg + w[i]
     w[i] += h * k2 * sg
     return acc

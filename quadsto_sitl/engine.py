@@ -15,16 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .controllers import bsmc_accel, paper_inputs, stc_accel
+from .controllers import BSMC, bsmc_accel, paper_inputs, stc_accel
 from .disturbances import evaluate as disturbance_at
 from .model import known_accel, reduced_rhs
 from .observer import IMPLICIT, sto_explicit_step, sto_implicit_step
+from .params import P_G, P_M
 from .trajectories import reference
 
 EULER, RK4 = 0, 1
 INTEGRATORS = {"euler": EULER, "rk4": RK4}
-BSMC, STC = 0, 1
-CONTROLLERS = {"bsmc": BSMC, "stc": STC}
 
 
 @njit(cache=True)
@@ -62,7 +61,7 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
     z2h = vtrue + offset_vel
     w = np.zeros(6)  # STC integral states
     u = np.zeros(6)
-    u[0] = ap[0] * ap[1]  # hover thrust until the first control update
+    u[0] = ap[P_M] * ap[P_G]  # hover thrust until the first control update
     y = np.empty(6)
     vhat = np.empty(6)
     acc = np.empty(6)
@@ -106,7 +105,7 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
             for i in range(6):
                 e = r[i] - y[i]
                 de = dr[i] - vhat[i]
-                if ctrl_kind == 0:
+                if ctrl_kind == BSMC:
                     acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
                 else:
                     acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
@@ -121,7 +120,7 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
             log_r[j, :] = r
             log_vhat[j, :] = vhat
             log_u[j, :] = u
-        if integrator == 0:
+        if integrator == EULER:
             _accel_total(x, u, table, t, ap, dx, d12)
             for i in range(12):
                 x[i] += dt * dx[i]

@@ -19,10 +19,7 @@ import math
 
 from numba import njit
 
-
-@njit(cache=True)
-def _sign(v: float) -> float:
-    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+from .kernel_util import sign
 
 
 @njit(cache=True)
@@ -30,7 +27,7 @@ def sto_explicit_step(z1h, z2h, z1, f, lam, alpha, h) -> None:
     """One explicit-Euler step of the STO (in place): estimates at t_k -> t_{k+1} from z1(t_k)."""
     for i in range(z1h.shape[0]):
         e = z1[i] - z1h[i]
-        s = _sign(e)
+        s = sign(e)
         z1h[i] += h * (z2h[i] + lam[i] * math.sqrt(abs(e)) * s)
         z2h[i] += h * (f[i] + alpha[i] * s)
 
@@ -49,7 +46,7 @@ def sto_implicit_step(z1h, z2h, z1, f, lam, alpha, h) -> None:
             s = ebar / ha2 if ha2 > 0.0 else 0.0
             w = 0.0
         else:
-            s = _sign(ebar)
+            s = sign(ebar)
             hl = h * lam[i]
             w = 0.5 * (-hl + math.sqrt(hl * hl + 4.0 * (abs(ebar) - ha2)))
         z2h[i] += h * f[i] + h * alpha[i] * s

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actuation import ActuationScales, controls_from_wrench, N_CONTROLS
-from .cascade import S_Z1H, CascadeConfig, CascadeController
+from .cascade import CascadeConfig, CascadeController
 from .frames import body_flu_from_frd, euler_paper_from_ned, euler_rates_from_body_rates, \
     unwrap_near, vec_paper_from_ned
 from .params import Airframe, ConfigError
@@ -223,16 +223,13 @@ class OffboardCore:
         self._in_end = True
         r, _, _ = self.trajectory.evaluate(self.duration_s)
         climb = -self.land_speed_mps if self.end == "land" else 0.0
-        hold = Trajectory("helix", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, climb,
-                          (float(r[3]), float(r[4]), float(r[5])))
-        self.ctrl.traj_kind = hold.code
-        self.ctrl.traj_p = hold.as_array()
+        self.ctrl.set_trajectory(Trajectory.hold((float(r[3]), float(r[4]), float(r[5])), climb))
 
     # -- outputs ----------------------------------------------------------------------------
     @property
     def position_estimate(self) -> np.ndarray:
         """STO estimates of [phi theta psi x y z] (paper frame)."""
-        return self.ctrl.state[S_Z1H:S_Z1H + 6]
+        return self.ctrl.position_estimate
 
     @property
     def velocity_estimate(self) -> np.ndarray:

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from . import disturbances
-from .controllers import BsmcGains, StcGains
-from .engine import CONTROLLERS, INTEGRATORS, RunResult, run_arrays
+from .controllers import CONTROLLERS, BsmcGains, StcGains, gains_table
+from .engine import INTEGRATORS, RunResult, run_arrays
 from .observer import KINDS as OBSERVER_KINDS
 from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml
 from .trajectories import Trajectory
@@ -76,9 +76,9 @@ class ControllerConfig:
 
     def gains(self) -> np.ndarray:
         """(6, 3) per-channel gains in the order the compiled laws take them."""
-        row = ((self.gamma1, self.kappa1, self.rho1) if self.kind == "bsmc"
-               else (self.stc_c, self.stc_k1, self.stc_k2))
-        return np.tile(np.array(row, dtype=np.float64), (6, 1))
+        row = (BsmcGains(self.kappa1, self.rho1, self.gamma1) if self.kind == "bsmc"
+               else StcGains(self.stc_c, self.stc_k1, self.stc_k2))
+        return gains_table([row] * 6)
 
 
 def _six(v, where: str) -> np.ndarray:

@@ -53,6 +53,15 @@ class Trajectory:
                          self.pitch_omega_rad_s, self.yaw_amplitude_rad, self.yaw_omega_rad_s,
                          self.radius_m, self.omega_rad_s, self.climb_rate_mps, c[0], c[1], c[2]])
 
+    @classmethod
+    def hold(cls, position_m, climb_rate_mps: float = 0.0) -> "Trajectory":
+        """Hold `position_m` (x, y, z, paper frame), level, yaw 0, climbing at `climb_rate_mps`.
+
+        A helix of zero radius and zero attitude amplitudes: the vertical line z0 + climb t.
+        """
+        return cls("helix", **_LEVEL, radius_m=0.0, omega_rad_s=0.0,
+                   climb_rate_mps=float(climb_rate_mps), center_m=tuple(float(v) for v in position_m))
+
     def evaluate(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r, dr, ddr = np.empty(6), np.empty(6), np.empty(6)
         reference(self.code, self.as_array(), float(t_s), r, dr, ddr)
@@ -64,13 +73,19 @@ def helix() -> Trajectory:
     return Trajectory("helix")
 
 
-def hover(position_m=(0.0, 0.0, 1.0), yaw_rad: float = 0.0) -> Trajectory:
-    return Trajectory("hover", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, tuple(position_m))
+_LEVEL = dict(roll_amplitude_rad=0.0, roll_omega_rad_s=0.0, pitch_amplitude_rad=0.0,
+              pitch_omega_rad_s=0.0, yaw_amplitude_rad=0.0, yaw_omega_rad_s=0.0)
+
+
+def hover(position_m=(0.0, 0.0, 1.0)) -> Trajectory:
+    """Hold `position_m` level with yaw 0."""
+    return Trajectory("hover", **_LEVEL, radius_m=0.0, omega_rad_s=0.0, climb_rate_mps=0.0,
+                      center_m=tuple(position_m))
 
 
 def figure8(radius_m: float = 1.0, omega_rad_s: float = 0.5, altitude_m: float = 1.0) -> Trajectory:
-    return Trajectory("figure8", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, radius_m, omega_rad_s, 0.0,
-                      (0.0, 0.0, altitude_m))
+    return Trajectory("figure8", **_LEVEL, radius_m=radius_m, omega_rad_s=omega_rad_s,
+                      climb_rate_mps=0.0, center_m=(0.0, 0.0, altitude_m))
 
 
 @njit(cache=True)

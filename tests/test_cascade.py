@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from quadsto_sitl.cascade import (FILTER, S_FILT, STD, CascadeConfig, CascadeController,
-                                  _desired_tilt, _shape, config_from_mapping, N_STATE)
+from quadsto_sitl.cascade import (FILTER, ST, STD, CascadeConfig, CascadeController,
+                                  _desired_tilt, _shape, config_from_mapping)
 from quadsto_sitl.model import thrust_direction
 from quadsto_sitl.params import ConfigError, load_airframe
 from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
@@ -40,7 +40,7 @@ def test_tilt_and_vertical_limits():
 
 @pytest.mark.parametrize("kind", [FILTER, STD])
 def test_attitude_command_shaping_gives_value_and_derivatives(kind):
-    st = np.zeros(N_STATE)
+    st = np.zeros(ST.size)
     h = 1e-3
     w = 2.0
     errs = []
@@ -48,7 +48,7 @@ def test_attitude_command_shaping_gives_value_and_derivatives(kind):
         t = k * h
         _shape(st, 0, 0.1 * math.sin(w * t), h, k == 0, kind, 60.0, 1.0, 5.0)
         if t > 2.0:
-            b = S_FILT
+            b = ST.filt
             errs.append((st[b] - 0.1 * math.sin(w * t), st[b + 1] - 0.1 * w * math.cos(w * t)))
     e = np.abs(np.array(errs)).max(axis=0)
     # The filter lags by ~2 zeta/wf; the differentiator is exact up to discretisation.

@@ -1,0 +1,44 @@
+"""Scalar helpers and named packed layouts shared by the compiled kernels (numerics, no I/O).
+
+`sign` and `clamp` are the one copy every kernel uses. `packed_layout` turns one tuple of field
+names (with widths) into a namedtuple of offsets: a global namedtuple is a compile-time constant
+to numba, so a kernel indexes `st[ST.z1h + i]` and the Python side packs and reads the same
+array through the same names, with no hand-numbered constants to keep in agreement.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+from numba import njit
+
+
+@njit(cache=True)
+def sign(v: float) -> float:
+    """sign(v) with sign(0) = 0."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+@njit(cache=True)
+def clamp(v: float, lo: float, hi: float) -> float:
+    """v limited to [lo, hi]."""
+    return lo if v < lo else (hi if v > hi else v)
+
+
+def packed_layout(name: str, fields: tuple):
+    """Offsets of consecutive slots in a float64 array, plus `size` (the array's length).
+
+    `fields` holds names (one slot) or (name, width) pairs; the result's attributes are the
+    offsets, so ``layout.z1h`` is where the six-slot field z1h starts.
+    """
+    names, offsets, off = [], [], 0
+    for f in fields:
+        n, width = (f, 1) if isinstance(f, str) else f
+        if not (isinstance(n, str) and n.isidentifier() and isinstance(width, int) and width >= 1):
+            raise ValueError(f"bad layout field {f!r}")
+        names.append(n)
+        offsets.append(off)
+        off += width
+    if "size" in names or len(set(names)) != len(names):
+        raise ValueError(f"layout {name}: duplicate or reserved field name")
+    return namedtuple(name, [*names, "size"])(*offsets, off)
