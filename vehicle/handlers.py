@@ -1,56 +1,112 @@
 """What the vehicle does with each incoming MAVLink message (commands, parameters, setpoints).
 
-Every COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK: ARM_DISARM (400), GET_HOME_POSITION (410),
-GET_MESSAGE_INTERVAL (510), SET_MESSAGE_INTERVAL (511), REQUEST_MESSAGE (512; 148
-AUTOPILOT_VERSION, 242 HOME_POSITION and every streamable message), REQUEST_AUTOPILOT_
-CAPABILITIES (520); anything else MAV_RESULT_UNSUPPORTED. MAVLink FTP gets a NAK.
-PARAM_REQUEST_LIST is answered at most once per PARAM_LIST_INTERVAL_S per link (counted
-``param_list_throttled``): one request is a whole table of replies.
+A handler is ``fn(vehicle, link, msg) -> Result``: it may change the vehicle's state (core,
+parameters, stream rates) and returns what to send: ``replies`` on the link the message came
+in on, ``statustexts`` on every link, and ``advance`` = the lockstep step may be released. It
+never sends or steps itself; the loop (vehicle.runner) does. Handlers are looked up by message
+type in tables (dicts type -> handler) merged by ``Dispatcher``; to add messages, write a
+module with its own table and pass it to the runner's Dispatcher (see vehicle.runner).
+
+Every COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK, looked up by command id in ``COMMANDS``:
+ARM_DISARM (400), GET_HOME_POSITION (410), GET_MESSAGE_INTERVAL (510), SET_MESSAGE_INTERVAL
+(511), REQUEST_MESSAGE (512; 148 AUTOPILOT_VERSION, 242 HOME_POSITION and every streamable
+message), REQUEST_AUTOPILOT_CAPABILITIES (520); anything else MAV_RESULT_UNSUPPORTED. MAVLink
+FTP gets a NAK. PARAM_REQUEST_LIST is answered at most once per PARAM_LIST_INTERVAL_S per link
+(counted ``param_list_throttled``): one request is a whole table of replies.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
-from .core import SetpointStatus
-from .params_table import STREAM_PARAMS
-from .streams import ATTITUDE, LOCAL_POSITION_NED, STREAMABLE
+from .config import VehicleConfig
+from .core import SetpointStatus, VehicleCore
+from .counters import Counters
+from .link import Link
+from .params_table import STREAM_PARAMS, ParamTable
+from .streams import (ATTITUDE, AUTOPILOT_VERSION, HOME_POSITION, LOCAL_POSITION_NED, STREAMABLE,
+                      StreamScheduler)
 from .telemetry import command_ack, ftp_nak, mavlink, message_interval, param_value
-
-if TYPE_CHECKING:
-    from .link import Link
-    from .runner import VehicleProcess
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
-AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 MSGID_BY_STREAM_PARAM = STREAM_PARAMS
 STREAM_PARAM_BY_MSGID = {v: k for k, v in STREAM_PARAMS.items()}
 PARAM_LIST_INTERVAL_S = 0.5
 
 
-def handle(proc: VehicleProcess, link: Link, msg) -> None:
-    t = msg.get_type()
-    fn = _TABLE.get(t)
-    if fn is None:
-        proc.counters.count(f"ignored.{t}")
-        return
-    fn(proc, link, msg)
+@dataclass
+class Result:
+    """What one handled message asks the loop to do."""
+
+    replies: list = field(default_factory=list)       # MAVLink messages for the input's link
+    statustexts: list = field(default_factory=list)   # (severity, text), sent on every link
+    advance: bool = False                             # lockstep: release the waiting step
+
+    def reply(self, *msgs) -> Result:
+        self.replies.extend(msgs)
+        return self
+
+    def say(self, events) -> Result:
+        self.statustexts.extend(events)
+        return self
+
+
+NOTHING = Result  # a handler with nothing to send returns NOTHING()
+
+
+class Vehicle(Protocol):
+    """What a handler may use of the vehicle process (vehicle.runner.VehicleProcess)."""
+
+    cfg: VehicleConfig
+    core: VehicleCore
+    params: ParamTable
+    counters: Counters
+    streams: dict[str, StreamScheduler]
+
+    def now(self) -> float: ...
+
+    def build(self, msgid: int) -> Any: ...
+
+
+Handler = Callable[[Vehicle, Link, Any], Result]
+
+
+class Dispatcher:
+    """Message type -> handler, merged from tables; a type claimed twice is an error."""
+
+    def __init__(self, *tables: Mapping[str, Handler]) -> None:
+        self.table: dict[str, Handler] = {}
+        for t in tables:
+            for name, fn in t.items():
+                if name in self.table:
+                    raise ValueError(f"two handlers for {name}")
+                self.table[name] = fn
+
+    def __call__(self, vehicle: Vehicle, link: Link, msg) -> Result:
+        t = msg.get_type()
+        fn = self.table.get(t)
+        if fn is None:
+            vehicle.counters.count(f"ignored.{t}")
+            return NOTHING()
+        return fn(vehicle, link, msg)
 
 
 # ---------------------------------------------------------------------- setpoints
-def _setpoint(proc: VehicleProcess, link: Link, msg) -> None:
-    c = proc.counters
+def _setpoint(v: Vehicle, link: Link, msg) -> Result:
+    c = v.counters
     if msg.group_mlx != 0:
         c.note("setpoint_wrong_group", f"group_mlx {msg.group_mlx} (only group 0)")
-        return
-    core = proc.core
-    lockstep = proc.cfg.clock == "lockstep"
+        return NOTHING()
+    core = v.core
+    lockstep = v.cfg.clock == "lockstep"
     if lockstep and msg.time_usec != core.time_us:
         c.note("setpoint_stale", f"time_usec {msg.time_usec} while waiting for {core.time_us}")
-        return
+        return NOTHING()
     status, n_clamped = core.submit_setpoint(msg.controls, msg.time_usec)
     if status is SetpointStatus.NONFINITE:
         c.note("setpoint_nonfinite", f"rejected whole: {list(msg.controls)}")
@@ -60,55 +116,78 @@ def _setpoint(proc: VehicleProcess, link: Link, msg) -> None:
         c.count(f"setpoint_{status.value}")
     elif status is not SetpointStatus.NONFINITE:
         c.count("setpoint_accepted")
-    if lockstep:
-        proc.advance()  # the stamped reply releases step k (even a rejected one: command held)
+    # The stamped reply releases step k (even a rejected one: the command is held).
+    return Result(advance=lockstep)
 
 
 # ---------------------------------------------------------------------- commands
-def _command(proc: VehicleProcess, link: Link, msg) -> None:
-    cmd = msg.command
+CommandHandler = Callable[[Vehicle, Link, Any, tuple], Result]
+
+
+def _command(v: Vehicle, link: Link, msg) -> Result:
+    """COMMAND_LONG / COMMAND_INT -> the handler for its command id, or UNSUPPORTED."""
+    fn = COMMANDS.get(msg.command)
     p = (msg.param1, msg.param2, msg.param3, msg.param4)
-    if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-        if not math.isfinite(p[0]):
-            result = DENIED
-        else:
-            events = proc.core.arm() if p[0] >= 0.5 else proc.core.disarm("command")
-            proc.statustext(events)
-            result = ACCEPTED
-        link.send(command_ack(cmd, result, msg))
-    elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-        link.send(command_ack(cmd, _set_interval(proc, link, p[0], p[1]), msg))
-    elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-        mid = int(p[0]) if math.isfinite(p[0]) else -1
-        if mid in STREAMABLE:
-            link.send(command_ack(cmd, ACCEPTED, msg))
-            link.send(message_interval(mid, proc.streams[link.name].interval_us(mid)))
-        else:
-            link.send(command_ack(cmd, DENIED, msg))
-    elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
-        mid = int(p[0]) if math.isfinite(p[0]) else -1
-        built = proc.build(mid)
-        link.send(command_ack(cmd, ACCEPTED if built is not None else DENIED, msg))
-        if built is not None:
-            link.send(built)
-    elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
-        link.send(command_ack(cmd, ACCEPTED, msg))
-        link.send(proc.build(mavlink.MAVLINK_MSG_ID_HOME_POSITION))
-    elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-        link.send(command_ack(cmd, ACCEPTED, msg))
-        link.send(proc.build(AUTOPILOT_VERSION))
-    else:
-        proc.counters.note("command_unsupported", f"command {cmd}")
-        link.send(command_ack(cmd, UNSUPPORTED, msg))
+    if fn is None:
+        v.counters.note("command_unsupported", f"command {msg.command}")
+        return Result([command_ack(msg.command, UNSUPPORTED, msg)])
+    return fn(v, link, msg, p)
 
 
-def _set_interval(proc: VehicleProcess, link: Link, msgid_f: float, interval_f: float) -> int:
+def _ack(msg, result: int) -> Result:
+    return Result([command_ack(msg.command, result, msg)])
+
+
+def _arm_disarm(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    if not math.isfinite(p[0]):
+        return _ack(msg, DENIED)
+    events = v.core.arm() if p[0] >= 0.5 else v.core.disarm("command")
+    return _ack(msg, ACCEPTED).say(events)
+
+
+def _set_message_interval(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    return _ack(msg, _set_interval(v, link, p[0], p[1]))
+
+
+def _get_message_interval(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    mid = int(p[0]) if math.isfinite(p[0]) else -1
+    if mid not in STREAMABLE:
+        return _ack(msg, DENIED)
+    return _ack(msg, ACCEPTED).reply(message_interval(mid, v.streams[link.name].interval_us(mid)))
+
+
+def _request_message(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    mid = int(p[0]) if math.isfinite(p[0]) else -1
+    built = v.build(mid)
+    if built is None:
+        return _ack(msg, DENIED)
+    return _ack(msg, ACCEPTED).reply(built)
+
+
+def _reply_with(msgid: int) -> CommandHandler:
+    def fn(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+        return _ack(msg, ACCEPTED).reply(v.build(msgid))
+    return fn
+
+
+COMMANDS: dict[int, CommandHandler] = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
+    mavlink.MAV_CMD_REQUEST_MESSAGE: _request_message,
+    mavlink.MAV_CMD_GET_HOME_POSITION: _reply_with(HOME_POSITION),
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _reply_with(AUTOPILOT_VERSION),
+}
+"""Command id -> handler(vehicle, link, msg, (param1..param4)); each returns its COMMAND_ACK."""
+
+
+def _set_interval(v: Vehicle, link: Link, msgid_f: float, interval_f: float) -> int:
     if not (math.isfinite(msgid_f) and math.isfinite(interval_f)):
         return DENIED
     mid = int(msgid_f)
     if mid not in STREAMABLE or (link.name == "offboard" and mid in (ATTITUDE, LOCAL_POSITION_NED)):
         return DENIED  # on the offboard link those two are the per-step messages
-    sched = proc.streams[link.name]
+    sched = v.streams[link.name]
     if interval_f < 0:
         rate = 0.0
     elif interval_f == 0:
@@ -117,31 +196,30 @@ def _set_interval(proc: VehicleProcess, link: Link, msgid_f: float, interval_f: 
         rate = 1e6 / interval_f
     if rate > 1000.0:
         return DENIED
-    sched.set_rate(mid, rate, proc.now())
+    sched.set_rate(mid, rate, v.now())
     name = STREAM_PARAM_BY_MSGID.get(mid)
     if link.name == "gcs" and name is not None:
-        proc.params.force(name, rate)
+        v.params.force(name, rate)
     return ACCEPTED
 
 
 # ---------------------------------------------------------------------- parameters
-def _send_param(proc: VehicleProcess, link: Link, index: int) -> None:
-    t = proc.params
-    link.send(param_value(t.specs[index].name, t.value_at(index), len(t), index))
+def _param(v: Vehicle, index: int):
+    t = v.params
+    return param_value(t.specs[index].name, t.value_at(index), len(t), index)
 
 
-def _param_list(proc: VehicleProcess, link: Link, msg) -> None:
+def _param_list(v: Vehicle, link: Link, msg) -> Result:
     # One request costs len(params) replies and may come unsigned: answer at most one full list
     # per PARAM_LIST_INTERVAL_S per link, so a flood of requests cannot multiply into a flood
     # of replies (ground stations ask once, MAVProxy again after 2 s; single reads are free).
-    now = proc.now()
+    now = v.now()
     if now - link.param_list_s < PARAM_LIST_INTERVAL_S:
-        proc.counters.note("param_list_throttled", f"{link.name}: list requested again within "
-                           f"{PARAM_LIST_INTERVAL_S:g} s")
-        return
+        v.counters.note("param_list_throttled", f"{link.name}: list requested again within "
+                        f"{PARAM_LIST_INTERVAL_S:g} s")
+        return NOTHING()
     link.param_list_s = now
-    for i in range(len(proc.params)):
-        _send_param(proc, link, i)
+    return Result([_param(v, i) for i in range(len(v.params))])
 
 
 def _param_name(raw) -> str:
@@ -150,46 +228,47 @@ def _param_name(raw) -> str:
     return raw.split("\0", 1)[0]
 
 
-def _param_read(proc: VehicleProcess, link: Link, msg) -> None:
-    t = proc.params
+def _param_read(v: Vehicle, link: Link, msg) -> Result:
+    t = v.params
     if 0 <= msg.param_index < len(t):
-        _send_param(proc, link, msg.param_index)
-        return
+        return Result([_param(v, msg.param_index)])
     name = _param_name(msg.param_id)
     if msg.param_index < 0 and name in t:
-        _send_param(proc, link, t.index(name))
-    else:
-        proc.counters.note("param_unknown", f"read {name!r} / index {msg.param_index}")
+        return Result([_param(v, t.index(name))])
+    v.counters.note("param_unknown", f"read {name!r} / index {msg.param_index}")
+    return NOTHING()
 
 
-def _param_set(proc: VehicleProcess, link: Link, msg) -> None:
-    t = proc.params
+def _param_set(v: Vehicle, link: Link, msg) -> Result:
+    t = v.params
     name = _param_name(msg.param_id)
     if name not in t:
-        proc.counters.note("param_unknown", f"set {name!r}")
-        return
+        v.counters.note("param_unknown", f"set {name!r}")
+        return NOTHING()
+    out = Result()
     reason = t.set(name, float(msg.param_value))
     if reason is not None:
-        proc.counters.note("param_set_rejected", reason)
-        proc.statustext([("WARNING", f"Param refused: {reason}")])
+        v.counters.note("param_set_rejected", reason)
+        out.say([("WARNING", f"Param refused: {reason}")])
     elif name in MSGID_BY_STREAM_PARAM:
-        proc.streams["gcs"].set_rate(MSGID_BY_STREAM_PARAM[name], t[name], proc.now())
-    _send_param(proc, link, t.index(name))
+        v.streams["gcs"].set_rate(MSGID_BY_STREAM_PARAM[name], t[name], v.now())
+    return out.reply(_param(v, t.index(name)))
 
 
 # ---------------------------------------------------------------------- the rest
-def _ftp(proc: VehicleProcess, link: Link, msg) -> None:
-    proc.counters.count("ftp_nak")
-    link.send(ftp_nak(msg))
+def _ftp(v: Vehicle, link: Link, msg) -> Result:
+    v.counters.count("ftp_nak")
+    return Result([ftp_nak(msg)])
 
 
-def _ping(proc: VehicleProcess, link: Link, msg) -> None:
-    if msg.target_system == 0:
-        link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                               msg.get_srcComponent()))
+def _ping(v: Vehicle, link: Link, msg) -> Result:
+    if msg.target_system != 0:
+        return NOTHING()
+    return Result([mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                msg.get_srcComponent())])
 
 
-_TABLE = {
+TABLE: dict[str, Handler] = {
     "SET_ACTUATOR_CONTROL_TARGET": _setpoint,
     "COMMAND_LONG": _command,
     "COMMAND_INT": _command,
@@ -199,3 +278,4 @@ _TABLE = {
     "FILE_TRANSFER_PROTOCOL": _ftp,
     "PING": _ping,
 }
+"""The base handlers: message type -> handler."""

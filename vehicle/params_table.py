@@ -11,6 +11,9 @@ from dataclasses import dataclass
 
 from quadsto_sitl.params import Airframe
 
+from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, EXTENDED_SYS_STATE,
+                      GLOBAL_POSITION_INT, HOME_POSITION, LOCAL_POSITION_NED, SYS_STATUS)
+
 
 @dataclass(frozen=True)
 class ParamSpec:
@@ -26,14 +29,14 @@ class ParamSpec:
 
 # GCS-link stream rate parameters: name -> MAVLink message id.
 STREAM_PARAMS = {
-    "QS_SR_ATT": 30,    # ATTITUDE
-    "QS_SR_LPOS": 32,   # LOCAL_POSITION_NED
-    "QS_SR_ATTQ": 31,   # ATTITUDE_QUATERNION
-    "QS_SR_GPOS": 33,   # GLOBAL_POSITION_INT
-    "QS_SR_SYS": 1,     # SYS_STATUS
-    "QS_SR_EXT": 245,   # EXTENDED_SYS_STATE
-    "QS_SR_HOME": 242,  # HOME_POSITION
-    "QS_SR_ACT": 140,   # ACTUATOR_CONTROL_TARGET
+    "QS_SR_ATT": ATTITUDE,
+    "QS_SR_LPOS": LOCAL_POSITION_NED,
+    "QS_SR_ATTQ": ATTITUDE_QUATERNION,
+    "QS_SR_GPOS": GLOBAL_POSITION_INT,
+    "QS_SR_SYS": SYS_STATUS,
+    "QS_SR_EXT": EXTENDED_SYS_STATE,
+    "QS_SR_HOME": HOME_POSITION,
+    "QS_SR_ACT": ACTUATOR_CONTROL_TARGET,
 }
 DEFAULT_GCS_RATES_HZ = {"QS_SR_ATT": 50.0, "QS_SR_LPOS": 30.0, "QS_SR_ATTQ": 10.0,
                         "QS_SR_GPOS": 5.0, "QS_SR_SYS": 1.0, "QS_SR_EXT": 1.0,

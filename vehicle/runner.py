@@ -1,8 +1,8 @@
 """The vehicle process's loop: two MAVLink links, the core, the clock, the disturbance hook.
 
 One thread, one ``select`` over both sockets. Lockstep: publish step k (ATTITUDE +
-LOCAL_POSITION_NED on the offboard link), handle input until the setpoint stamped k arrives
-(handlers.advance), step, publish k+1 at once; re-send step k every ``resend_s`` while waiting.
+LOCAL_POSITION_NED on the offboard link), handle input until a handler's Result says the step
+may advance (the setpoint stamped k), step, publish k+1 at once; re-send step k every ``resend_s`` while waiting.
 Real time: step when the clock says so, with the latest setpoint. Both: HEARTBEAT and the other
 streams by wall clock from each link's StreamScheduler; STATUSTEXT on both links.
 """
@@ -24,11 +24,13 @@ from .clock import LockstepClock, RealtimeClock
 from .config import VehicleConfig
 from .core import VehicleCore
 from .counters import Counters
-from .handlers import handle
+from .handlers import TABLE as BASE_HANDLERS, Dispatcher, Result
 from .link import Link
 from .params_table import (DEFAULT_GCS_RATES_HZ, FS_DISARM, FS_LAND, STREAM_PARAMS, ParamTable,
                            default_specs)
-from .streams import EXTENDED_SYS_STATE, HEARTBEAT, SYS_STATUS, StreamScheduler
+from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, AUTOPILOT_VERSION,
+                      EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, HEARTBEAT, HOME_POSITION,
+                      LOCAL_POSITION_NED, SYS_STATUS, StreamScheduler)
 from .tlog import TlogWriter
 
 MAX_POLL_S = 0.05
@@ -69,6 +71,7 @@ class VehicleProcess:
         self.realtime = None if self.lockstep else RealtimeClock(cfg.core.control_ms / 1000.0,
                                                                  cfg.speed_factor)
         self.channel = None
+        self.dispatch = Dispatcher(BASE_HANDLERS)
         self._warm_up(airframe, cfg)
         self._chunk_id = 0
         self._stop = False
@@ -106,13 +109,16 @@ class VehicleProcess:
         """The message `msgid` as the vehicle would send it now, or None if it has none."""
         core, home = self.core, self.cfg.home
         builders = {
-            0: lambda: tm.heartbeat(core), 1: lambda: tm.sys_status(core, self.errors_comm()),
-            30: lambda: tm.attitude(core), 31: lambda: tm.attitude_quaternion(core),
-            32: lambda: tm.local_position_ned(core), 33: lambda: tm.global_position_int(core, home),
-            140: lambda: tm.actuator_control_target(core),
-            242: lambda: tm.home_position(core, home),
-            245: lambda: tm.extended_sys_state(core),
-            148: lambda: tm.autopilot_version(self.cfg.sysid),
+            HEARTBEAT: lambda: tm.heartbeat(core),
+            SYS_STATUS: lambda: tm.sys_status(core, self.errors_comm()),
+            ATTITUDE: lambda: tm.attitude(core),
+            ATTITUDE_QUATERNION: lambda: tm.attitude_quaternion(core),
+            LOCAL_POSITION_NED: lambda: tm.local_position_ned(core),
+            GLOBAL_POSITION_INT: lambda: tm.global_position_int(core, home),
+            ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(core),
+            HOME_POSITION: lambda: tm.home_position(core, home),
+            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core),
+            AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid),
         }
         b = builders.get(msgid)
         return None if b is None else b()
@@ -285,7 +291,18 @@ class VehicleProcess:
                 link = by_fd[s.fileno()]
                 for msg in link.receive():
                     try:
-                        handle(self, link, msg)
+                        result = self.dispatch(self, link, msg)
                     except Exception as exc:  # bad input must never stop the vehicle
                         self.counters.note("handler_error",
                                            f"{msg.get_type()}: {type(exc).__name__}: {exc}")
+                        continue
+                    self.apply(link, result)
+
+    def apply(self, link: Link, result: Result) -> None:
+        """Carry out a handler's Result: statustexts (every link), replies, then the step."""
+        if result.statustexts:
+            self.statustext(result.statustexts)
+        for m in result.replies:
+            link.send(m)
+        if result.advance and self.lockstep is not None:
+            self.advance()
