@@ -52,7 +52,11 @@ def test_heartbeat_and_gcs_stream_rates(sitl):
     ss = [m for m in msgs if m.get_type() == "SYS_STATUS"][-1]
     assert ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_GEOFENCE
     assert ss.onboard_control_sensors_enabled & ~ss.onboard_control_sensors_present == 0
-    assert ss.onboard_control_sensors_health & ~ss.onboard_control_sensors_enabled == 0
+    # No geofence (not present, not enabled); its health bit is MAVLink's "no error", as PX4
+    # reports components without an error. Every other healthy bit is an enabled sensor.
+    assert not ss.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_GEOFENCE
+    assert ss.onboard_control_sensors_health & ~ss.onboard_control_sensors_enabled == \
+        mavlink.MAV_SYS_STATUS_GEOFENCE
     ext = [m for m in msgs if m.get_type() == "EXTENDED_SYS_STATE"][-1]
     assert ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     gpi = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"][-1]

@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--offboard-bind", metavar="HOST:PORT",
       help="offboard link local address (default 127.0.0.1:14580+i)")
     a("--offboard-target", metavar="HOST:PORT", help="controller (default 127.0.0.1:14540+i)")
+    a("--bind-all", action="store_true",
+      help="bind the default local ports on all interfaces (0.0.0.0), for a GCS on another host")
     a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL)")
     a("--setpoint-timeout-s", type=float, default=1.0, help="setpoint loss timeout (sim time)")
     a("--failsafe", choices=("land", "disarm"), default="land", help="action on setpoint loss")
@@ -95,7 +97,7 @@ def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
         zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
         vehicle_name=ns.vehicle_name, disturbance_bounds_path=ns.disturbance_bounds, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
         failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
-        max_wall_s=ns.max_wall_s)
+        max_wall_s=ns.max_wall_s, bind_host="0.0.0.0" if ns.bind_all else "127.0.0.1")
 
 
 def main(argv: list[str] | None = None) -> int:

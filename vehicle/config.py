@@ -2,7 +2,9 @@
 
 Instance i: sysid 1+i; GCS link binds 127.0.0.1:(18570+i) and sends to 127.0.0.1:14550;
 offboard link binds 127.0.0.1:(14580+i) and sends to 127.0.0.1:(14540+i). Port 0 = any free
-port (reported in the ready line).
+port (reported in the ready line). ``bind_host="0.0.0.0"`` (``--bind-all``) binds both default
+local ports on every interface, so a ground station on another host can connect to them (the
+link answers its latest sender); explicit ``--gcs-bind``/``--offboard-bind`` still win.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ class VehicleConfig:
     resend_s: float = 0.25
     max_steps: int | None = None
     max_wall_s: float | None = None
+    bind_host: str = "127.0.0.1"
 
     def __post_init__(self) -> None:
         if not 0 <= self.instance <= 254:
@@ -78,7 +81,7 @@ class VehicleConfig:
     def resolved(self) -> tuple[Address, Address, Address, Address]:
         """(gcs_bind, gcs_target, offboard_bind, offboard_target) with the defaults filled in."""
         i = self.instance
-        return (self.gcs_bind or ("127.0.0.1", 18570 + i),
+        return (self.gcs_bind or (self.bind_host, 18570 + i),
                 self.gcs_target or ("127.0.0.1", 14550),
-                self.offboard_bind or ("127.0.0.1", 14580 + i),
+                self.offboard_bind or (self.bind_host, 14580 + i),
                 self.offboard_target or ("127.0.0.1", 14540 + i))

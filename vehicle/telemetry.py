@@ -14,12 +14,19 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from quadsto_sitl.battery import Battery  # noqa: E402
+
 from .core import VehicleCore  # noqa: E402
 
 EARTH_RADIUS_M = 6378137.0
 PX4_MAIN_OFFBOARD, PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND = 6, 4, 6
 FTP_OP_NAK, FTP_ERR_FILE_NOT_FOUND = 129, 10
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 release
+# The PX4 release whose MAVLink behaviour the vehicle reproduces (QGroundControl asks for an
+# upgrade below 1.4.1 and gates features on the version): 1.14.0, FIRMWARE_VERSION_TYPE_OFFICIAL.
+FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
+# PX4's battery warning levels (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR), as fractions.
+BAT_LOW, BAT_CRITICAL, BAT_EMERGENCY = 0.15, 0.07, 0.05
+UINT16_MAX, INT16_MAX = 65535, 32767
 
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4,
             "NOTICE": 5, "INFO": 6, "DEBUG": 7}
@@ -28,8 +35,11 @@ _SENSORS_FULL = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_
                  | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
                  | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                  | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-                 | mavlink.MAV_SYS_STATUS_GEOFENCE | mavlink.MAV_SYS_STATUS_AHRS
-                 | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+                 | mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+                 | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+# No geofence: neither present nor enabled. Its health bit stays 1, which in MAVLink means "no
+# error" (MAVProxy announces "fence breach" when that bit reads 0).
+_GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
 @dataclass(frozen=True)
@@ -111,17 +121,81 @@ def home_position(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
         0.0, 0.0, 0.0, core.time_us)
 
 
-def sys_status(core: VehicleCore, errors_comm: int) -> mavlink.MAVLink_message:
+def sys_status(core: VehicleCore, errors_comm: int, battery: Battery | None = None
+               ) -> mavlink.MAVLink_message:
     present = _SENSORS_FULL
     if core.cfg.sensors == "partial":  # no rate gyro or velocity: attitude and position only
         present &= ~mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    if battery is None:
+        present &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
     enabled = present
-    health = enabled
+    health = enabled | _GEOFENCE
     if core.failsafe is not None:
         health &= ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    volt_mv, curr_ca, pct = UINT16_MAX, -1, -1
+    if battery is not None:
+        if battery.soc < BAT_LOW:
+            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        volt_mv = _clamp_int(battery.voltage_v * 1000, 0, UINT16_MAX - 1)
+        curr_ca = _clamp_int(battery.current_a * 100, 0, INT16_MAX)
+        pct = battery.remaining_pct
     return mavlink.MAVLink_sys_status_message(
-        present, enabled, health, 0, 65535, -1, -1, 0, min(int(errors_comm), 65535), 0, 0, 0, 0,
-        0, 0, 0)
+        present, enabled, health, 0, volt_mv, curr_ca, pct, 0, min(int(errors_comm), 65535), 0,
+        0, 0, 0, 0, 0, 0)
+
+
+def _clamp_int(v: float, lo: int, hi: int) -> int:
+    return lo if not math.isfinite(v) else max(lo, min(hi, int(round(v))))
+
+
+def battery_status(battery: Battery) -> mavlink.MAVLink_message:
+    """BATTERY_STATUS as PX4 sends it: per-cell voltages (mV), current, consumption, state."""
+    p = battery.params
+    cell_mv = _clamp_int(battery.voltage_v / p.cells * 1000, 0, UINT16_MAX - 1)
+    cells = [cell_mv] * min(p.cells, 10) + [UINT16_MAX] * (10 - min(p.cells, 10))
+    ext = [cell_mv if i + 10 < p.cells else 0 for i in range(4)]
+    soc = battery.soc
+    state = (mavlink.MAV_BATTERY_CHARGE_STATE_OK if soc >= BAT_LOW else
+             mavlink.MAV_BATTERY_CHARGE_STATE_LOW if soc >= BAT_CRITICAL else
+             mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL if soc >= BAT_EMERGENCY else
+             mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY)
+    remaining_s = battery.time_remaining_s
+    return mavlink.MAVLink_battery_status_message(
+        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, INT16_MAX, cells,
+        _clamp_int(battery.current_a * 100, 0, INT16_MAX),
+        _clamp_int(battery.consumed_mah, 0, 2**31 - 1),
+        _clamp_int(battery.energy_j / 100, 0, 2**31 - 1), battery.remaining_pct,
+        _clamp_int(remaining_s, 0, 2**31 - 1) if math.isfinite(remaining_s) else 0, state, ext,
+        0, 0)
+
+
+def gps_raw_int(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
+    """A perfect 3-D fix at the vehicle's position (velocity fields unknown with partial
+    sensors); accuracies state what the simulation really gives: exact, within float32."""
+    t = core.telemetry()
+    x, y, z, vx, vy, _ = t.local_ned
+    lat, lon = _lat_lon(home, x, y)
+    speed = math.hypot(vx, vy)
+    vel = _clamp_int(speed * 100, 0, UINT16_MAX - 1) if math.isfinite(speed) else UINT16_MAX
+    cog = UINT16_MAX
+    if math.isfinite(speed) and speed > 0.05:
+        cog = _clamp_int(math.degrees(math.atan2(vy, vx)) % 360 * 100, 0, 35999)
+    alt_mm = _i32((home.alt_m - z) * 1000)
+    return mavlink.MAVLink_gps_raw_int_message(
+        t.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm, 100, 100, vel, cog, 10,
+        alt_mm, 10, 10, 10 if vel != UINT16_MAX else 0, 0, 0)
+
+
+def vfr_hud(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
+    """Air speed = ground speed (no wind), heading 0-359 deg, throttle % of the thrust applied."""
+    t = core.telemetry()
+    _, _, z, vx, vy, vz = t.local_ned
+    speed = math.hypot(vx, vy)
+    speed = speed if math.isfinite(speed) else 0.0
+    heading = _clamp_int(math.degrees(t.attitude[2]), -360, 720) % 360
+    throttle = _clamp_int(float(core.applied_controls[3]) * 100, 0, 100)
+    climb = -vz if math.isfinite(vz) else 0.0
+    return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle, home.alt_m - z, climb)
 
 
 def extended_sys_state(core: VehicleCore) -> mavlink.MAVLink_message:
@@ -134,10 +208,35 @@ def actuator_control_target(core: VehicleCore) -> mavlink.MAVLink_message:
         core.applied_time_us, 0, [float(v) for v in core.applied_controls])
 
 
-def autopilot_version(sysid: int) -> mavlink.MAVLink_message:
-    caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+# Capability bit -> the message the vehicle must handle for it to be claimed.
+CAPABILITY_MESSAGES = {
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT: "MISSION_REQUEST_INT",
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT: "MISSION_ITEM",
+    mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT: "COMMAND_INT",
+    mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED: "SET_POSITION_TARGET_LOCAL_NED",
+    mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT:
+        "SET_POSITION_TARGET_GLOBAL_INT",
+    mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET: "SET_ATTITUDE_TARGET",
+}
+BASE_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+
+
+def capabilities(handled) -> int:
+    """AUTOPILOT_VERSION.capabilities: the base bits plus each bit whose message the vehicle
+    really handles (``handled``: message type names), so the claim cannot run ahead of the
+    code. MAVLink FTP (answered with a NAK) and fence/rally storage are not claimed."""
+    caps = BASE_CAPABILITIES
+    for bit, name in CAPABILITY_MESSAGES.items():
+        if name in handled:
+            caps |= bit
+    return caps
+
+
+def autopilot_version(sysid: int, caps: int | None = None) -> mavlink.MAVLink_message:
+    if caps is None:
+        caps = BASE_CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     return mavlink.MAVLink_autopilot_version_message(
         caps, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5153_0000 + sysid,
         [0] * 18)
