@@ -35,7 +35,8 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(first if first in COMMANDS else None).parse_args(argv)
+    # No (or an unknown) command: stubs only, so `quadsto-gcs --help` imports no tool.
+    args = build_parser(first if first in COMMANDS else "").parse_args(argv)
     try:
         return int(args._run(args))
     except KeyboardInterrupt:

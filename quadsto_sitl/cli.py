@@ -1,14 +1,17 @@
 """The `quadsto-sitl` command: offline simulation, the paper reproduction, the offboard
-daemon and the demo. Errors in what the user gave print one line and exit 2, no traceback."""
+daemon and the demo. Errors in what the user gave print one line and exit 2, no traceback.
+
+Only the chosen sub-command's module is imported (``--help`` loads no numerics)."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
 
-from .params import ConfigError
+from .errors import ConfigError, DisturbanceError
 
 EXIT_USAGE = 2
 
@@ -132,27 +135,35 @@ def cmd_paper(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+# Sub-commands defined in other modules: name -> (module, function adding its parser, help).
+# The module is imported only when its sub-command is the one given.
+EXTERNAL: dict[str, tuple[str, str, str]] = {
+    "offboard": ("quadsto_sitl.offboard", "add_offboard_parser",
+                 "fly a vehicle over MAVLink with the STO + BSMC cascade"),
+    "demo": ("quadsto_sitl.demo", "add_demo_parser",
+             "fly the helix with vehicle, daemon and Zenoh disturbances as real processes; "
+             "write a run folder"),
+}
+
+
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    """The parser; of EXTERNAL, only `selected`'s module is imported (all of them when None)."""
     parser = argparse.ArgumentParser(prog="quadsto-sitl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_paper(sub)
-    for mod_name, fn in (("offboard", "add_offboard_parser"), ("demo", "add_demo_parser")):
-        try:
-            mod = __import__(f"quadsto_sitl.{mod_name}", fromlist=[fn])
-        except ModuleNotFoundError as exc:
-            if exc.name != f"quadsto_sitl.{mod_name}":
-                raise
+    for name, (module, fn, help_text) in EXTERNAL.items():
+        if selected is not None and name != selected:
+            sub.add_parser(name, help=help_text)
             continue
-        getattr(mod, fn)(sub)
+        getattr(importlib.import_module(module), fn)(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .disturbances import DisturbanceError
-
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(first if first in EXTERNAL else "").parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except (ConfigError, DisturbanceError) as exc:

@@ -66,6 +66,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from .errors import DisturbanceError  # noqa: F401  (import-free for the CLIs)
+
 __all__ = [
     "DisturbanceError", "DisturbanceBounds", "Disturbance", "DisturbanceSet", "EMPTY",
     "parse_document", "parse_mapping", "load_document_file", "load_bounds", "evaluate",
@@ -96,10 +98,6 @@ _TYPE_FIELDS = {
     "noise": {"amplitude": True, "cutoff_hz": True, "seed": False},
 }
 _DOC_FIELDS = ("version", "id", "disturbances")
-
-
-class DisturbanceError(ValueError):
-    """A disturbance document is rejected; the message is the reason, for a person."""
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-class ConfigError(ValueError):
-    """A configuration value or file is wrong; the message says what and where."""
+from .errors import ConfigError  # noqa: F401  (defined import-free for the CLIs)
 
 
 @dataclass(frozen=True)

@@ -13,12 +13,10 @@ import math
 import sys
 import traceback
 
-from quadsto_sitl.params import ConfigError, load_airframe
+from quadsto_sitl.errors import ConfigError
 
-from .config import VehicleConfig, parse_address
-from .core import CoreConfig
-from .link import parse_key
-from .telemetry import Home
+# The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
+# so that ``quadsto-vehicle --help`` is quick.
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -64,7 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
+def config_from_args(ns: argparse.Namespace):
+    """The VehicleConfig the options describe (ConfigError if they are wrong)."""
+    from .config import VehicleConfig, parse_address
+    from .core import CoreConfig
+    from .link import parse_key
+    from .telemetry import Home
+
     core = CoreConfig(control_ms=ns.control_ms, physics_hz=ns.physics_hz, sensors=ns.sensors,
                       noise_seed=ns.seed, noise_attitude_rad=ns.noise_attitude_rad,
                       noise_rate_radps=ns.noise_rate_radps, noise_position_m=ns.noise_position_m,
@@ -101,6 +105,8 @@ def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
     try:
+        from quadsto_sitl.params import load_airframe
+
         cfg = config_from_args(ns)
         airframe = load_airframe(cfg.airframe_path)
         if cfg.disturbance_bounds_path is not None:
