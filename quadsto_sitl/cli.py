@@ -6,6 +6,7 @@ Only the chosen sub-command's module is imported (``--help`` loads no numerics).
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import json
 import sys
@@ -161,11 +162,18 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(first if first in EXTERNAL else "").parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        if as_program:
+            # The process ends next: without this the interpreter's last collections walk
+            # numba's and numpy's ~10^6 objects (0.1-0.3 s of `simulate`). Not done when
+            # called as a function, where later collections must still see those objects.
+            gc.freeze()
+        return code
     except (ConfigError, DisturbanceError) as exc:
         print(f"quadsto-sitl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
