@@ -5,6 +5,10 @@ helix at 1 ms control with the STO. The rate is the daemon's flying phase: simul
 wall time from arming to the end of the trajectory (the daemon's `flight_wall_s`); the
 real-time factor is simulated seconds per wall second. Target: >= 2,500 steps/s on 2 cores.
 
+The floor, measured in the same run: a bare two-process Python UDP ping-pong of the same shape
+(two small datagrams out, one back: ATTITUDE + LOCAL_POSITION_NED sizes out, a setpoint's size
+back, blocking recvfrom on both sides); our loop is printed as a fraction of its round trips/s.
+
 With --profile, one more flight runs both processes under cProfile and the time of each is
 split into: MAVLink parse, MAVLink pack, socket syscalls (select/recv/send), the numerics
 (cascade/plant kernels and their Python wrappers), and the rest of the loop.
@@ -125,6 +129,40 @@ def profile_flight(duration_s: float, control_ms: int, physics_hz: int) -> None:
         print("\n".join(top.splitlines()[:30]))
 
 
+PINGPONG = r"""
+import socket, sys, time
+n, warm = int(sys.argv[1]), 2000
+a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the "vehicle": 2 out, 1 back
+b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the "daemon": 2 in, 1 out
+a.bind(("127.0.0.1", 0)); b.bind(("127.0.0.1", 0))
+pa, pb = a.getsockname(), b.getsockname()
+att, lpos, sp = b"a" * 40, b"l" * 40, b"s" * 45  # MAVLink 2 frame sizes of the three messages
+import os
+if os.fork() == 0:  # the echo side, a second process
+    a.close()
+    for _ in range(warm + n):
+        b.recvfrom(2048); b.recvfrom(2048)
+        b.sendto(sp, pa)
+    os._exit(0)
+b.close()
+for i in range(warm + n):
+    if i == warm:
+        t0 = time.perf_counter()
+    a.sendto(att, pb); a.sendto(lpos, pb)
+    a.recvfrom(2048)
+dt = time.perf_counter() - t0
+os.wait()
+print(n / dt)
+"""
+
+
+def pingpong(rounds: int) -> float:
+    """Round trips/s of the bare two-process UDP ping-pong (see PINGPONG)."""
+    out = subprocess.run([sys.executable, "-c", PINGPONG, str(rounds)], capture_output=True,
+                         text=True, check=True, timeout=300)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -133,8 +171,12 @@ def main() -> int:
     ap.add_argument("--physics-hz", type=int, default=4000)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--pingpong-rounds", type=int, default=30_000)
     a = ap.parse_args()
-    runs = [flight(a.duration_s, a.control_ms, a.physics_hz) for _ in range(a.repeats)]
+    runs, floors = [], []
+    for _ in range(a.repeats):  # interleaved, so both see the same load
+        floors.append(pingpong(a.pingpong_rounds))
+        runs.append(flight(a.duration_s, a.control_ms, a.physics_hz))
     sps = [r["steps_per_s"] for r in runs]
     rtf = [r["rtf"] for r in runs]
     print(f"lockstep vehicle + daemon, UDP loopback, {a.control_ms} ms control, "
@@ -146,8 +188,12 @@ def main() -> int:
               f"step period {1e6 / r['steps_per_s']:.0f} us")
     print(f"median: {statistics.median(sps):.0f} steps/s (target >= 2500), real-time factor "
           f"{statistics.median(rtf):.2f}; load average {os.getloadavg()[0]:.2f}")
+    floor = statistics.median(floors)
+    print(f"floor, bare two-process UDP ping-pong (2 datagrams out, 1 back), median of "
+          f"{len(floors)}: {floor:.0f} round trips/s ({', '.join(f'{f:.0f}' for f in floors)}); "
+          f"our loop is {100 * statistics.median(sps) / floor:.1f} % of it")
     if a.json:
-        print(json.dumps({"steps_per_s": sps, "rtf": rtf}))
+        print(json.dumps({"steps_per_s": sps, "rtf": rtf, "pingpong_round_trips_per_s": floors}))
     if a.profile:
         profile_flight(a.duration_s, a.control_ms, a.physics_hz)
     return 0

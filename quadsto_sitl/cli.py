@@ -144,6 +144,9 @@ EXTERNAL: dict[str, tuple[str, str, str]] = {
     "demo": ("quadsto_sitl.demo", "add_demo_parser",
              "fly the helix with vehicle, daemon and Zenoh disturbances as real processes; "
              "write a run folder"),
+    "fleet": ("quadsto_sitl.fleet", "add_fleet_parser",
+              "fly N vehicles + N offboard daemons (PX4 multi-instance ports), one GCS sees "
+              "them all"),
 }
 
 
