@@ -92,7 +92,10 @@ def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
                             victim = w
                             break
                 time.sleep(0.02)
-            assert victim is not None, "no worker was busy mid-sweep"
+            if victim is None:
+                stop_process(sweep)
+                pytest.fail(f"no worker seen busy mid-sweep (sweep exit {sweep.poll()}, "
+                            f"{n_done} chunks): {sweep.stderr.read()[-2000:]}")
             os.kill(victim.pid, signal.SIGKILL)
             victim.wait(10)
             n_at_kill = n_done

@@ -26,10 +26,11 @@ import time
 import numpy as np
 from numba import njit
 
-from ..controllers import bsmc_accel, paper_inputs, stc_accel
-from ..engine import CONTROLLERS, INTEGRATORS, RunResult, _accel_total, _rk4
+from ..controllers import BSMC, CONTROLLERS, bsmc_accel, paper_inputs, stc_accel
+from ..engine import EULER, INTEGRATORS, RunResult, _accel_total, _rk4
 from ..model import known_accel
 from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
+from ..params import P_G, P_M
 from ..rigidbody import mix, pack_params
 from ..trajectories import reference
 
@@ -56,7 +57,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
     z2h = vtrue + offset_vel
     w = np.zeros(6)
     u = np.zeros(6)
-    u[0] = ap[0] * ap[1]  # the model's hover thrust until the first control update
+    u[0] = ap[P_M] * ap[P_G]  # the model's hover thrust until the first control update
     ua = u.copy()  # what the plant gets
     nb = delay_steps + 1
     buf = np.empty((nb, 6))
@@ -131,7 +132,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
             for i in range(6):
                 e = r[i] - y[i]
                 de = dr[i] - vhat[i]
-                if ctrl_kind == 0:
+                if ctrl_kind == BSMC:
                     acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
                 else:
                     acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
@@ -156,7 +157,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 ua[i] += lag_a * (src[i] - ua[i])
             else:
                 ua[i] = src[i]
-        if integrator == 0:
+        if integrator == EULER:
             _accel_total(x, ua, table, t, ap_plant, dx, d12)
             for i in range(12):
                 x[i] += dt * dx[i]
