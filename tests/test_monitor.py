@@ -146,7 +146,14 @@ def test_monitor_shows_a_live_flight_in_a_terminal(tmp_path):
 
         def watch(vehicle, daemon):
             s = tm.wait_screen(r"OFFBOARD\s+ARMED\s+status ACTIVE", 40)
-            s = tm.wait_screen(r"STO v_hat.*STO ref", 20)
+            # one screen with everything the asserts below read (on a loaded machine the
+            # first screen with the STO rows may predate the first in-air EXTENDED_SYS_STATE
+            # or a HEARTBEAT rate)
+            rows = [r"STO v_hat.*STO ref", r"landed IN_AIR", r"thrust \d\.\d+", *(
+                rf"{kind}[\s│]+\d+\.\d[\s│]+\d+" for kind in (
+                    "ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT", "DEBUG_FLOAT_ARRAY",
+                    "ACTUATOR_CONTROL_TARGET"))]
+            s = tm.wait_screen("".join(f"(?=.*{r})" for r in rows), 30)
             seen["state"] = s
             d = sitl.Disturber(vehicle)
             try:
