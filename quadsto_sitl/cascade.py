@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .compensation import ESO, KP, NONE, STO as COMP_STO, CompensationConfig, \
+    compensated, eso_step, lowpass_step
 from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gains_table, \
     paper_inputs, stc_accel
 from .kernel_util import clamp, packed_layout, sign
@@ -48,7 +50,7 @@ ESTIMATORS = ("sto", "measured")
 CP = packed_layout("CP", (
     "controller", "use_observer", "observer_kind", "differentiator", "max_tilt", "min_az",
     "thrust_max", ("torque_max", 3), "filter_omega", "filter_zeta", "std_lipschitz",
-    "late_start", "round32", "boundary_layer"))
+    "late_start", "round32", "boundary_layer", ("comp", KP.size)))
 
 # Packed controller state (cascade_step's `st`): controller state first, then the metrics, so
 # that a resynchronisation (`st[:ST.ise] = 0`) forgets the one and keeps the other.
@@ -57,8 +59,12 @@ ST = packed_layout("ST", (
     ("u", 6),                    # applied input [u1..u4, ux, uy]
     ("w", 6),                    # STC integral states
     ("filt", 6),                 # phi_d, theta_d command filters: (x, dx, ddx) each
+    ("z3h", 6),                  # ESO disturbance states
+    ("dhat", 6),                 # disturbance estimate used by the compensation
+    ("comp_on", 6),              # 1 while a channel's compensation is on
     ("ise", 6), ("iae", 6), ("sse", 6),   # metrics per state
-    "late_sse", "late_n", "n"))  # 3-D position sum of squares over t >= late_start, counts
+    "late_sse", "late_n", "n",   # 3-D position sum of squares over t >= late_start, counts
+    "comp_events"))              # compensation switched off (observer diverged), all segments
 
 # Levant's 2nd-order differentiator coefficients (Levant 2003, n = 2).
 _STD_L0, _STD_L1, _STD_L2 = 3.0, 1.5, 1.1
@@ -92,6 +98,14 @@ class CascadeConfig:
     position_boundary_layer_mps: float = 0.05
     late_start_s: float = 5.0
     round_float32: bool = True
+    # Active disturbance compensation (compensation.py), position and attitude loops.
+    compensation: str = "none"
+    compensation_bound: float | tuple = (20.0, 20.0, 20.0, 5.0, 5.0, 5.0)
+    compensation_divergence: float = 100.0
+    compensation_filter_s: float = 0.005
+    eso_lipschitz: float = 30.0
+    compensation_gate: float = 1e-3
+    compensation_gate_s: float = 0.2
 
     def __post_init__(self) -> None:
         for name, options in (("controller", CONTROLLERS), ("estimator", ESTIMATORS),
@@ -111,6 +125,13 @@ class CascadeConfig:
                 raise ConfigError(f"cascade.{name} must be a finite number > 0, got {v!r}")
         if not self.max_tilt_rad < math.pi / 2:
             raise ConfigError("cascade.max_tilt_rad must be < pi/2")
+        self.compensation_config()
+
+    def compensation_config(self) -> CompensationConfig:
+        return CompensationConfig(self.compensation, self.compensation_bound,
+                                  self.compensation_divergence, self.compensation_filter_s,
+                                  self.eso_lipschitz, self.compensation_gate,
+                                  self.compensation_gate_s, where="cascade")
 
     def gains_array(self) -> np.ndarray:
         """(6, 3) gains per channel [phi theta psi x y z] (controllers.gains_table)."""
@@ -136,6 +157,7 @@ class CascadeConfig:
         cp[CP.late_start] = self.late_start_s
         cp[CP.round32] = 1.0 if self.round_float32 else 0.0
         cp[CP.boundary_layer] = self.position_boundary_layer_mps
+        cp[CP.comp:CP.comp + KP.size] = self.compensation_config().packed()
         return cp
 
 
@@ -203,6 +225,16 @@ def _shape(st, j, raw, h, first, kind, wf, zf, lip):
 
 
 @njit(cache=True)
+def _compensate(acc, i, dh, kp, on, st):
+    """compensation.compensated, counting a switch-off in st[ST.comp_events]."""
+    was_on = on[i] > 0.5
+    out = compensated(acc, i, dh, kp, on)
+    if was_on and on[i] < 0.5:
+        st[ST.comp_events] += 1.0
+    return out
+
+
+@njit(cache=True)
 def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, h, first,
                  r, vhat, wrench):
     """One control step (in place on the state `st`).
@@ -224,16 +256,27 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     use_obs = cp[CP.use_observer] > 0.5
     implicit = int(cp[CP.observer_kind]) == IMPLICIT
     rnd = cp[CP.round32] > 0.5
+    kp = cp[CP.comp:CP.comp + KP.size]
+    comp = int(kp[KP.kind])
+    run_obs = use_obs or comp != NONE
+    eso = comp == ESO
+    z3h = st[ST.z3h:ST.z3h + 6]
+    dh = st[ST.dhat:ST.dhat + 6]
+    on = st[ST.comp_on:ST.comp_on + 6]
     f = np.empty(6)
+    inj = np.empty(6)
     if first:
         st[:ST.ise] = 0.0  # controller state only; metrics survive a resynchronisation
         for i in range(6):
             z1h[i] = y[i]
             z2h[i] = 0.0
+            on[i] = 1.0
         u[0] = ap[P_M] * ap[P_G]
-    elif use_obs and implicit:
+    elif run_obs and implicit and not eso:
         known_accel(y, z2h, u, ap, f)
-        sto_implicit_step(z1h, z2h, y, f, lam, alpha, h)
+        sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+        if comp == COMP_STO:
+            lowpass_step(dh, inj, kp[KP.filter_s], h)
     for i in range(6):
         vhat[i] = z2h[i] if use_obs else vmeas[i]
     dr = np.empty(6)
@@ -249,6 +292,8 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
             acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
         else:
             acc[i] = _bsmc_layer(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], cp[CP.boundary_layer])
+        if comp != NONE:
+            acc[i] = _compensate(acc[i], i, dh, kp, on, st)
     g = ap[P_G]
     phi_d, theta_d, az = _desired_tilt(acc[3], acc[4], acc[5], y[2], g, cp[CP.max_tilt], cp[CP.min_az])
     acc[5] = az - g
@@ -266,6 +311,8 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
             acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
         else:
             acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+        if comp != NONE:
+            acc[i] = _compensate(acc[i], i, dh, kp, on, st)
     paper_inputs(y, vhat, acc, ap, u)
     # Limits, then the command exactly as it will be applied (float32 on the wire).
     tmax = cp[CP.thrust_max]
@@ -278,9 +325,15 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     u[5] = uy
     for j in range(4):
         wrench[j] = u[j]
-    if use_obs and not implicit:
+    if eso:
         known_accel(y, z2h, u, ap, f)
-        sto_explicit_step(z1h, z2h, y, f, lam, alpha, h)
+        eso_step(z1h, z2h, z3h, y, f, kp[KP.eso_lipschitz], h)
+        dh[:] = z3h
+    elif run_obs and not implicit:
+        known_accel(y, z2h, u, ap, f)
+        sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+        if comp == COMP_STO:
+            lowpass_step(dh, inj, kp[KP.filter_s], h)
     # Metrics from what the controller saw.
     for i in range(6):
         e = r[i] - y[i]
@@ -339,6 +392,11 @@ class CascadeController:
         """STO estimates of [phi theta psi x y z] (a view into the state)."""
         return self.state[ST.z1h:ST.z1h + 6]
 
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """The estimate d_hat the compensation uses (zeros when it is off)."""
+        return self.state[ST.dhat:ST.dhat + 6]
+
     def reset(self, metrics: bool = True) -> None:
         """Forget the observer and filters (the next step restarts them); optionally the metrics."""
         self.started = False
@@ -365,6 +423,8 @@ class CascadeController:
         ln = st[ST.late_n]
         out["position_rms_m"] = float(math.sqrt(st[ST.late_sse] / ln)) if ln > 0 else float("nan")
         out["steps"] = int(st[ST.n])
+        out["compensation"] = self.config.compensation
+        out["compensation_off_events"] = int(st[ST.comp_events])
         return out
 
 
@@ -395,6 +455,8 @@ def config_from_mapping(data: dict, where: str = "cascade", **overrides) -> Casc
             v = from_mapping(_GAIN_FIELDS[k], v, f"{where}.{k}")
         elif k in ("sto_lambda", "sto_alpha"):
             v = tuple(v) if isinstance(v, list) else (v,) * 6
+        elif k == "compensation_bound" and isinstance(v, list):
+            v = tuple(v)
         elif isinstance(v, int) and not isinstance(v, bool) and k not in ("controller",):
             v = float(v)
         kw[k] = v

@@ -19,6 +19,8 @@ def _add_simulate(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a scenario value, e.g. --set sim.dt=5e-4 (repeatable)")
     p.add_argument("--disturbance", metavar="FILE.json", help="disturbance document (replaces the scenario's)")
+    p.add_argument("--settle-s", type=float, default=5.0,
+                   help="rms_settled covers t >= this (default 5 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write run.json, the logged trajectories and figures")
     p.set_defaults(func=cmd_simulate)
@@ -26,6 +28,8 @@ def _add_simulate(sub) -> None:
 
 def _add_paper(sub) -> None:
     p = sub.add_parser("paper", help="reproduce the paper's Tables 2-5 and the STC comparison")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override every case, e.g. --set controller.compensation=eso (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write report.md and the PNG figures 2-16")
     p.set_defaults(func=cmd_paper)
@@ -36,8 +40,12 @@ def cmd_simulate(args) -> int:
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
-    res = run_scenario(sc)
-    doc = {"scenario": sc.resolved(), "metrics": metrics_from_sums(res.ise, res.iae, res.rms),
+    res = run_scenario(sc, args.settle_s)
+    metrics = metrics_from_sums(res.ise, res.iae, res.rms)
+    for name, v in zip(metrics, res.rms_settled()):
+        metrics[name]["rms_settled"] = float(v)
+    doc = {"scenario": sc.resolved(), "metrics": metrics, "settle_s": args.settle_s,
+           "compensation_off_events": res.compensation_off_events,
            "steps": res.steps, "loop_wall_s": res.loop_wall_s,
            "steps_per_s": res.steps / res.loop_wall_s if res.loop_wall_s > 0 else None}
     if args.out:
@@ -63,6 +71,24 @@ def _write_run(out: Path, sc, res, doc) -> Path:
     figures.errors(out / "errors.png", res.t, res.r - q, f"Tracking errors: {sc.name}")
     if sc.observer.enabled:
         figures.estimates(out / "sto.png", res.t, v, res.vhat, f"STO estimates: {sc.name}")
+    if sc.controller.compensation != "none":
+        figures.disturbance_estimates(out / "disturbance.png", res.t,
+                                      applied_disturbance(sc.disturbance.table, res.t), res.dhat,
+                                      f"Disturbance and its {sc.controller.compensation} estimate: "
+                                      f"{sc.name}")
+    return out
+
+
+def applied_disturbance(table, t_s):
+    """d(t) on the six velocity equations at each logged time (n, 6)."""
+    import numpy as np
+
+    from .disturbances import evaluate
+
+    out, d12 = np.zeros((len(t_s), 6)), np.zeros(12)
+    for k, t in enumerate(t_s):
+        evaluate(table, float(t), d12)
+        out[k] = d12[:6]
     return out
 
 
@@ -71,10 +97,10 @@ def _print_metrics(name: str, doc: dict) -> None:
     from rich.table import Table
 
     t = Table(title=f"{name}: {doc['steps']} steps in {doc['loop_wall_s']:.3f} s of loop time")
-    for col in ("state", "ISE", "IAE", "RMS"):
+    for col in ("state", "ISE", "IAE", "RMS", f"RMS t>={doc['settle_s']:g} s"):
         t.add_column(col, justify="right")
     for s, m in doc["metrics"].items():
-        t.add_row(s, f"{m['ise']:.6f}", f"{m['iae']:.6f}", f"{m['rms']:.6f}")
+        t.add_row(s, f"{m['ise']:.6f}", f"{m['iae']:.6f}", f"{m['rms']:.6f}", f"{m['rms_settled']:.6f}")
     Console().print(t)
     if "out" in doc:
         print(f"results in {doc['out']}")
@@ -83,15 +109,17 @@ def _print_metrics(name: str, doc: dict) -> None:
 def cmd_paper(args) -> int:
     from . import paper
 
-    results = paper.run_all()
+    results = paper.run_all(overrides=args.overrides)
     tables = {c: paper.comparison_rows(c, results[c][1]) for c in ("case1", "case2", "case3")}
     cmp_ = paper.stc_comparison(results)
-    doc = {"tables": tables, "stc_comparison": cmp_,
+    base_ov = [o for o in args.overrides if not o.strip().startswith("controller.compensation=")]
+    comp_rows = paper.compensation_rows(paper.run_compensation(overrides=base_ov))
+    doc = {"tables": tables, "compensation": comp_rows, "stc_comparison": cmp_,
            "loop_wall_s": {c: r.loop_wall_s for c, (_, r) in results.items()}}
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "report.md").write_text(paper.markdown_report(results))
+        (out / "report.md").write_text(paper.markdown_report(results, comp_rows))
         (out / "paper.json").write_text(json.dumps(doc, indent=2))
         doc["figures"] = [str(p) for p in paper.write_figures(results, out)]
         doc["out"] = str(out)
@@ -110,6 +138,8 @@ def cmd_paper(args) -> int:
             t.add_row(r["state"], f"{r['ise']:.6f}", f"{r['ise_paper']:.6f}", paper._fmt_rel(r["ise_rel"]),
                       f"{r['iae']:.6f}", f"{r['iae_paper']:.6f}", paper._fmt_rel(r["iae_rel"]))
         con.print(t)
+        if case == "case3":
+            _print_compensation(con, comp_rows)
     t = Table(title="Table 5: IAE, ours / paper")
     for col in ("state", "case 1", "case 2", "case 3"):
         t.add_column(col, justify="right")
@@ -130,6 +160,23 @@ def cmd_paper(args) -> int:
     if args.out:
         con.print(f"report and figures in {args.out}")
     return 0
+
+
+def _print_compensation(con, rows) -> None:
+    from rich.table import Table
+
+    from .model import STATE_NAMES
+
+    t = Table(title="Table 4b: active compensation, settled RMS (t >= 5 s) and its reduction "
+                    "vs passive; IAE / passive")
+    for col in ("disturbance", "comp.", *STATE_NAMES, "IAE / passive"):
+        t.add_column(col, justify="right")
+    for r in rows:
+        ia = list(r["iae_ratio"].values())
+        t.add_row(r["disturbance"], r["compensation"],
+                  *(f"{r['rms_settled'][s]:.1e} ({r['rms_settled_gain'][s]:.0f}x)" for s in STATE_NAMES),
+                  f"{min(ia):.2f}-{max(ia):.2f}")
+    con.print(t)
 
 
 def build_parser() -> argparse.ArgumentParser:

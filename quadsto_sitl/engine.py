@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .compensation import ESO, KP, NONE, ON, STO, WAITING, CompensationConfig, compensated, \
+    eso_step, gate_step, lowpass_step, off_events
 from .controllers import BSMC, bsmc_accel, paper_inputs, stc_accel
 from .disturbances import evaluate as disturbance_at
 from .model import known_accel, reduced_rhs
@@ -49,8 +51,13 @@ def _rk4(x, u, table, t, dt, ap):
 @njit(cache=True)
 def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl_kind, gains,
              use_observer, observer_kind, lam, alpha, offset_pos, offset_vel, table, float32_meas,
-             log_every, x0):
-    """Run the closed loop; return (ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u)."""
+             log_every, x0, kp, settle_s):
+    """Run the closed loop; return (ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u,
+    log_dhat, comp_on, sse_settled, n_settled); the settled sums cover t >= settle_s.
+
+    kp: compensation parameters (compensation.KP). With kind none the arithmetic is the paper
+    scheme's, operation for operation; sto/eso run the estimator even with measured velocities.
+    """
     x = x0.copy()
     q = np.empty(6)
     vtrue = np.empty(6)
@@ -60,6 +67,16 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
     z1h = q + offset_pos
     z2h = vtrue + offset_vel
     w = np.zeros(6)  # STC integral states
+    comp = int(kp[KP.kind])
+    run_sto = use_observer or comp == STO
+    eso = comp == ESO
+    z1e = z1h.copy()   # the ESO's own estimates, same start as the STO's
+    z2e = z2h.copy()
+    z3h = np.zeros(6)  # ESO disturbance state
+    inj = np.zeros(6)  # STO output injection alpha sign(e1)
+    dh = np.zeros(6)   # disturbance estimate used
+    comp_on = np.full(6, WAITING)
+    gate_in = np.zeros(6)
     u = np.zeros(6)
     u[0] = ap[P_M] * ap[P_G]  # hover thrust until the first control update
     y = np.empty(6)
@@ -74,12 +91,15 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
     ise = np.zeros(6)
     iae = np.zeros(6)
     sse = np.zeros(6)
+    sse_set = np.zeros(6)
+    n_set = 0
     n_log = (n_steps + log_every - 1) // log_every
     log_t = np.empty(n_log)
     log_x = np.empty((n_log, 12))
     log_r = np.empty((n_log, 6))
     log_vhat = np.empty((n_log, 6))
     log_u = np.empty((n_log, 6))
+    log_dhat = np.zeros((n_log, 6))
     h = dt * control_every
     for k in range(n_steps):
         t = k * dt
@@ -91,14 +111,26 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
             ise[i] += e * e * dt
             iae[i] += abs(e) * dt
             sse[i] += e * e
+            if t >= settle_s:
+                sse_set[i] += e * e
+        if t >= settle_s:
+            n_set += 1
         if k % control_every == 0:
             for i in range(6):
                 y[i] = np.float32(q[i]) if float32_meas else q[i]
+            if run_sto and observer_kind == IMPLICIT and k > 0:
+                known_accel(y, z2h, u, ap, f)
+                sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+                if comp == STO:
+                    lowpass_step(dh, inj, kp[KP.filter_s], h)
+            if comp != NONE:
+                gate_step(comp_on, gate_in, y, z1e if eso else z1h, kp, h)
             if use_observer:
-                if observer_kind == IMPLICIT and k > 0:
-                    known_accel(y, z2h, u, ap, f)
-                    sto_implicit_step(z1h, z2h, y, f, lam, alpha, h)
                 vhat[:] = z2h
+                if eso:  # the ESO's rates once it has converged (no chattering)
+                    for i in range(6):
+                        if comp_on[i] == ON:
+                            vhat[i] = z2e[i]
             else:
                 for i in range(6):
                     vhat[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
@@ -109,10 +141,18 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
                     acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
                 else:
                     acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+                if comp != NONE:
+                    acc[i] = compensated(acc[i], i, dh, kp, comp_on)
             paper_inputs(y, vhat, acc, ap, u)
-            if use_observer and observer_kind != IMPLICIT:
+            if eso:
+                known_accel(y, z2e, u, ap, f)
+                eso_step(z1e, z2e, z3h, y, f, kp[KP.eso_lipschitz], h)
+                dh[:] = z3h
+            if run_sto and observer_kind != IMPLICIT:
                 known_accel(y, z2h, u, ap, f)
-                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h)
+                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+                if comp == STO:
+                    lowpass_step(dh, inj, kp[KP.filter_s], h)
         if k % log_every == 0:
             j = k // log_every
             log_t[j] = t
@@ -120,13 +160,14 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
             log_r[j, :] = r
             log_vhat[j, :] = vhat
             log_u[j, :] = u
+            log_dhat[j, :] = dh
         if integrator == EULER:
             _accel_total(x, u, table, t, ap, dx, d12)
             for i in range(12):
                 x[i] += dt * dx[i]
         else:
             x = _rk4(x, u, table, t, dt, ap)
-    return ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u
+    return ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u, log_dhat, comp_on, sse_set, n_set
 
 
 @dataclass(frozen=True)
@@ -143,14 +184,30 @@ class RunResult:
     r: np.ndarray
     vhat: np.ndarray
     u: np.ndarray
+    dhat: np.ndarray | None = None      # logged disturbance estimate (zeros without compensation)
+    compensation_off_events: int = 0    # channels whose compensation was switched off
+    sse_settled: np.ndarray | None = None  # sum of squared errors over t >= settle_s, per state
+    n_settled: int = 0
+    settle_s: float = 5.0
+
+    def rms_settled(self) -> np.ndarray:
+        """RMS of the tracking error over t >= settle_s (NaN if the run is shorter)."""
+        if self.sse_settled is None or self.n_settled == 0:
+            return np.full(6, np.nan)
+        return np.sqrt(self.sse_settled / self.n_settled)
 
 
 def run_arrays(n_steps: int, dt: float, control_every: int, integrator: int, ap, traj_kind: int,
                traj_p, ctrl_kind: int, gains, use_observer: bool, observer_kind: int, lam, alpha,
                offset_pos, offset_vel, table, float32_meas: bool, log_every: int,
-               x0=None) -> RunResult:
-    """Call the compiled loop with validated arrays and time it (loop only)."""
+               x0=None, compensation: np.ndarray | None = None,
+               settle_s: float = 5.0) -> RunResult:
+    """Call the compiled loop with validated arrays and time it (loop only).
+
+    compensation: CompensationConfig.packed() (None: off); settle_s: start of rms_settled.
+    """
     x0 = np.zeros(12) if x0 is None else np.asarray(x0, dtype=np.float64)
+    kp = CompensationConfig().packed() if compensation is None else compensation
     args = (int(n_steps), float(dt), int(control_every), int(integrator),
             np.ascontiguousarray(ap, dtype=np.float64), int(traj_kind),
             np.ascontiguousarray(traj_p, dtype=np.float64), int(ctrl_kind),
@@ -158,8 +215,10 @@ def run_arrays(n_steps: int, dt: float, control_every: int, integrator: int, ap,
             np.ascontiguousarray(lam, dtype=np.float64), np.ascontiguousarray(alpha, dtype=np.float64),
             np.ascontiguousarray(offset_pos, dtype=np.float64),
             np.ascontiguousarray(offset_vel, dtype=np.float64),
-            np.ascontiguousarray(table, dtype=np.float64), bool(float32_meas), int(log_every), x0)
+            np.ascontiguousarray(table, dtype=np.float64), bool(float32_meas), int(log_every), x0,
+            np.ascontiguousarray(kp, dtype=np.float64), float(settle_s))
     t0 = time.perf_counter()
-    ise, iae, sse, lt, lx, lr, lv, lu = run_loop(*args)
+    ise, iae, sse, lt, lx, lr, lv, lu, ld, on, sse_set, n_set = run_loop(*args)
     wall = time.perf_counter() - t0
-    return RunResult(ise, iae, np.sqrt(sse / max(n_steps, 1)), int(n_steps), wall, lt, lx, lr, lv, lu)
+    return RunResult(ise, iae, np.sqrt(sse / max(n_steps, 1)), int(n_steps), wall, lt, lx, lr, lv,
+                     lu, ld, off_events(on), sse_set, int(n_set), float(settle_s))

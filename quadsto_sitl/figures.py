@@ -112,6 +112,31 @@ def estimates(path, t, v_true, v_hat, title="STO velocity estimates") -> Path:
     return _save(fig, Path(path))
 
 
+ACC_LABELS = (r"$d_\phi$ [rad/s$^2$]", r"$d_\theta$ [rad/s$^2$]", r"$d_\psi$ [rad/s$^2$]",
+              r"$d_x$ [m/s$^2$]", r"$d_y$ [m/s$^2$]", r"$d_z$ [m/s$^2$]")
+
+
+def disturbance_estimates(path, t, d_true, d_hat, title="Disturbance and its estimate",
+                          series=None) -> Path:
+    """The disturbance d per channel against the compensator's estimate d_hat (n, 6 each).
+
+    series: extra {label: (t, d_hat)} to overlay (a second compensator).
+    """
+    fig, axes = _grid(title)
+    styles = iter(("b:", "g-.", "m:"))
+    for j, ax in enumerate(axes):
+        ax.plot(t, d_true[:, j], "k-", lw=1.2, label="d (applied)")
+        ax.plot(t, d_hat[:, j], "r--", lw=1.0, label="estimate")
+        for (label, (ts, dh)), st in zip((series or {}).items(), styles):
+            ax.plot(ts, dh[:, j], st, lw=1.0, label=label)
+        ax.set_ylabel(ACC_LABELS[j])
+        ax.grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
+    axes[5].set_xlabel("t [s]")
+    axes[0].legend(loc="upper right", fontsize=8)
+    return _save(fig, Path(path))
+
+
 def compare_errors(path, runs: dict, title="Tracking errors by case") -> Path:
     """Overlay the errors of several runs: {label: (t, err)}."""
     fig, axes = _grid(title)

@@ -23,21 +23,25 @@ from .kernel_util import sign
 
 
 @njit(cache=True)
-def sto_explicit_step(z1h, z2h, z1, f, lam, alpha, h) -> None:
-    """One explicit-Euler step of the STO (in place): estimates at t_k -> t_{k+1} from z1(t_k)."""
+def sto_explicit_step(z1h, z2h, z1, f, lam, alpha, h, inj) -> None:
+    """One explicit-Euler step of the STO (in place): estimates at t_k -> t_{k+1} from z1(t_k).
+
+    inj: out, the output injection alpha sign(e1) of the step (its mean is the disturbance).
+    """
     for i in range(z1h.shape[0]):
         e = z1[i] - z1h[i]
         s = sign(e)
+        inj[i] = alpha[i] * s
         z1h[i] += h * (z2h[i] + lam[i] * math.sqrt(abs(e)) * s)
-        z2h[i] += h * (f[i] + alpha[i] * s)
+        z2h[i] += h * (f[i] + inj[i])
 
 
 @njit(cache=True)
-def sto_implicit_step(z1h, z2h, z1, f, lam, alpha, h) -> None:
+def sto_implicit_step(z1h, z2h, z1, f, lam, alpha, h, inj) -> None:
     """One implicit step (in place): estimates at t_k -> t_{k+1} using z1(t_{k+1}).
 
     Solves  z1h+ = z1h + h z2h+ + h lam sqrt|e+| s,  z2h+ = z2h + h f + h alpha s,
-    e+ = z1 - z1h+,  s in Sign(e+)  exactly.
+    e+ = z1 - z1h+,  s in Sign(e+)  exactly. inj: out, alpha s (continuous inside the band).
     """
     for i in range(z1h.shape[0]):
         ebar = z1[i] - z1h[i] - h * z2h[i] - h * h * f[i]
@@ -49,6 +53,7 @@ def sto_implicit_step(z1h, z2h, z1, f, lam, alpha, h) -> None:
             s = sign(ebar)
             hl = h * lam[i]
             w = 0.5 * (-hl + math.sqrt(hl * hl + 4.0 * (abs(ebar) - ha2)))
+        inj[i] = alpha[i] * s
         z2h[i] += h * f[i] + h * alpha[i] * s
         z1h[i] += h * z2h[i] + h * lam[i] * w * s
 

@@ -36,6 +36,7 @@ import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from .actuation import ActuationScales  # noqa: E402
+from .compensation import COMPENSATIONS  # noqa: E402
 from .cascade import CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, config_from_mapping  # noqa: E402
 from .observer import KINDS as OBSERVER_KINDS  # noqa: E402
 from .offboard_core import END_MODES, OffboardCore  # noqa: E402
@@ -81,6 +82,9 @@ def add_offboard_parser(subparsers) -> None:
     p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None, help="bsmc (default) or stc")
     p.add_argument("--observer", choices=tuple(OBSERVER_KINDS), default=None,
                    help="STO discretisation: implicit (default) or explicit (the paper's)")
+    p.add_argument("--compensation", choices=tuple(COMPENSATIONS), default=None,
+                   help="active disturbance compensation: none (default), sto (the STO's filtered "
+                        "output injection) or eso (extended STO)")
     p.add_argument("--differentiator", choices=tuple(DIFFERENTIATORS), default=None,
                    help="attitude-command derivatives: filter (default) or std")
     p.add_argument("--trajectory", choices=tuple(TRAJECTORY_KINDS), default="helix")
@@ -154,7 +158,8 @@ def load_config(args) -> tuple[Airframe, object]:
                 if "airframe" in data else load_airframe(None))
     cfg = config_from_mapping(data.get("cascade", {}), f"{args.config or 'defaults'} [cascade]",
                               controller=args.controller, estimator=args.estimator,
-                              observer=args.observer, differentiator=args.differentiator)
+                              observer=args.observer, differentiator=args.differentiator,
+                              compensation=args.compensation)
     return airframe, cfg
 
 

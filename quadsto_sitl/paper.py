@@ -31,13 +31,68 @@ CASES = ("case1", "case2", "case3", "stc")
 BAND = {"phi": 0.01, "theta": 0.01, "psi": 0.01, "x": 0.02, "y": 0.02, "z": 0.02}
 
 
-def run_all(cases=CASES) -> dict:
-    """{case: (scenario, result)} for each built-in case."""
+# The compensation table (after Table 4): the strong suite's documents run on case 2's setup.
+SUITE_DIR = "data/scenarios/suite"
+COMPENSATION_SUITE = ("strong_sinusoid", "step", "gust", "noise", "bias")
+COMPENSATORS = ("none", "sto", "eso")
+
+
+def run_all(cases=CASES, overrides=()) -> dict:
+    """{case: (scenario, result)} for each built-in case (`overrides`: --set values)."""
     out = {}
     for name in cases:
-        sc = load_scenario(name)
+        sc = load_scenario(name, list(overrides))
         out[name] = (sc, run_scenario(sc))
     return out
+
+
+def suite_file(name: str) -> str:
+    from importlib import resources
+    return str(resources.files("quadsto_sitl").joinpath(f"{SUITE_DIR}/{name}.json"))
+
+
+def run_compensation(suite=COMPENSATION_SUITE, settle_s: float = 5.0, overrides=()) -> dict:
+    """{disturbance: {compensator: result}}: case 3 and each suite document on case 2's setup."""
+    out = {}
+    for name in ("case3", *suite):
+        out[name] = {}
+        for comp in COMPENSATORS:
+            ov = [*overrides, f"controller.compensation={comp}"]
+            sc = (load_scenario("case3", ov) if name == "case3"
+                  else load_scenario("case2", ov, suite_file(name)))
+            out[name][comp] = run_scenario(sc, settle_s)
+    return out
+
+
+def compensation_rows(comp_results: dict) -> list[dict]:
+    """One row per (disturbance, compensator): IAE and settled RMS per state, ratios to passive."""
+    rows = []
+    for dist, by_comp in comp_results.items():
+        base = by_comp["none"]
+        for comp, r in by_comp.items():
+            rs, rs0 = r.rms_settled(), base.rms_settled()
+            rows.append({"disturbance": dist, "compensation": comp,
+                         "iae": dict(zip(STATE_NAMES, map(float, r.iae))),
+                         "rms_settled": dict(zip(STATE_NAMES, map(float, rs))),
+                         "rms_settled_gain": dict(zip(STATE_NAMES, map(float, rs0 / rs))),
+                         "iae_ratio": dict(zip(STATE_NAMES, map(float, r.iae / base.iae))),
+                         "compensation_off_events": r.compensation_off_events})
+    return rows
+
+
+def compensation_markdown(rows: list[dict]) -> list[str]:
+    lines = ["## Table 4b: active disturbance compensation (passive BSMC-STO vs sto / eso)", "",
+             "Settled RMS (t >= 5 s) per state, and in brackets its reduction against passive "
+             "(x); IAE ratio to passive below. Case 3 as in Table 4; the others on case 2's setup "
+             "with the suite's documents (quadsto_sitl/data/scenarios/suite).", "",
+             "| disturbance | comp. | " + " | ".join(STATE_NAMES) + " | IAE / passive (min-max) |",
+             "|---|---|" + "---|" * len(STATE_NAMES) + "---|"]
+    for r in rows:
+        cells = [f"{r['rms_settled'][s]:.2e} ({r['rms_settled_gain'][s]:.1f}x)" for s in STATE_NAMES]
+        ia = list(r["iae_ratio"].values())
+        lines.append(f"| {r['disturbance']} | {r['compensation']} | " + " | ".join(cells)
+                     + f" | {min(ia):.2f}-{max(ia):.2f} |")
+    return lines + [""]
 
 
 def comparison_rows(case: str, result) -> list[dict]:
@@ -104,8 +159,9 @@ def _fmt_rel(v):
     return "n/a" if v is None else f"{100 * v:+.2f} %"
 
 
-def markdown_report(results: dict) -> str:
-    """The full report: the tables with the paper beside ours, the STC comparison, the setup."""
+def markdown_report(results: dict, comp_rows: list[dict] | None = None) -> str:
+    """The full report: the tables with the paper beside ours, the compensation table (after
+    Table 4, when given), the STC comparison, the setup."""
     lines = ["# Paper reproduction (Borja-Jaimes et al., Appl. Sci. 2025, 15, 10120)", ""]
     for case in ("case1", "case2", "case3"):
         sc, res = results[case]
@@ -116,6 +172,8 @@ def markdown_report(results: dict) -> str:
             lines.append(f"| {r['state']} | {r['ise']:.6f} | {r['ise_paper']:.6f} | {_fmt_rel(r['ise_rel'])} "
                          f"| {r['iae']:.6f} | {r['iae_paper']:.6f} | {_fmt_rel(r['iae_rel'])} |")
         lines.append("")
+    if comp_rows:
+        lines += compensation_markdown(comp_rows)
     lines += ["## Table 5: all cases (IAE, ours / paper)", "",
               "| state | case 1 | case 2 | case 3 |", "|---|---|---|---|"]
     for j, s in enumerate(STATE_NAMES):

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import disturbances
+from .compensation import CompensationConfig
 from .controllers import CONTROLLERS, BsmcGains, StcGains, gains_table
 from .engine import INTEGRATORS, RunResult, run_arrays
 from .observer import KINDS as OBSERVER_KINDS
@@ -66,6 +67,14 @@ class ControllerConfig:
     stc_c: float = 1.0
     stc_k1: float = 1.5
     stc_k2: float = 1.1
+    # Active disturbance compensation (quadsto_sitl/compensation.py): none | sto | eso.
+    compensation: str = "none"
+    compensation_bound: float | tuple = 5.0
+    compensation_divergence: float = 50.0
+    compensation_filter_s: float = 0.005
+    eso_lipschitz: float = 30.0
+    compensation_gate: float = 1e-3
+    compensation_gate_s: float = 0.2
 
     def __post_init__(self) -> None:
         if self.kind not in CONTROLLERS:
@@ -73,6 +82,13 @@ class ControllerConfig:
                               f"got {self.kind!r}")
         BsmcGains(self.kappa1, self.rho1, self.gamma1)
         StcGains(self.stc_c, self.stc_k1, self.stc_k2)
+        self.compensation_config()
+
+    def compensation_config(self) -> CompensationConfig:
+        return CompensationConfig(self.compensation, self.compensation_bound,
+                                  self.compensation_divergence, self.compensation_filter_s,
+                                  self.eso_lipschitz, self.compensation_gate,
+                                  self.compensation_gate_s, where="controller")
 
     def gains(self) -> np.ndarray:
         """(6, 3) per-channel gains in the order the compiled laws take them."""
@@ -232,11 +248,14 @@ def build_scenario(data: dict, base_dir: Path = Path("."), where: str = "scenari
                     obs, traj, airframe, dset, dfile)
 
 
-def run_scenario(sc: Scenario) -> RunResult:
-    """Run one scenario with the compiled offline engine."""
+def run_scenario(sc: Scenario, settle_s: float = 5.0) -> RunResult:
+    """Run one scenario with the compiled offline engine (rms_settled over t >= settle_s)."""
+    if not (isinstance(settle_s, (int, float)) and math.isfinite(settle_s) and settle_s >= 0):
+        raise ConfigError(f"settle_s must be a finite number >= 0, got {settle_s!r}")
     lam, alpha, off_p, off_v = sc.observer.arrays()
     return run_arrays(sc.sim.n_steps, sc.sim.dt, sc.sim.control_every, INTEGRATORS[sc.sim.integrator],
                       sc.airframe.as_array(), sc.trajectory.code, sc.trajectory.as_array(),
                       CONTROLLERS[sc.controller.kind], sc.controller.gains(), sc.observer.enabled,
                       OBSERVER_KINDS[sc.observer.kind], lam, alpha, off_p, off_v, sc.disturbance.table,
-                      sc.sim.float32_measurements, sc.sim.log_every)
+                      sc.sim.float32_measurements, sc.sim.log_every,
+                      compensation=sc.controller.compensation_config().packed(), settle_s=settle_s)

@@ -22,7 +22,7 @@ def test_simulate_json_has_config_metrics_and_timing(capsys):
     assert doc["scenario"]["sim"]["duration_s"] == 2.0
     assert doc["scenario"]["observer"]["lam"] == [16, 16, 16, 12, 12, 12]
     assert set(doc["metrics"]) == {"phi", "theta", "psi", "x", "y", "z"}
-    assert set(doc["metrics"]["x"]) == {"ise", "iae", "rms"}
+    assert set(doc["metrics"]["x"]) == {"ise", "iae", "rms", "rms_settled"}
     assert doc["steps"] == 20000 and doc["loop_wall_s"] > 0
 
 

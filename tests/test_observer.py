@@ -15,19 +15,20 @@ def _run(step, h, t_end=4.0, lam=16.0, alpha=8.0, disturbance=True):
     z1h = np.array([1.2])  # 0.2 off in position
     z2h = np.array([-0.5])  # 0.5 off in velocity
     lamv, alv = np.array([lam]), np.array([alpha])
+    inj = np.zeros(1)
     err = np.empty(n)
     for k in range(n):
         t = k * h
         d = 0.5 * math.sin(t) if disturbance else 0.0
         f = np.array([-x])
         if step is sto_explicit_step:
-            step(z1h, z2h, np.array([x]), f, lamv, alv, h)
+            step(z1h, z2h, np.array([x]), f, lamv, alv, h, inj)
             a = -x + d
             x, v = x + h * v, v + h * a
         else:
             a = -x + d
             x, v = x + h * v, v + h * a
-            step(z1h, z2h, np.array([x]), np.array([-x]), lamv, alv, h)
+            step(z1h, z2h, np.array([x]), np.array([-x]), lamv, alv, h, inj)
         err[k] = z2h[0] - v
     return err
 
@@ -62,6 +63,9 @@ def test_implicit_error_is_smooth_where_explicit_chatters():
 @pytest.mark.parametrize("step", [sto_explicit_step, sto_implicit_step])
 def test_steps_are_in_place_and_per_channel(step):
     z1h, z2h = np.zeros(3), np.zeros(3)
-    step(z1h, z2h, np.array([1.0, 0.0, -1.0]), np.zeros(3), np.full(3, 16.0), np.full(3, 8.0), 1e-3)
+    inj = np.full(3, np.nan)
+    step(z1h, z2h, np.array([1.0, 0.0, -1.0]), np.zeros(3), np.full(3, 16.0), np.full(3, 8.0), 1e-3,
+         inj)
     assert z1h[0] > 0 and z1h[2] < 0 and z1h[1] == 0
     assert z2h[0] > 0 and z2h[2] < 0 and z2h[1] == 0
+    assert inj[0] > 0 and inj[2] < 0 and inj[1] == 0 and abs(inj[0]) <= 8.0
