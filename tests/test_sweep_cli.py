@@ -61,7 +61,8 @@ def test_replay_command_gives_the_same_metrics(reference):
         assert got["sweep_metrics"] == {k: row[k] for k in got["sweep_metrics"]}
         # simulate's own metrics (plant apart from the model: the same kernel, with logs)
         for s, m in got["metrics"].items():
-            assert (m["ise"], m["iae"], m["rms"]) == (row[f"ise_{s}"], row[f"iae_{s}"], row[f"rms_{s}"])
+            assert (m["ise"], m["iae"], m["rms"], m["rms_settled"]) == (
+                row[f"ise_{s}"], row[f"iae_{s}"], row[f"rms_{s}"], row[f"rms_settled_{s}"])
 
 
 def test_one_worker_gives_the_same_table(reference, tmp_path):

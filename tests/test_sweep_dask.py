@@ -71,8 +71,8 @@ def test_dask_table_equals_local_bit_for_bit(cluster, local_table):
 def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
     address, workers, d = cluster
     out = d / "killed"
-    # 24 tasks of one 60 s flight each (120,000 steps): long enough to kill a worker mid-task
-    spec = write_spec(d, runs=24, chunk=1, duration=60.0, name="killed.toml")
+    # 24 tasks of one 150 s flight each (300,000 steps): long enough to kill a worker mid-task
+    spec = write_spec(d, runs=24, chunk=1, duration=150.0, name="killed.toml")
     p = cli("sweep", spec, "--out", tmp_path / "local", "--workers", 2)
     assert p.returncode == 0, p.stderr
     sweep = subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec),
@@ -86,11 +86,10 @@ def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
             while victim is None and time.monotonic() < deadline and sweep.poll() is None:
                 n_done = len(list((out / "chunks").glob("*.parquet"))) if (out / "chunks").exists() else 0
                 busy = {pid_of.get(a) for a, keys in c.processing().items() if keys}
-                if n_done >= 1:
-                    for w in workers:
-                        if w.poll() is None and w.pid in busy:
-                            victim = w
-                            break
+                for w in workers:
+                    if w.poll() is None and w.pid in busy:
+                        victim = w
+                        break
                 time.sleep(0.02)
             if victim is None:
                 stop_process(sweep)
@@ -98,7 +97,7 @@ def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
                             f"{n_done} chunks): {sweep.stderr.read()[-2000:]}")
             os.kill(victim.pid, signal.SIGKILL)
             victim.wait(10)
-            n_at_kill = n_done
+            n_at_kill = n_done  # chunks the sweep had written when the worker died
         _, err = sweep.communicate(timeout=300)
     finally:
         stop_process(sweep)

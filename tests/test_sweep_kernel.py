@@ -21,11 +21,17 @@ def _metrics(name, overrides, settle=1.0, diverge=math.inf):
     ("case1", []), ("case2", []), ("case3", []), ("stc", []),
     ("case3", ["observer.kind='implicit'", "sim.control_every=10", "sim.float32_measurements=true"]),
     ("stc", ["sim.integrator='rk4'", "observer.kind='implicit'"]),
+    ("case3", ["controller.compensation='sto'"]),
+    ("case3", ["controller.compensation='eso'", "observer.kind='implicit'"]),
+    ("case1", ["controller.compensation='eso'", "sim.control_every=4"]),
 ])
 def test_plant_equal_to_model_gives_the_engine_bit_for_bit(name, overrides):
     sc = load_scenario(name, SHORT + overrides)
-    ref = run_scenario(sc)  # the paper engine (engine.run_loop)
-    m = _metrics(name, overrides)
+    ref = run_scenario(sc, settle_s=1.0)  # the paper engine (engine.run_loop)
+    m = _metrics(name, overrides, settle=1.0)
+    assert np.array_equal(ref.sse_settled, m[pk.M_SSE_SETTLED:pk.M_SSE_SETTLED + 6])
+    assert ref.n_settled == m[pk.M_SETTLED_STEPS]
+    assert ref.compensation_off_events == m[pk.M_COMP_OFF]
     assert np.array_equal(ref.ise, m[pk.M_ISE:pk.M_ISE + 6])
     assert np.array_equal(ref.iae, m[pk.M_IAE:pk.M_IAE + 6])
     assert np.array_equal(ref.rms, np.sqrt(m[pk.M_SSE:pk.M_SSE + 6] / m[pk.M_STEPS]))
@@ -82,7 +88,9 @@ def test_metrics_row_has_every_named_metric():
 
 def test_simulate_runs_a_plant_apart_from_its_model_with_logs():
     sc = load_scenario("case3", SHORT + ["plant.mass_kg=1.5", "plant.delay_s=0.001"])
-    res = run_scenario(sc)
-    m = _metrics("case3", ["plant.mass_kg=1.5", "plant.delay_s=0.001"])
+    res = run_scenario(sc, settle_s=1.0)
+    m = _metrics("case3", ["plant.mass_kg=1.5", "plant.delay_s=0.001"], settle=1.0)
     assert np.array_equal(res.iae, m[pk.M_IAE:pk.M_IAE + 6])
+    assert np.array_equal(res.rms_settled(), np.sqrt(m[pk.M_SSE_SETTLED:pk.M_SSE_SETTLED + 6]
+                                                     / m[pk.M_SETTLED_STEPS]))
     assert res.x.shape == (3000, 12) and res.t[-1] == pytest.approx(2.999)

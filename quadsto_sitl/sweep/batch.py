@@ -31,7 +31,7 @@ ENGINE_KERNELS = {"paper": _paper_metrics, "cascade": _cascade_metrics}
 
 def metrics_row(m: np.ndarray) -> dict:
     """The table's metric columns from a kernel's metrics vector (layout of paper_kernel.M_*)."""
-    from .paper_kernel import (M_CTRL_STEPS, M_DIVERGED, M_IAE, M_ISE, M_MAX_ABS,
+    from .paper_kernel import (M_COMP_OFF, M_CTRL_STEPS, M_DIVERGED, M_IAE, M_ISE, M_MAX_ABS,
                                M_POS_SSE_SETTLED, M_SAT_STEPS, M_SETTLED_STEPS, M_SSE,
                                M_SSE_SETTLED, M_STEPS)
     n = max(m[M_STEPS], 1.0)
@@ -48,6 +48,7 @@ def metrics_row(m: np.ndarray) -> dict:
     row["saturation_frac"] = float(m[M_SAT_STEPS] / max(m[M_CTRL_STEPS], 1.0))
     row["diverged"] = bool(m[M_DIVERGED] > 0.5)
     row["steps"] = int(m[M_STEPS])
+    row["compensation_off_events"] = int(m[M_COMP_OFF])
     return row
 
 

@@ -4,6 +4,7 @@ Same arithmetic, in the same order, as `engine.run_loop` (it calls the engine's 
 functions), so a scenario whose plant equals its model gives the same numbers to the last bit.
 What it adds, all off by default:
 
+- the same active disturbance compensation (`controller.compensation`, compensation.py);
 - the plant integrates with its own packed airframe `ap_plant` (mass, inertias), the observer
   and the controller keep the model's `ap`;
 - the applied input is the command delayed by `delay_steps` physics steps, then passed through
@@ -26,6 +27,8 @@ import time
 import numpy as np
 from numba import njit
 
+from ..compensation import ESO, KP, NONE, OFF, ON, STO, WAITING, compensated, eso_step, \
+    gate_step, lowpass_step
 from ..controllers import BSMC, CONTROLLERS, bsmc_accel, paper_inputs, stc_accel
 from ..engine import EULER, INTEGRATORS, RunResult, _accel_total, _rk4
 from ..model import known_accel
@@ -36,16 +39,20 @@ from ..trajectories import reference
 
 # The metrics vector `m` of one run.
 M_ISE, M_IAE, M_SSE, M_SSE_SETTLED, M_MAX_ABS = 0, 6, 12, 18, 24  # six each
-M_POS_SSE_SETTLED, M_STEPS, M_SETTLED_STEPS, M_SAT_STEPS, M_CTRL_STEPS, M_DIVERGED = range(30, 36)
-N_METRICS = 36
+(M_POS_SSE_SETTLED, M_STEPS, M_SETTLED_STEPS, M_SAT_STEPS, M_CTRL_STEPS, M_DIVERGED,
+ M_COMP_OFF) = range(30, 37)
+N_METRICS = 37
 
 
 @njit(cache=True)
 def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, traj_kind, traj_p,
               ctrl_kind, gains, use_observer, observer_kind, lam, alpha, offset_pos, offset_vel,
-              table, float32_meas, x0, lag_s, delay_steps, noise, noise_seed, settle_s,
+              table, float32_meas, x0, kp, lag_s, delay_steps, noise, noise_seed, settle_s,
               diverge_bound, log_every, m):
-    """Run the closed loop, metrics into m (zeroed here); return the logs (empty if log_every=0)."""
+    """Run the closed loop, metrics into m (zeroed here); return the logs (empty if log_every=0).
+
+    kp: compensation parameters (compensation.KP), used exactly as engine.run_loop uses them.
+    """
     m[:] = 0.0
     x = x0.copy()
     q = np.empty(6)
@@ -55,7 +62,17 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
         vtrue[i] = x[2 * i + 1]
     z1h = q + offset_pos
     z2h = vtrue + offset_vel
-    w = np.zeros(6)
+    w = np.zeros(6)  # STC integral states
+    comp = int(kp[KP.kind])
+    run_sto = use_observer or comp == STO
+    eso = comp == ESO
+    z1e = z1h.copy()
+    z2e = z2h.copy()
+    z3h = np.zeros(6)
+    inj = np.zeros(6)
+    dh = np.zeros(6)
+    comp_on = np.full(6, WAITING)
+    gate_in = np.zeros(6)
     u = np.zeros(6)
     u[0] = ap[P_M] * ap[P_G]  # the model's hover thrust until the first control update
     ua = u.copy()  # what the plant gets
@@ -87,6 +104,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
     log_r = np.empty((n_log, 6))
     log_vhat = np.empty((n_log, 6))
     log_u = np.empty((n_log, 6))
+    log_dhat = np.zeros((n_log, 6))
     h = dt * control_every
     for k in range(n_steps):
         t = k * dt
@@ -121,11 +139,19 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 if noisy:
                     yi += noise[i] * np.random.standard_normal()
                 y[i] = np.float32(yi) if float32_meas else yi
+            if run_sto and observer_kind == IMPLICIT and k > 0:
+                known_accel(y, z2h, u, ap, f)
+                sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+                if comp == STO:
+                    lowpass_step(dh, inj, kp[KP.filter_s], h)
+            if comp != NONE:
+                gate_step(comp_on, gate_in, y, z1e if eso else z1h, kp, h)
             if use_observer:
-                if observer_kind == IMPLICIT and k > 0:
-                    known_accel(y, z2h, u, ap, f)
-                    sto_implicit_step(z1h, z2h, y, f, lam, alpha, h)
                 vhat[:] = z2h
+                if eso:
+                    for i in range(6):
+                        if comp_on[i] == ON:
+                            vhat[i] = z2e[i]
             else:
                 for i in range(6):
                     vhat[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
@@ -136,10 +162,18 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                     acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
                 else:
                     acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+                if comp != NONE:
+                    acc[i] = compensated(acc[i], i, dh, kp, comp_on)
             paper_inputs(y, vhat, acc, ap, u)
-            if use_observer and observer_kind != IMPLICIT:
+            if eso:
+                known_accel(y, z2e, u, ap, f)
+                eso_step(z1e, z2e, z3h, y, f, kp[KP.eso_lipschitz], h)
+                dh[:] = z3h
+            if run_sto and observer_kind != IMPLICIT:
                 known_accel(y, z2h, u, ap, f)
-                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h)
+                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+                if comp == STO:
+                    lowpass_step(dh, inj, kp[KP.filter_s], h)
             m[M_CTRL_STEPS] += 1.0
             if mix(u[0], u[1], u[2], u[3], prm_plant, f_rot, applied) > 0:
                 m[M_SAT_STEPS] += 1.0
@@ -150,6 +184,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
             log_r[j, :] = r
             log_vhat[j, :] = vhat
             log_u[j, :] = u
+            log_dhat[j, :] = dh
         buf[k % nb, :] = u
         src = buf[(k + 1) % nb]
         for i in range(6):
@@ -163,7 +198,10 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 x[i] += dt * dx[i]
         else:
             x = _rk4(x, ua, table, t, dt, ap_plant)
-    return log_t, log_x, log_r, log_vhat, log_u
+    for i in range(6):
+        if comp_on[i] == OFF:
+            m[M_COMP_OFF] += 1.0
+    return log_t, log_x, log_r, log_vhat, log_u, log_dhat
 
 
 def scenario_args(sc) -> tuple:
@@ -179,7 +217,8 @@ def scenario_args(sc) -> tuple:
             int(CONTROLLERS[sc.controller.kind]), c(sc.controller.gains(), np.float64),
             bool(sc.observer.enabled), int(OBSERVER_KINDS[sc.observer.kind]), lam, alpha, off_p,
             off_v, c(sc.disturbance.table, np.float64), bool(sc.sim.float32_measurements),
-            np.zeros(12), float(sc.plant.motor_time_constant_s), sc.plant.delay_steps(sc.sim.dt),
+            np.zeros(12), c(sc.controller.compensation_config().packed(), np.float64),
+            float(sc.plant.motor_time_constant_s), sc.plant.delay_steps(sc.sim.dt),
             noise, int(s.seed))
 
 
@@ -192,15 +231,18 @@ def run_metrics(sc, settle_s: float, diverge_bound: float) -> tuple[np.ndarray, 
     return m, time.perf_counter() - t0
 
 
-def run_scenario_logged(sc, diverge_bound: float = math.inf) -> RunResult:
+def run_scenario_logged(sc, settle_s: float = 5.0, diverge_bound: float = math.inf) -> RunResult:
     """What scenario.run_scenario returns, for a plant apart from its model or noisy sensors."""
     m = np.zeros(N_METRICS)
     args = scenario_args(sc)
     t0 = time.perf_counter()
-    lt, lx, lr, lv, lu = paper_run(*args, math.inf, float(diverge_bound), int(sc.sim.log_every), m)
+    lt, lx, lr, lv, lu, ld = paper_run(*args, float(settle_s), float(diverge_bound),
+                                       int(sc.sim.log_every), m)
     wall = time.perf_counter() - t0
     n = int(m[M_STEPS])
     rms = np.sqrt(m[M_SSE:M_SSE + 6] / max(n, 1))
     keep = lt.size if n >= sc.sim.n_steps else (n + sc.sim.log_every - 1) // sc.sim.log_every
     return RunResult(m[M_ISE:M_ISE + 6].copy(), m[M_IAE:M_IAE + 6].copy(), rms, n, wall,
-                     lt[:keep], lx[:keep], lr[:keep], lv[:keep], lu[:keep])
+                     lt[:keep], lx[:keep], lr[:keep], lv[:keep], lu[:keep], ld[:keep],
+                     int(m[M_COMP_OFF]), m[M_SSE_SETTLED:M_SSE_SETTLED + 6].copy(),
+                     int(m[M_SETTLED_STEPS]), float(settle_s))

@@ -30,8 +30,8 @@ def replay_command(spec, overrides) -> str:
     parts = ["quadsto-sitl", "simulate", "--scenario", spec.base]
     for o in overrides:
         parts += ["--set", o]
-    parts += ["--engine", spec.engine, "--sweep-metrics",
-              f"{spec.settle_s!r},{spec.diverge_abs_error!r}", "--json"]
+    parts += ["--engine", spec.engine, "--settle-s", repr(spec.settle_s),
+              "--sweep-metrics", repr(spec.diverge_abs_error), "--json"]
     return shlex.join(parts)
 
 
