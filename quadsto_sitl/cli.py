@@ -76,24 +76,13 @@ def _write_run(out: Path, sc, res, doc) -> Path:
     if sc.observer.enabled:
         figures.estimates(out / "sto.png", res.t, v, res.vhat, f"STO estimates: {sc.name}")
     if sc.controller.compensation != "none":
+        from .paper import applied_disturbance
         figures.disturbance_estimates(out / "disturbance.png", res.t,
                                       applied_disturbance(sc.disturbance.table, res.t), res.dhat,
                                       f"Disturbance and its {sc.controller.compensation} estimate: "
                                       f"{sc.name}")
     return out
 
-
-def applied_disturbance(table, t_s):
-    """d(t) on the six velocity equations at each logged time (n, 6)."""
-    import numpy as np
-
-    from .disturbances import evaluate
-
-    out, d12 = np.zeros((len(t_s), 6)), np.zeros(12)
-    for k, t in enumerate(t_s):
-        evaluate(table, float(t), d12)
-        out[k] = d12[:6]
-    return out
 
 
 def _print_metrics(name: str, doc: dict) -> None:
@@ -117,7 +106,8 @@ def cmd_paper(args) -> int:
     tables = {c: paper.comparison_rows(c, results[c][1]) for c in ("case1", "case2", "case3")}
     cmp_ = paper.stc_comparison(results)
     base_ov = [o for o in args.overrides if not o.strip().startswith("controller.compensation=")]
-    comp_rows = paper.compensation_rows(paper.run_compensation(overrides=base_ov))
+    comp_results = paper.run_compensation(overrides=base_ov)
+    comp_rows = paper.compensation_rows(comp_results)
     doc = {"tables": tables, "compensation": comp_rows, "stc_comparison": cmp_,
            "loop_wall_s": {c: r.loop_wall_s for c, (_, r) in results.items()}}
     if args.out:
@@ -126,6 +116,7 @@ def cmd_paper(args) -> int:
         (out / "report.md").write_text(paper.markdown_report(results, comp_rows))
         (out / "paper.json").write_text(json.dumps(doc, indent=2))
         doc["figures"] = [str(p) for p in paper.write_figures(results, out)]
+        doc["figures"].append(str(paper.write_compensation_figure(comp_results, out)))
         doc["out"] = str(out)
     if args.json:
         print(json.dumps(doc))
@@ -171,15 +162,15 @@ def _print_compensation(con, rows) -> None:
 
     from .model import STATE_NAMES
 
-    t = Table(title="Table 4b: active compensation, settled RMS (t >= 5 s) and its reduction "
-                    "vs passive; IAE / passive")
-    for col in ("disturbance", "comp.", *STATE_NAMES, "IAE / passive"):
+    t = Table(title="Table 4b: active compensation: settled RMS (t >= 5 s) reduction vs passive "
+                    "per state, the largest settled RMS, IAE / passive")
+    for col in ("disturbance", "comp.", *STATE_NAMES, "RMS max", "IAE / passive"):
         t.add_column(col, justify="right")
     for r in rows:
         ia = list(r["iae_ratio"].values())
         t.add_row(r["disturbance"], r["compensation"],
-                  *(f"{r['rms_settled'][s]:.1e} ({r['rms_settled_gain'][s]:.0f}x)" for s in STATE_NAMES),
-                  f"{min(ia):.2f}-{max(ia):.2f}")
+                  *(f"{r['rms_settled_gain'][s]:.1f}x" for s in STATE_NAMES),
+                  f"{max(r['rms_settled'].values()):.1e}", f"{min(ia):.2f}-{max(ia):.2f}")
     con.print(t)
 
 

@@ -117,17 +117,16 @@ ACC_LABELS = (r"$d_\phi$ [rad/s$^2$]", r"$d_\theta$ [rad/s$^2$]", r"$d_\psi$ [ra
 
 
 def disturbance_estimates(path, t, d_true, d_hat, title="Disturbance and its estimate",
-                          series=None) -> Path:
+                          series=None, label="estimate") -> Path:
     """The disturbance d per channel against the compensator's estimate d_hat (n, 6 each).
 
     series: extra {label: (t, d_hat)} to overlay (a second compensator).
     """
     fig, axes = _grid(title)
-    styles = iter(("b:", "g-.", "m:"))
     for j, ax in enumerate(axes):
         ax.plot(t, d_true[:, j], "k-", lw=1.2, label="d (applied)")
-        ax.plot(t, d_hat[:, j], "r--", lw=1.0, label="estimate")
-        for (label, (ts, dh)), st in zip((series or {}).items(), styles):
+        ax.plot(t, d_hat[:, j], "r--", lw=1.0, label=label)
+        for (label, (ts, dh)), st in zip((series or {}).items(), ("b:", "g-.", "m:")):
             ax.plot(ts, dh[:, j], st, lw=1.0, label=label)
         ax.set_ylabel(ACC_LABELS[j])
         ax.grid(alpha=0.3)

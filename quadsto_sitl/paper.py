@@ -64,6 +64,30 @@ def run_compensation(suite=COMPENSATION_SUITE, settle_s: float = 5.0, overrides=
     return out
 
 
+def applied_disturbance(table, t_s) -> np.ndarray:
+    """d(t) on the six velocity equations at each logged time (n, 6)."""
+    from .disturbances import evaluate
+
+    out, d12 = np.zeros((len(t_s), 6)), np.zeros(12)
+    for k, t in enumerate(t_s):
+        evaluate(table, float(t), d12)
+        out[k] = d12[:6]
+    return out
+
+
+def write_compensation_figure(comp_results: dict, out: Path, dist: str = "strong_sinusoid",
+                              t_max_s: float = 3.0) -> Path:
+    """d and its sto / eso estimates over the first seconds of one suite run (the README's)."""
+    sto, eso = comp_results[dist]["sto"], comp_results[dist]["eso"]
+    sel = sto.t <= t_max_s
+    d = applied_disturbance(load_scenario("case2", [], suite_file(dist)).disturbance.table,
+                            sto.t[sel])
+    return figures.disturbance_estimates(
+        Path(out) / f"compensation_{dist}.png", sto.t[sel], d, sto.dhat[sel],
+        f"{dist}: d and its estimates (sto: filtered injection, eso: extended STO)",
+        {"eso estimate": (eso.t[sel], eso.dhat[sel])}, label="sto estimate")
+
+
 def compensation_rows(comp_results: dict) -> list[dict]:
     """One row per (disturbance, compensator): IAE and settled RMS per state, ratios to passive."""
     rows = []

@@ -75,3 +75,19 @@ def test_paper_json():
     doc = json.loads(p.stdout)
     assert set(doc["tables"]) == {"case1", "case2", "case3"}
     assert doc["tables"]["case1"][4]["state"] == "y"
+    # Table 4b: passive vs each compensator on case 3 and the strong suite
+    rows = {(r["disturbance"], r["compensation"]): r for r in doc["compensation"]}
+    assert {c for _, c in rows} == {"none", "sto", "eso"} and ("case3", "none") in rows
+    assert min(rows[("strong_sinusoid", "eso")]["rms_settled_gain"].values()) >= 10.0
+    assert all(v == 1.0 for v in rows[("gust", "none")]["rms_settled_gain"].values())
+
+
+def test_paper_set_applies_to_every_case_and_compensation_off_keeps_table2():
+    off = json.loads(run_cli("paper", "--json", "--set", "controller.compensation=none").stdout)
+    on = json.loads(run_cli("paper", "--json", "--set", "controller.compensation=sto").stdout)
+    base = json.loads(run_cli("paper", "--json").stdout)
+    assert off["tables"] == base["tables"]
+    assert on["tables"]["case3"] != base["tables"]["case3"]
+    assert on["compensation"] == base["compensation"]  # Table 4b always runs all three
+    bad = run_cli("paper", "--set", "controller.compensation=magic")
+    assert bad.returncode == 2 and "none, sto, eso" in bad.stderr
