@@ -19,9 +19,14 @@ One control step, compiled (`cascade_step`), from the six measured channels
 6. The STO is fed the command as applied: thrust and torques rounded as the caller sends them
    (`round_float32`), and the physical thrust direction (model.thrust_direction) for ux, uy.
 
+With `compensation` sto or eso (compensation.py) both loops subtract the bounded disturbance
+estimate from their desired accelerations (steps 2 and 5); the ESO runs beside the STO and its
+rates replace the STO's once it has converged. "none" leaves every operation as above.
+
 Tracking metrics (ISE, IAE, sum of squares per state, and the 3-D position error over
 t >= `late_start_s`) are accumulated in the same kernel from the measurements the controller saw.
 The roll and pitch errors are measured against the filtered phi_d, theta_d actually tracked.
+(About 460 lines: one compiled step, its packed layouts and the configuration they come from.)
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import numpy as np
 from numba import njit
 
 from .compensation import ESO, KP, NONE, STO as COMP_STO, CompensationConfig, \
-    compensated, eso_step, lowpass_step
+    compensated_counted, eso_step, lowpass_step
 from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gains_table, \
     paper_inputs, stc_accel
 from .kernel_util import clamp, packed_layout, sign
@@ -225,16 +230,6 @@ def _shape(st, j, raw, h, first, kind, wf, zf, lip):
 
 
 @njit(cache=True)
-def _compensate(acc, i, dh, kp, on, st):
-    """compensation.compensated, counting a switch-off in st[ST.comp_events]."""
-    was_on = on[i] > 0.5
-    out = compensated(acc, i, dh, kp, on)
-    if was_on and on[i] < 0.5:
-        st[ST.comp_events] += 1.0
-    return out
-
-
-@njit(cache=True)
 def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, h, first,
                  r, vhat, wrench):
     """One control step (in place on the state `st`).
@@ -293,7 +288,7 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
         else:
             acc[i] = _bsmc_layer(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], cp[CP.boundary_layer])
         if comp != NONE:
-            acc[i] = _compensate(acc[i], i, dh, kp, on, st)
+            acc[i] = compensated_counted(acc[i], i, dh, kp, on, st, ST.comp_events)
     g = ap[P_G]
     phi_d, theta_d, az = _desired_tilt(acc[3], acc[4], acc[5], y[2], g, cp[CP.max_tilt], cp[CP.min_az])
     acc[5] = az - g
@@ -312,7 +307,7 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
         else:
             acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
         if comp != NONE:
-            acc[i] = _compensate(acc[i], i, dh, kp, on, st)
+            acc[i] = compensated_counted(acc[i], i, dh, kp, on, st, ST.comp_events)
     paper_inputs(y, vhat, acc, ap, u)
     # Limits, then the command exactly as it will be applied (float32 on the wire).
     tmax = cp[CP.thrust_max]

@@ -184,6 +184,16 @@ def compensated(acc: float, i: int, dh, kp, on) -> float:
     return acc - clamp(d, -b, b)
 
 
+@njit(cache=True)
+def compensated_counted(acc: float, i: int, dh, kp, on, counter, k: int) -> float:
+    """`compensated`, adding 1 to counter[k] when it switches channel i off."""
+    was_on = on[i] == ON
+    out = compensated(acc, i, dh, kp, on)
+    if was_on and on[i] == OFF:
+        counter[k] += 1.0
+    return out
+
+
 def off_events(on: np.ndarray) -> int:
     """Channels whose compensation was switched off (observer divergence)."""
     return int(np.sum(np.asarray(on) == OFF))

@@ -150,6 +150,8 @@ def test_cascade_switches_a_diverging_channel_off_and_counts_it():
     ({"compensation_bound": [1.0, 2.0]}, "compensation_bound must be a number or six numbers"),
     ({"compensation_filter_s": float("nan")}, "compensation_filter_s must be a finite number >= 0"),
     ({"compensation_divergence": 1.0}, "must exceed the bound"),
+    ({"compensation_gate": -1e-3}, "compensation_gate must be a finite number > 0"),
+    ({"compensation_gate_s": -0.1}, "compensation_gate_s must be a finite number >= 0"),
 ])
 def test_bad_values_are_one_line_errors(kw, msg):
     with pytest.raises(ConfigError, match=msg) as exc:
