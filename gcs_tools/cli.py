@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -35,6 +36,9 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries JSON output
+        from vehicle.zenoh_channel import route_zenoh_log_to_stderr
+        route_zenoh_log_to_stderr()
     first = next((a for a in argv if not a.startswith("-")), None)
     # No (or an unknown) command: stubs only, so `quadsto-gcs --help` imports no tool.
     args = build_parser(first if first in COMMANDS else "").parse_args(argv)

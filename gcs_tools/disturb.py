@@ -69,11 +69,15 @@ class DisturbClient:
         self._sub = None
 
     def open(self) -> DisturbClient:
-        from vehicle.zenoh_channel import ChannelError
+        from vehicle.zenoh_channel import ChannelError, endpoints_of, zenoh_error_text
         try:
             self._session = zenoh.open(self._config)
         except Exception as exc:
-            raise ChannelError(f"cannot open the Zenoh session: {exc}") from None
+            where = ", ".join(endpoints_of(self._config)) or "the configured endpoints"
+            raise ChannelError(
+                f"cannot connect to {where} ({zenoh_error_text(exc)}): nothing listens there, "
+                f"or it refused this session (user/password or TLS certificate in "
+                f"--zenoh-config)") from None
         self._sub = self._session.declare_subscriber(self.keys["events"], self._on_event)
         return self
 
@@ -348,8 +352,8 @@ def run(args) -> int:
 
 def _report(ev: dict | None, timeout_s: float) -> int:
     if ev is None:
-        print(f"quadsto-gcs disturb: no answer from the vehicle within {timeout_s:g} s",
-              file=sys.stderr)
+        print(f"quadsto-gcs disturb: no answer from the vehicle within {timeout_s:g} s (with "
+              f"access control, this user may not be allowed to put)", file=sys.stderr)
         return EXIT_NO_ANSWER
     if ev["event"] == "rejected":
         print(f"rejected: {ev.get('reason')}", file=sys.stderr)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import traceback
 
@@ -105,6 +106,9 @@ def config_from_args(ns: argparse.Namespace):
 
 
 def main(argv: list[str] | None = None) -> int:
+    if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries the JSON lines
+        from .zenoh_channel import route_zenoh_log_to_stderr
+        route_zenoh_log_to_stderr()
     ns = build_parser().parse_args(argv)
     try:
         from quadsto_sitl.params import load_airframe
@@ -115,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             from quadsto_sitl.disturbances import load_bounds
             load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
         from .runner import VehicleProcess  # after validation: imports numba kernels
-        proc = VehicleProcess(cfg, airframe)
+        proc = VehicleProcess(cfg, airframe, out=sys.stdout)
     except ConfigError as exc:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2

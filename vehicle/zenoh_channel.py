@@ -38,6 +38,8 @@ poll() returns (severity, text) pairs for STATUSTEXT, severity a MAV_SEVERITY su
 from __future__ import annotations
 
 import json
+import os
+import re
 import sys
 import threading
 import time
@@ -59,6 +61,44 @@ MAX_ID_CHARS = 128
 
 class ChannelError(RuntimeError):
     """The Zenoh session cannot be configured or opened; the message says why."""
+
+
+_RUST_SOURCE = re.compile(r"\s*\bat\s+\S+\.rs:\d+\.?")
+
+
+def zenoh_error_text(exc: BaseException) -> str:
+    """Zenoh's message without the Rust source location it appends (".../orchestrator.rs:447")."""
+    return _RUST_SOURCE.sub("", str(exc)).strip().rstrip(".!") or type(exc).__name__
+
+
+def route_zenoh_log_to_stderr() -> None:
+    """With RUST_LOG set, start Zenoh's own log (refused logins, ACL denials) on stderr.
+
+    Zenoh's logger writes to file descriptor 1, where a process's JSON lines go; so Python's
+    stdout moves to a duplicate of fd 1 and fd 1 then points at stderr. Call it first thing in
+    a command's main (before anything keeps a reference to sys.stdout). No-op without RUST_LOG.
+    """
+    if not os.environ.get("RUST_LOG"):
+        return
+    sys.stdout.flush()
+    out_fd = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = open(out_fd, "w", buffering=1)
+    try:
+        zenoh.try_init_log_from_env()
+    except Exception:
+        pass  # already initialised in this process
+
+
+def endpoints_of(cfg: zenoh.Config, what: str = "connect") -> list[str]:
+    """The config's connect (or listen) endpoints, for messages ([] if it has none)."""
+    try:
+        v = json.loads(cfg.get_json(f"{what}/endpoints"))
+    except Exception:
+        return []
+    if isinstance(v, dict):  # per-mode form {"peer": [...], "client": [...]}
+        v = [e for lst in v.values() for e in (lst or [])]
+    return [str(e) for e in v] if isinstance(v, list) else []
 
 
 def default_endpoint(instance: int = 0) -> str:
@@ -88,7 +128,7 @@ def make_config(*, mode: str = "peer", listen: list[str] | None = None,
         try:
             cfg = zenoh.Config.from_file(str(config_path))
         except Exception as exc:  # zenoh raises ZError with the parser's message
-            raise ChannelError(f"zenoh config {config_path}: {exc}") from None
+            raise ChannelError(f"zenoh config {config_path}: {zenoh_error_text(exc)}") from None
     else:
         cfg = zenoh.Config()
         cfg.insert_json5("mode", json.dumps(mode))
@@ -99,7 +139,8 @@ def make_config(*, mode: str = "peer", listen: list[str] | None = None,
         if connect is not None:
             cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
     except Exception as exc:
-        raise ChannelError(f"zenoh endpoints {listen or connect}: {exc}") from None
+        raise ChannelError(f"zenoh endpoints {listen or connect}: {zenoh_error_text(exc)}") \
+            from None
     return cfg
 
 
@@ -191,7 +232,9 @@ class DisturbanceChannel:
         try:
             self._session = zenoh.open(self._config)
         except Exception as exc:
-            raise ChannelError(f"cannot open the Zenoh session: {exc}") from None
+            where = ", ".join(endpoints_of(self._config, "listen")) or "its endpoints"
+            raise ChannelError(f"cannot open the Zenoh session listening on {where}: "
+                               f"{zenoh_error_text(exc)}") from None
         s = self._session
         if self.gil_switch_interval_s is not None and \
                 sys.getswitchinterval() > self.gil_switch_interval_s:
