@@ -38,6 +38,7 @@ import numpy as np
 from numba import njit
 
 from .compensation import ESO, KP, NONE, STO as COMP_STO, CompensationConfig, \
+    config_of as compensation_config_of, \
     compensated_counted, eso_step, lowpass_step
 from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gains_table, \
     paper_inputs, stc_accel
@@ -133,10 +134,7 @@ class CascadeConfig:
         self.compensation_config()
 
     def compensation_config(self) -> CompensationConfig:
-        return CompensationConfig(self.compensation, self.compensation_bound,
-                                  self.compensation_divergence, self.compensation_filter_s,
-                                  self.eso_lipschitz, self.compensation_gate,
-                                  self.compensation_gate_s, where="cascade")
+        return compensation_config_of(self, "cascade")
 
     def gains_array(self) -> np.ndarray:
         """(6, 3) gains per channel [phi theta psi x y z] (controllers.gains_table)."""

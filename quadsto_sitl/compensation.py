@@ -123,6 +123,15 @@ class CompensationConfig:
         return kp
 
 
+def config_of(cfg, where: str) -> CompensationConfig:
+    """The CompensationConfig of a configuration holding the flat `compensation*` fields
+    (scenario.ControllerConfig, cascade.CascadeConfig), validated, errors naming `where`."""
+    return CompensationConfig(cfg.compensation, cfg.compensation_bound,
+                              cfg.compensation_divergence, cfg.compensation_filter_s,
+                              cfg.eso_lipschitz, cfg.compensation_gate, cfg.compensation_gate_s,
+                              where=where)
+
+
 @njit(cache=True)
 def lowpass_step(dh, inj, tau, h) -> None:
     """d_hat += h/(tau + h) (inj - d_hat), per channel (backward Euler of a first-order lag)."""

@@ -26,6 +26,14 @@ def _grid(title: str):
     return fig, axes.T.ravel()  # column 1: attitude, column 2: position
 
 
+def _finish(fig, axes, path, legend_loc: str = "best") -> Path:
+    """Time labels under both columns, the legend on the first panel, then save."""
+    axes[2].set_xlabel("t [s]")
+    axes[5].set_xlabel("t [s]")
+    axes[0].legend(loc=legend_loc, fontsize=8)
+    return _save(fig, Path(path))
+
+
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -43,10 +51,7 @@ def tracking(path, t, q, r, title="Tracking", series=None) -> Path:
             ax.plot(ts, qs[:, j], lw=1.0, label=name)
         ax.set_ylabel(LABELS[j])
         ax.grid(alpha=0.3)
-    axes[2].set_xlabel("t [s]")
-    axes[5].set_xlabel("t [s]")
-    axes[0].legend(loc="best", fontsize=8)
-    return _save(fig, Path(path))
+    return _finish(fig, axes, path)
 
 
 def errors(path, t, err, title="Tracking errors", series=None) -> Path:
@@ -126,14 +131,11 @@ def disturbance_estimates(path, t, d_true, d_hat, title="Disturbance and its est
     for j, ax in enumerate(axes):
         ax.plot(t, d_true[:, j], "k-", lw=1.2, label="d (applied)")
         ax.plot(t, d_hat[:, j], "r--", lw=1.0, label=label)
-        for (label, (ts, dh)), st in zip((series or {}).items(), ("b:", "g-.", "m:")):
-            ax.plot(ts, dh[:, j], st, lw=1.0, label=label)
+        for (name, (ts, dh)), style in zip((series or {}).items(), ("b:", "g-.", "m:")):
+            ax.plot(ts, dh[:, j], style, lw=1.0, label=name)
         ax.set_ylabel(ACC_LABELS[j])
         ax.grid(alpha=0.3)
-    axes[2].set_xlabel("t [s]")
-    axes[5].set_xlabel("t [s]")
-    axes[0].legend(loc="upper right", fontsize=8)
-    return _save(fig, Path(path))
+    return _finish(fig, axes, path, "upper right")
 
 
 def compare_errors(path, runs: dict, title="Tracking errors by case") -> Path:

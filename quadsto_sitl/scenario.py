@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import disturbances
-from .compensation import CompensationConfig
+from .compensation import CompensationConfig, config_of as compensation_config_of
 from .controllers import CONTROLLERS, BsmcGains, StcGains, gains_table
 from .engine import INTEGRATORS, RunResult, run_arrays
 from .observer import KINDS as OBSERVER_KINDS
@@ -85,10 +85,7 @@ class ControllerConfig:
         self.compensation_config()
 
     def compensation_config(self) -> CompensationConfig:
-        return CompensationConfig(self.compensation, self.compensation_bound,
-                                  self.compensation_divergence, self.compensation_filter_s,
-                                  self.eso_lipschitz, self.compensation_gate,
-                                  self.compensation_gate_s, where="controller")
+        return compensation_config_of(self, "controller")
 
     def gains(self) -> np.ndarray:
         """(6, 3) per-channel gains in the order the compiled laws take them."""
