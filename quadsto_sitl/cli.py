@@ -172,6 +172,12 @@ def _print_compensation(con, rows) -> None:
                   *(f"{r['rms_settled_gain'][s]:.1f}x" for s in STATE_NAMES),
                   f"{max(r['rms_settled'].values()):.1e}", f"{min(ia):.2f}-{max(ia):.2f}")
     con.print(t)
+    t = Table(title="Table 4b (cont.): IAE per state")
+    for col in ("disturbance", "comp.", *STATE_NAMES):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(r["disturbance"], r["compensation"], *(f"{r['iae'][s]:.5f}" for s in STATE_NAMES))
+    con.print(t)
 
 
 # Sub-commands defined in other modules: name -> (module, function adding its parser, help).

@@ -116,6 +116,12 @@ def compensation_markdown(rows: list[dict]) -> list[str]:
         ia = list(r["iae_ratio"].values())
         lines.append(f"| {r['disturbance']} | {r['compensation']} | " + " | ".join(cells)
                      + f" | {min(ia):.2f}-{max(ia):.2f} |")
+    lines += ["", "IAE per state:", "",
+              "| disturbance | comp. | " + " | ".join(STATE_NAMES) + " |",
+              "|---|---|" + "---|" * len(STATE_NAMES)]
+    for r in rows:
+        lines.append(f"| {r['disturbance']} | {r['compensation']} | "
+                     + " | ".join(f"{r['iae'][s]:.6f}" for s in STATE_NAMES) + " |")
     return lines + [""]
 
 
