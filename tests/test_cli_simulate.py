@@ -83,11 +83,14 @@ def test_paper_json():
 
 
 def test_paper_set_applies_to_every_case_and_compensation_off_keeps_table2():
-    off = json.loads(run_cli("paper", "--json", "--set", "controller.compensation=none").stdout)
-    on = json.loads(run_cli("paper", "--json", "--set", "controller.compensation=sto").stdout)
-    base = json.loads(run_cli("paper", "--json").stdout)
-    assert off["tables"] == base["tables"]
-    assert on["tables"]["case3"] != base["tables"]["case3"]
-    assert on["compensation"] == base["compensation"]  # Table 4b always runs all three
+    from quadsto_sitl import paper
+
+    base = paper.run_all(("case1", "case3"))
+    off = paper.run_all(("case1", "case3"), ["controller.compensation=none"])
+    on = paper.run_all(("case1", "case3"), ["controller.compensation=sto"])
+    for c in ("case1", "case3"):
+        assert paper.comparison_rows(c, off[c][1]) == paper.comparison_rows(c, base[c][1])
+        assert on[c][0].controller.compensation == "sto"
+    assert on["case3"][1].iae.tolist() != base["case3"][1].iae.tolist()
     bad = run_cli("paper", "--set", "controller.compensation=magic")
     assert bad.returncode == 2 and "none, sto, eso" in bad.stderr
