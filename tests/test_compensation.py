@@ -190,3 +190,27 @@ def test_simulate_json_has_rms_settled_and_settle_s(tmp_path):
 def test_offboard_compensation_option_is_checked():
     p = run_cli("offboard", "--compensation", "magic")
     assert p.returncode == 2 and "invalid choice" in p.stderr
+
+
+def _torque_hover(comp, roll_nm, yaw_nm):
+    from quadsto_sitl import disturbances
+    from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
+
+    doc = {"version": 1, "disturbances": [
+        {"type": "step", "target": "torque", "axis": "x", "amplitude": roll_nm, "start_s": 1.0},
+        {"type": "step", "target": "torque", "axis": "z", "amplitude": yaw_nm, "start_s": 1.0}]}
+    return run_mirror(AF, hover((0.0, 0.0, 1.0)), CascadeConfig(compensation=comp, late_start_s=2.0),
+                      4.0, MirrorSetup(), disturbances.parse_mapping(doc).table)
+
+
+def test_cascade_attitude_loop_compensates_body_torques():
+    # 0.05 N m on roll and yaw: 4.3 and 2.2 rad/s^2, inside the STO's alpha = 8.
+    base = _torque_hover("none", 0.05, 0.05)
+    for comp in ("sto", "eso"):
+        m = _torque_hover(comp, 0.05, 0.05)
+        assert m["rms"]["phi"] < base["rms"]["phi"] / 3 and m["rms"]["psi"] < base["rms"]["psi"] / 3
+        assert m["compensation_off_events"] == 0
+    # 0.3 N m roll (26 rad/s^2, beyond alpha: the STO's injection saturates and cannot follow)
+    # plus 0.1 N m yaw: the passive cascade loses the hover, the ESO holds it.
+    lost, held = _torque_hover("none", 0.3, 0.1), _torque_hover("eso", 0.3, 0.1)
+    assert lost["position_rms_m"] > 2.0 and held["position_rms_m"] < 0.5
