@@ -112,3 +112,41 @@ def test_folder_of_another_sweep_or_other_files_is_refused_untouched(reference, 
     assert main(["sweep", str(other), "--out", str(foreign)]) == 2
     assert "not empty and holds no sweep" in capsys.readouterr().err
     assert [p.name for p in foreign.iterdir()] == ["notes.txt"]
+
+
+CASCADE_SPEC = """
+[sweep]
+name = "cascade"
+base = "case3"
+engine = "cascade"
+runs = 4
+seed = 2
+[set]
+"sim.dt" = 0.00025
+"sim.control_every" = 4
+"sim.duration_s" = 6.0
+"observer.kind" = "implicit"
+[vary."plant.mass_kg"]
+dist = "uniform"
+low = -0.2
+high = 0.2
+relative = true
+[vary."sensor.noise_position_m"]
+grid = [0.0, 0.0005]
+[success]
+position_rms_settled_m = { max = 0.05 }
+saturation_frac = { max = 0.01 }
+"""
+
+
+def test_cascade_sweep_and_its_replay(tmp_path):
+    spec = write_spec(tmp_path, text=CASCADE_SPEC)
+    p = cli("sweep", spec, "--out", tmp_path / "c", "--workers", 2, "--json")
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["engine"] == "cascade" and s["runs"] == 4
+    rows = pl.read_parquet(tmp_path / "c" / "runs.parquet").to_dicts()
+    w = s["worst"][0]
+    assert "--engine cascade" in w["replay"] and "sensor.seed=" in w["replay"]
+    got = replay(w["replay"])["sweep_metrics"]
+    assert got == {k: rows[w["run"]][k] for k in got}

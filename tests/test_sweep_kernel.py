@@ -29,12 +29,12 @@ def test_plant_equal_to_model_gives_the_engine_bit_for_bit(name, overrides):
     sc = load_scenario(name, SHORT + overrides)
     ref = run_scenario(sc, settle_s=1.0)  # the paper engine (engine.run_loop)
     m = _metrics(name, overrides, settle=1.0)
-    assert np.array_equal(ref.sse_settled, m[pk.M_SSE_SETTLED:pk.M_SSE_SETTLED + 6])
-    assert ref.n_settled == m[pk.M_SETTLED_STEPS]
-    assert ref.compensation_off_events == m[pk.M_COMP_OFF]
-    assert np.array_equal(ref.ise, m[pk.M_ISE:pk.M_ISE + 6])
-    assert np.array_equal(ref.iae, m[pk.M_IAE:pk.M_IAE + 6])
-    assert np.array_equal(ref.rms, np.sqrt(m[pk.M_SSE:pk.M_SSE + 6] / m[pk.M_STEPS]))
+    assert np.array_equal(ref.sse_settled, m[pk.M.sse_settled:pk.M.sse_settled + 6])
+    assert ref.n_settled == m[pk.M.settled_steps]
+    assert ref.compensation_off_events == m[pk.M.comp_off]
+    assert np.array_equal(ref.ise, m[pk.M.ise:pk.M.ise + 6])
+    assert np.array_equal(ref.iae, m[pk.M.iae:pk.M.iae + 6])
+    assert np.array_equal(ref.rms, np.sqrt(m[pk.M.sse:pk.M.sse + 6] / m[pk.M.steps]))
     # naming the model's own values as the plant's changes nothing either
     same = _metrics(name, overrides + ["plant.mass_kg=1.4", "plant.ixx_kgm2=0.0116"])
     assert np.array_equal(same, m)
@@ -46,12 +46,12 @@ def test_model_error_delay_lag_and_noise_each_change_the_run():
         "plant.mass_kg=1.6", "plant.izz_kgm2=0.03", "plant.delay_s=0.002",
         "plant.motor_time_constant_s=0.02", "sensor.noise_angle_rad=1e-4")}
     for k, m in variants.items():
-        assert not np.array_equal(m[:pk.M_STEPS], nominal[:pk.M_STEPS]), k
+        assert not np.array_equal(m[:pk.M.steps], nominal[:pk.M.steps]), k
     # 14 % heavier than modelled: the thrust is short by about 0.2 g, beyond kappa1 = 1
     heavy = variants["plant.mass_kg=1.6"]
-    assert heavy[pk.M_IAE + 5] > 5 * nominal[pk.M_IAE + 5]
+    assert heavy[pk.M.iae + 5] > 5 * nominal[pk.M.iae + 5]
     # a yaw-inertia error acts only through the attitude channels
-    assert abs(variants["plant.izz_kgm2=0.03"][pk.M_IAE + 5] - nominal[pk.M_IAE + 5]) < 1e-3
+    assert abs(variants["plant.izz_kgm2=0.03"][pk.M.iae + 5] - nominal[pk.M.iae + 5]) < 1e-3
 
 
 def test_sensor_noise_is_repeatable_per_seed():
@@ -64,9 +64,9 @@ def test_sensor_noise_is_repeatable_per_seed():
 def test_settled_metrics_saturation_and_divergence():
     row, _ = run_one("case3", SHORT, "paper", 1.0, 10.0)
     m = _metrics("case3", [], settle=1.0)
-    n_settled = m[pk.M_SETTLED_STEPS]
+    n_settled = m[pk.M.settled_steps]
     assert n_settled == 20000  # t in [1, 3) at dt = 1e-4
-    assert row["rms_settled_z"] == pytest.approx(math.sqrt(m[pk.M_SSE_SETTLED + 5] / n_settled), rel=0)
+    assert row["rms_settled_z"] == pytest.approx(math.sqrt(m[pk.M.sse_settled + 5] / n_settled), rel=0)
     assert row["rms_settled_max"] == max(row[f"rms_settled_{s}"] for s in ("phi", "theta", "psi", "x", "y", "z"))
     assert row["max_abs_err_y"] == pytest.approx(1.0, abs=1e-9)  # the helix starts 1 m away in y
     assert row["saturation_frac"] == 0.0 and not row["diverged"] and row["steps"] == 30000
@@ -81,7 +81,7 @@ def test_settled_metrics_saturation_and_divergence():
 
 def test_metrics_row_has_every_named_metric():
     from quadsto_sitl.sweep.spec import METRICS
-    row = metrics_row(np.zeros(pk.N_METRICS))
+    row = metrics_row(np.zeros(pk.M.size))
     assert set(METRICS) <= set(row)
     assert math.isnan(row["rms_settled_x"])  # no settled sample: NaN, never a fake 0
 
@@ -90,7 +90,37 @@ def test_simulate_runs_a_plant_apart_from_its_model_with_logs():
     sc = load_scenario("case3", SHORT + ["plant.mass_kg=1.5", "plant.delay_s=0.001"])
     res = run_scenario(sc, settle_s=1.0)
     m = _metrics("case3", ["plant.mass_kg=1.5", "plant.delay_s=0.001"], settle=1.0)
-    assert np.array_equal(res.iae, m[pk.M_IAE:pk.M_IAE + 6])
-    assert np.array_equal(res.rms_settled(), np.sqrt(m[pk.M_SSE_SETTLED:pk.M_SSE_SETTLED + 6]
-                                                     / m[pk.M_SETTLED_STEPS]))
+    assert np.array_equal(res.iae, m[pk.M.iae:pk.M.iae + 6])
+    assert np.array_equal(res.rms_settled(), np.sqrt(m[pk.M.sse_settled:pk.M.sse_settled + 6]
+                                                     / m[pk.M.settled_steps]))
     assert res.x.shape == (3000, 12) and res.t[-1] == pytest.approx(2.999)
+
+
+CASCADE = ["observer.kind='implicit'", "sim.dt=0.00025", "sim.control_every=4",
+           "sim.float32_measurements=true", "sim.duration_s=8.0"]
+
+
+def test_cascade_engine_flies_as_the_sitl_mirror():
+    """The compiled cascade loop against the lockstep SITL's offline twin (vehicle and daemon
+    per-step classes): same plant, same controller, metrics within 0.1 %."""
+    from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
+    from quadsto_sitl.sweep.cascade_kernel import cascade_config
+
+    row, _ = run_one("case2", CASCADE, "cascade", 5.0, 10.0)
+    sc = load_scenario("case2", CASCADE)
+    mir = run_mirror(sc.airframe, sc.trajectory, cascade_config(sc, 5.0), 8.0,
+                     MirrorSetup(control_ms=1, physics_hz=4000, sensors="partial"))
+    assert row["position_rms_settled_m"] == pytest.approx(mir["position_rms_m"], rel=1e-3)
+    for s in ("phi", "theta", "psi", "x", "y", "z"):
+        assert row[f"iae_{s}"] == pytest.approx(mir["iae"][s], rel=2e-3), s
+
+
+def test_cascade_model_error_and_rotor_limits():
+    nominal, _ = run_one("case3", CASCADE, "cascade", 5.0, 10.0)
+    heavy, _ = run_one("case3", CASCADE + ["plant.mass_kg=1.8"], "cascade", 5.0, 10.0)
+    weak, _ = run_one("case3", CASCADE + ["airframe.max_rotor_thrust_n=4.0"], "cascade", 5.0, 10.0)
+    again, _ = run_one("case3", CASCADE, "cascade", 5.0, 10.0)
+    assert again == nominal  # deterministic
+    assert nominal["position_rms_settled_m"] < 0.05 and nominal["saturation_frac"] == 0.0
+    assert heavy["rms_settled_z"] > 10 * nominal["rms_settled_z"]
+    assert weak["saturation_frac"] > 0.0

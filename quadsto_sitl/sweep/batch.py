@@ -30,25 +30,23 @@ ENGINE_KERNELS = {"paper": _paper_metrics, "cascade": _cascade_metrics}
 
 
 def metrics_row(m: np.ndarray) -> dict:
-    """The table's metric columns from a kernel's metrics vector (layout of paper_kernel.M_*)."""
-    from .paper_kernel import (M_COMP_OFF, M_CTRL_STEPS, M_DIVERGED, M_IAE, M_ISE, M_MAX_ABS,
-                               M_POS_SSE_SETTLED, M_SAT_STEPS, M_SETTLED_STEPS, M_SSE,
-                               M_SSE_SETTLED, M_STEPS)
-    n = max(m[M_STEPS], 1.0)
-    ns = m[M_SETTLED_STEPS]
+    """The table's metric columns from a kernel's metrics vector (layout paper_kernel.M)."""
+    from .paper_kernel import M
+    n = max(m[M.steps], 1.0)
+    ns = m[M.settled_steps]
     row = {}
     for i, s in enumerate(STATES):
-        row[f"ise_{s}"] = float(m[M_ISE + i])
-        row[f"iae_{s}"] = float(m[M_IAE + i])
-        row[f"rms_{s}"] = float(math.sqrt(m[M_SSE + i] / n))
-        row[f"rms_settled_{s}"] = float(math.sqrt(m[M_SSE_SETTLED + i] / ns)) if ns > 0 else math.nan
-        row[f"max_abs_err_{s}"] = float(m[M_MAX_ABS + i])
+        row[f"ise_{s}"] = float(m[M.ise + i])
+        row[f"iae_{s}"] = float(m[M.iae + i])
+        row[f"rms_{s}"] = float(math.sqrt(m[M.sse + i] / n))
+        row[f"rms_settled_{s}"] = float(math.sqrt(m[M.sse_settled + i] / ns)) if ns > 0 else math.nan
+        row[f"max_abs_err_{s}"] = float(m[M.max_abs + i])
     row["rms_settled_max"] = max(row[f"rms_settled_{s}"] for s in STATES)
-    row["position_rms_settled_m"] = float(math.sqrt(m[M_POS_SSE_SETTLED] / ns)) if ns > 0 else math.nan
-    row["saturation_frac"] = float(m[M_SAT_STEPS] / max(m[M_CTRL_STEPS], 1.0))
-    row["diverged"] = bool(m[M_DIVERGED] > 0.5)
-    row["steps"] = int(m[M_STEPS])
-    row["compensation_off_events"] = int(m[M_COMP_OFF])
+    row["position_rms_settled_m"] = float(math.sqrt(m[M.pos_sse_settled] / ns)) if ns > 0 else math.nan
+    row["saturation_frac"] = float(m[M.sat_steps] / max(m[M.ctrl_steps], 1.0))
+    row["diverged"] = bool(m[M.diverged] > 0.5)
+    row["steps"] = int(m[M.steps])
+    row["compensation_off_events"] = int(m[M.comp_off])
     return row
 
 

@@ -10,7 +10,7 @@ What it adds, all off by default:
 - the applied input is the command delayed by `delay_steps` physics steps, then passed through
   a first-order lag of time constant `lag_s` (thrust and the three torques);
 - seeded Gaussian noise on the measured channels (numba's Mersenne Twister, seeded per run);
-- metrics beyond ISE/IAE/RMS, accumulated on the fly into `m` (indices M_*): RMS over
+- metrics beyond ISE/IAE/RMS, accumulated on the fly into `m` (layout M): RMS over
   t >= settle_s, maximum |error|, 3-D settled position RMS, the fraction of control steps whose
   rotor forces (the '+' mixer of u1..u4, `rigidbody.mix`) leave [0, max_rotor_thrust_n] (the
   paper model applies them unclamped), and divergence: an |error| above `diverge_bound` or a
@@ -33,15 +33,15 @@ from ..controllers import BSMC, CONTROLLERS, bsmc_accel, paper_inputs, stc_accel
 from ..engine import EULER, INTEGRATORS, RunResult, _accel_total, _rk4
 from ..model import known_accel
 from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
+from ..kernel_util import packed_layout
 from ..params import P_G, P_M
 from ..rigidbody import mix, pack_params
 from ..trajectories import reference
 
-# The metrics vector `m` of one run.
-M_ISE, M_IAE, M_SSE, M_SSE_SETTLED, M_MAX_ABS = 0, 6, 12, 18, 24  # six each
-(M_POS_SSE_SETTLED, M_STEPS, M_SETTLED_STEPS, M_SAT_STEPS, M_CTRL_STEPS, M_DIVERGED,
- M_COMP_OFF) = range(30, 37)
-N_METRICS = 37
+# The metrics vector `m` of one run (shared with cascade_kernel).
+M = packed_layout("M", (("ise", 6), ("iae", 6), ("sse", 6), ("sse_settled", 6), ("max_abs", 6),
+                        "pos_sse_settled", "steps", "settled_steps", "sat_steps", "ctrl_steps",
+                        "diverged", "comp_off"))
 
 
 @njit(cache=True)
@@ -115,23 +115,23 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
             q[i] = x[2 * i]
             vtrue[i] = x[2 * i + 1]
             e = r[i] - q[i]
-            m[M_ISE + i] += e * e * dt
-            m[M_IAE + i] += abs(e) * dt
-            m[M_SSE + i] += e * e
+            m[M.ise + i] += e * e * dt
+            m[M.iae + i] += abs(e) * dt
+            m[M.sse + i] += e * e
             ae = abs(e)
             if not ae <= diverge_bound:  # also NaN
                 bad = True
-            elif ae > m[M_MAX_ABS + i]:
-                m[M_MAX_ABS + i] = ae
+            elif ae > m[M.max_abs + i]:
+                m[M.max_abs + i] = ae
             if settled:
-                m[M_SSE_SETTLED + i] += e * e
+                m[M.sse_settled + i] += e * e
                 if i >= 3:
-                    m[M_POS_SSE_SETTLED] += e * e
-        m[M_STEPS] += 1.0
+                    m[M.pos_sse_settled] += e * e
+        m[M.steps] += 1.0
         if settled:
-            m[M_SETTLED_STEPS] += 1.0
+            m[M.settled_steps] += 1.0
         if bad:
-            m[M_DIVERGED] = 1.0
+            m[M.diverged] = 1.0
             break
         if k % control_every == 0:
             for i in range(6):
@@ -174,9 +174,9 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
                 if comp == STO:
                     lowpass_step(dh, inj, kp[KP.filter_s], h)
-            m[M_CTRL_STEPS] += 1.0
+            m[M.ctrl_steps] += 1.0
             if mix(u[0], u[1], u[2], u[3], prm_plant, f_rot, applied) > 0:
-                m[M_SAT_STEPS] += 1.0
+                m[M.sat_steps] += 1.0
         if log_every > 0 and k % log_every == 0:
             j = k // log_every
             log_t[j] = t
@@ -200,7 +200,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
             x = _rk4(x, ua, table, t, dt, ap_plant)
     for i in range(6):
         if comp_on[i] == OFF:
-            m[M_COMP_OFF] += 1.0
+            m[M.comp_off] += 1.0
     return log_t, log_x, log_r, log_vhat, log_u, log_dhat
 
 
@@ -224,7 +224,7 @@ def scenario_args(sc) -> tuple:
 
 def run_metrics(sc, settle_s: float, diverge_bound: float) -> tuple[np.ndarray, float]:
     """One run without logs: (metrics vector m, loop wall time in s)."""
-    m = np.zeros(N_METRICS)
+    m = np.zeros(M.size)
     args = scenario_args(sc)
     t0 = time.perf_counter()
     paper_run(*args, float(settle_s), float(diverge_bound), 0, m)
@@ -233,16 +233,16 @@ def run_metrics(sc, settle_s: float, diverge_bound: float) -> tuple[np.ndarray, 
 
 def run_scenario_logged(sc, settle_s: float = 5.0, diverge_bound: float = math.inf) -> RunResult:
     """What scenario.run_scenario returns, for a plant apart from its model or noisy sensors."""
-    m = np.zeros(N_METRICS)
+    m = np.zeros(M.size)
     args = scenario_args(sc)
     t0 = time.perf_counter()
     lt, lx, lr, lv, lu, ld = paper_run(*args, float(settle_s), float(diverge_bound),
                                        int(sc.sim.log_every), m)
     wall = time.perf_counter() - t0
-    n = int(m[M_STEPS])
-    rms = np.sqrt(m[M_SSE:M_SSE + 6] / max(n, 1))
+    n = int(m[M.steps])
+    rms = np.sqrt(m[M.sse:M.sse + 6] / max(n, 1))
     keep = lt.size if n >= sc.sim.n_steps else (n + sc.sim.log_every - 1) // sc.sim.log_every
-    return RunResult(m[M_ISE:M_ISE + 6].copy(), m[M_IAE:M_IAE + 6].copy(), rms, n, wall,
+    return RunResult(m[M.ise:M.ise + 6].copy(), m[M.iae:M.iae + 6].copy(), rms, n, wall,
                      lt[:keep], lx[:keep], lr[:keep], lv[:keep], lu[:keep], ld[:keep],
-                     int(m[M_COMP_OFF]), m[M_SSE_SETTLED:M_SSE_SETTLED + 6].copy(),
-                     int(m[M_SETTLED_STEPS]), float(settle_s))
+                     int(m[M.comp_off]), m[M.sse_settled:M.sse_settled + 6].copy(),
+                     int(m[M.settled_steps]), float(settle_s))
