@@ -63,12 +63,27 @@ def _clamp(v: float, lo: float, hi: float) -> tuple[float, int]:
     return v, 0
 
 
+# Both functions run every control step on both sides of the link: they work on Python floats
+# (the same IEEE double operations as NumPy's, so the same bits) and use NumPy only to report
+# a bad input, as they always did.
+
 def controls_from_wrench(thrust_n: float, torque_flu_nm, scales: ActuationScales
                          ) -> tuple[np.ndarray, int]:
     """Normalise (thrust, FLU torque) into 8 group-0 controls; returns (controls, n_clamped).
 
     Raises NonFiniteSetpoint on NaN/inf input.
     """
+    if len(torque_flu_nm) == 3:
+        t0, t1, t2 = (float(v) for v in torque_flu_nm)
+        if math.isfinite(thrust_n) and math.isfinite(t0) and math.isfinite(t1) \
+                and math.isfinite(t2):
+            m = scales.max_torque_nm
+            out = np.zeros(N_CONTROLS)
+            out[0], n0 = _clamp(t0 / m[0], -1.0, 1.0)
+            out[1], n1 = _clamp(-t1 / m[1], -1.0, 1.0)  # FLU -> FRD
+            out[2], n2 = _clamp(-t2 / m[2], -1.0, 1.0)
+            out[3], n3 = _clamp(thrust_n / scales.max_thrust_n, 0.0, 1.0)
+            return out, n0 + n1 + n2 + n3
     t = np.asarray(torque_flu_nm, dtype=np.float64)
     if not (math.isfinite(thrust_n) and np.all(np.isfinite(t))):
         raise NonFiniteSetpoint(f"non-finite wrench: thrust {thrust_n!r}, torque {t.tolist()!r}")
@@ -88,6 +103,20 @@ def wrench_from_controls(controls, scales: ActuationScales) -> Wrench:
     Every value given is checked: any NaN/inf rejects the whole setpoint (NonFiniteSetpoint).
     controls[0..2] are clamped to [-1, 1] and controls[3] to [0, 1]; clamps are counted.
     """
+    if type(controls) in (list, tuple) and len(controls) >= 4:
+        try:
+            c = [float(v) for v in controls]
+        except (TypeError, ValueError):
+            c = None
+        if c is not None and all(math.isfinite(v) for v in c):
+            m = scales.max_torque_nm
+            r, n0 = _clamp(c[0], -1.0, 1.0)
+            p, n1 = _clamp(c[1], -1.0, 1.0)
+            y, n2 = _clamp(c[2], -1.0, 1.0)
+            u, n3 = _clamp(c[3], 0.0, 1.0)
+            # FRD -> FLU: the same products and sign changes as body_flu_from_frd
+            return Wrench(u * scales.max_thrust_n,
+                          np.array([r * m[0], -(p * m[1]), -(y * m[2])]), n0 + n1 + n2 + n3)
     c = np.asarray(controls, dtype=np.float64)
     if c.ndim != 1 or c.shape[0] < 4:
         raise ValueError(f"need at least 4 controls, got shape {c.shape}")

@@ -111,6 +111,11 @@ class CoreConfig:
                           self.noise_velocity_mps], 3)
 
 
+# measurement_array() indices sent (angles, body rates, position, velocity) and their signs
+_MEASURED = np.array([0, 1, 2, 6, 7, 8, 9, 10, 11, 12, 13, 14])
+_TO_NED = np.array([1.0, -1.0, -1.0] * 4)
+
+
 class Telemetry(NamedTuple):
     """The measurement of one step, NED/FRD, float32 values as MAVLink carries them."""
 
@@ -153,6 +158,8 @@ class VehicleCore:
         self._noisy = bool(np.any(self._std > 0))
         self._noise = np.zeros(12)
         self._telemetry: Telemetry | None = None
+        self._scales_key: tuple | None = None
+        self._scales: ActuationScales | None = None
         self._begin_step()
 
     # ------------------------------------------------------------------ queries
@@ -165,9 +172,13 @@ class VehicleCore:
         return self.k * self.cfg.control_ms
 
     def scales(self) -> ActuationScales:
+        """The scales the parameters say now (built again only when one of them changed)."""
         p = self.params
-        return ActuationScales(p["QS_THR_MAX_N"],
-                               (p["QS_TRQ_R_MAX"], p["QS_TRQ_P_MAX"], p["QS_TRQ_Y_MAX"]))
+        key = (p["QS_THR_MAX_N"], p["QS_TRQ_R_MAX"], p["QS_TRQ_P_MAX"], p["QS_TRQ_Y_MAX"])
+        if key != self._scales_key:
+            self._scales = ActuationScales(key[0], key[1:])
+            self._scales_key = key
+        return self._scales
 
     @property
     def landed_state(self) -> int:
@@ -189,11 +200,12 @@ class VehicleCore:
 
     def _measure(self) -> Telemetry:
         m = self.plant.measurement_array()
-        roll, pitch, yaw = frames.euler_ned_from_paper(m[0], m[1], m[2])
-        rates = frames.body_frd_from_flu(m[6:9])
-        pos = frames.vec_ned_from_paper(m[9:12])
-        vel = frames.vec_ned_from_paper(m[12:15])
-        v = np.array([roll, pitch, yaw, *rates, *pos, *vel]) + 0.0  # + 0.0: no -0.0 on the wire
+        # paper -> MAVLink in one gather: (phi, -theta, -psi), FLU -> FRD rates, NWU -> NED
+        # position and velocity (frames.euler_ned_from_paper, body_frd_from_flu,
+        # vec_ned_from_paper: the same sign changes), then yaw wrapped
+        v = m[_MEASURED] * _TO_NED
+        v[2] = frames.wrap_pi(v[2])
+        v += 0.0  # no -0.0 on the wire
         if self._noisy:
             v = v + self._noise
             v[2] = frames.wrap_pi(v[2])
@@ -201,8 +213,8 @@ class VehicleCore:
             v[3:6] = np.nan
             v[9:12] = np.nan
         q = frames.quaternion_from_euler(v[0], v[1], v[2])
-        f32 = [float(x) for x in v.astype(np.float32)]
-        qf = tuple(float(x) for x in np.asarray(q, dtype=np.float32))
+        f32 = v.astype(np.float32).tolist()
+        qf = tuple(np.asarray(q, dtype=np.float32).tolist())
         return Telemetry(self.time_boot_ms, self.time_us, tuple(f32[0:6]), tuple(f32[6:12]), qf)
 
     # ------------------------------------------------------------------ commands

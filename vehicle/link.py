@@ -22,6 +22,7 @@ from collections import deque
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from quadsto_sitl.mavwire.fastpack import ATTITUDE, LOCAL_POSITION_NED, FramePacker  # noqa: E402
 from quadsto_sitl.signing import parse_signing_key  # noqa: E402
 
 from .counters import Counters  # noqa: E402
@@ -99,6 +100,8 @@ class Link:
         self.sock.setblocking(False)
         self.mav = VerifyingMAVLink(None, sysid, compid)
         self.mav.robust_parsing = True
+        self._att_packer = FramePacker(ATTITUDE, self.mav)
+        self._lpos_packer = FramePacker(LOCAL_POSITION_NED, self.mav)
         self.signed = signing_key is not None
         if signing_key is not None:
             s = self.mav.signing
@@ -140,6 +143,25 @@ class Link:
             self._sendto(buf, self.last_sender)
         if self.tlog is not None:
             self.tlog.write(buf)
+        return buf
+
+    def send_step(self, time_boot_ms: int, attitude, local_ned) -> bytes:
+        """ATTITUDE + LOCAL_POSITION_NED of one control step in ONE datagram (the lockstep hot
+        path: one sendto and one wake-up of the controller per step). The frames are
+        pymavlink's bytes (mavwire.fastpack); a signing link packs and signs with pymavlink."""
+        a = self._att_packer.pack(time_boot_ms, *attitude)
+        if a is None:
+            frames = (ATTITUDE(time_boot_ms, *attitude).pack(self.mav),
+                      LOCAL_POSITION_NED(time_boot_ms, *local_ned).pack(self.mav))
+        else:
+            frames = (a, self._lpos_packer.pack(time_boot_ms, *local_ned))
+        buf = frames[0] + frames[1]
+        self._sendto(buf, self.target)
+        if self.last_sender is not None and self.last_sender != self.target:
+            self._sendto(buf, self.last_sender)
+        if self.tlog is not None:  # one record per frame, as send() writes them
+            self.tlog.write(frames[0])
+            self.tlog.write(frames[1])
         return buf
 
     def _sendto(self, buf: bytes, addr) -> None:

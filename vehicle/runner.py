@@ -143,8 +143,8 @@ class VehicleProcess:
                               f"signature, {new[2]} replayed")])
 
     def publish_step(self) -> None:
-        self.offboard.send(tm.attitude(self.core))
-        self.offboard.send(tm.local_position_ned(self.core))
+        t = self.core.telemetry()
+        self.offboard.send_step(t.time_boot_ms, t.attitude, t.local_ned)
 
     def advance(self) -> None:
         """Step k -> k+1 (the disturbance channel polled first), then publish k+1 in lockstep."""
