@@ -1,7 +1,8 @@
 """`quadsto-gcs`: one entry point, one subcommand per ground-station tool.
 
 To add a tool, add a line to COMMANDS: name -> (module, help). The module provides
-`add_arguments(parser)` to declare its options and `run(args) -> int` (the exit status).
+`add_arguments(parser)` to declare its options and `run(args) -> int` (the exit status), and
+optionally CLI_DESCRIPTION (the --help text; default its docstring's first paragraph).
 """
 
 from __future__ import annotations
@@ -16,19 +17,25 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
     "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
     "export": ("gcs_tools.export", "convert a .tlog to MCAP (Foxglove, PlotJuggler) or CSV"),
+    "vehicles": ("gcs_tools.vehicles", "list the live vehicles (Zenoh liveliness, MAVLink "
+                                       "heartbeats)"),
 }
 
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; only `selected`'s module is imported (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="quadsto-gcs", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="quadsto-gcs", description=__doc__.splitlines()[0],
+                                     allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         if selected is not None and name != selected:
-            sub.add_parser(name, help=help_text)
+            sub.add_parser(name, help=help_text, allow_abbrev=False)
             continue
         mod = importlib.import_module(module)
-        p = sub.add_parser(name, help=help_text, description=(mod.__doc__ or "").split("\n\n")[0])
+        p = sub.add_parser(name, help=help_text, allow_abbrev=False,
+                           formatter_class=argparse.RawDescriptionHelpFormatter,
+                           description=getattr(mod, "CLI_DESCRIPTION", None)
+                           or (mod.__doc__ or "").split("\n\n")[0])
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser

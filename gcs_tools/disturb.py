@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import queue
 import sys
 import threading
@@ -23,6 +24,9 @@ from pathlib import Path
 
 import zenoh
 
+from quadsto_sitl.cli_vocab import (add_alias, check_instance, check_zenoh_endpoint,
+                                    vehicle_name_for, zenoh_endpoint_for)
+from quadsto_sitl.disturbances import DisturbanceBounds, DisturbanceError, parse_document
 from vehicle.zenoh_channel import keys, make_config, wait_alive
 
 __all__ = ["DisturbClient", "build_entry", "add_arguments", "run", "DEFAULT_CONNECT"]
@@ -211,19 +215,28 @@ def build_entry(kind: str, *, channel: str | None = None, force: str | None = No
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The `disturb` subcommand's options and its own subcommands."""
-    common = argparse.ArgumentParser(add_help=False)
+    common = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     g = common.add_argument_group("Zenoh")
-    g.add_argument("--connect", default=None, metavar="ENDPOINT",
-                   help=f"vehicle or router endpoint (default {DEFAULT_CONNECT}, or as the "
-                        f"--zenoh-config file says)")
-    g.add_argument("--vehicle", default="quad1", help="vehicle name <v> (default quad1)")
-    g.add_argument("--zenoh-config", default=None, metavar="PATH",
-                   help="standard Zenoh JSON5 config replacing the default client session")
+    g.add_argument("--zenoh-endpoint", default=None, metavar="ENDPOINT",
+                   help="vehicle or router endpoint (default tcp/127.0.0.1:(7447 + "
+                        "--instance), or as the --zenoh-config file says)")
+    g.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="PX4 SITL instance: default endpoint 7447+N and vehicle name "
+                        "quad(1+N) (default 0)")
+    g.add_argument("--vehicle-name", default=None, metavar="NAME",
+                   help="vehicle name <v> in quadsto/<v>/... (default quad(1+--instance))")
+    g.add_argument("--zenoh-config", default=None, metavar="JSON5",
+                   help="standard Zenoh JSON5 config replacing the default client session "
+                        "(credentials, TLS: examples/zenoh/)")
     g.add_argument("--timeout-s", type=float, default=None,
                    help="how long to wait for the vehicle (default 5 s; watch: forever)")
+    add_alias(g, "--connect", "--zenoh-endpoint", "zenoh_endpoint")
+    add_alias(g, "--zenoh", "--zenoh-endpoint", "zenoh_endpoint")  # monitor's old spelling
+    add_alias(g, "--vehicle", "--vehicle-name", "vehicle_name")
     sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
 
-    f = sub.add_parser("file", parents=[common], help="put a JSON document from a file ('-' = stdin)")
+    f = sub.add_parser("file", parents=[common], allow_abbrev=False,
+                       help="put a JSON document from a file ('-' = stdin)")
     f.add_argument("path")
     f.add_argument("--wait-applied", action="store_true",
                    help="wait until the vehicle applies it (not only accepts it)")
@@ -232,7 +245,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              "step": "constant amplitude", "gust": "amplitude/2 (1 - cos(2 pi tau / length))",
              "noise": "band-limited noise, amplitude = RMS, repeatable by --seed"}
     for kind, fields in WAVEFORMS.items():
-        w = sub.add_parser(kind, parents=[common], help=helps[kind])
+        w = sub.add_parser(kind, parents=[common], allow_abbrev=False, help=helps[kind])
         tgt = w.add_mutually_exclusive_group(required=True)
         tgt.add_argument("--channel", choices=("roll", "pitch", "yaw", "x", "y", "z"),
                          help="additive acceleration on this velocity state (the paper's d_j)")
@@ -250,14 +263,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         w.add_argument("--print", action="store_true", help="print the document sent")
         w.add_argument("--wait-applied", action="store_true")
 
-    sc = sub.add_parser("schema", help="print the document's JSON Schema (draft 2020-12); "
+    sc = sub.add_parser("schema", allow_abbrev=False, help="print the document's JSON Schema (draft 2020-12); "
                                        "no network")
     sc.add_argument("--disturbance-bounds", default=None, metavar="TOML",
                     help="the bounds the vehicle was started with (default: the built-in ones)")
     sc.add_argument("--out", default=None, metavar="FILE", help="write it here, not to stdout")
-    sub.add_parser("clear", parents=[common], help="remove every active disturbance")
-    sub.add_parser("show", parents=[common], help="print the active set and simulated time")
-    wt = sub.add_parser("watch", parents=[common], help="print the vehicle's events (JSON lines)")
+    sub.add_parser("clear", parents=[common], allow_abbrev=False,
+                   help="remove every active disturbance")
+    sub.add_parser("show", parents=[common], allow_abbrev=False,
+                   help="print the active set and simulated time")
+    wt = sub.add_parser("watch", parents=[common], allow_abbrev=False,
+                        help="print the vehicle's events (JSON lines)")
     wt.add_argument("--count", type=int, default=None, help="stop after this many events")
 
 
@@ -271,12 +287,32 @@ def _document_id(raw: bytes) -> str | None:
     return i if isinstance(i, str) and 0 < len(i) <= 128 and i.isprintable() else None
 
 
+# Local validation checks what a document is, not the vehicle's bounds (which it may have
+# widened with --disturbance-bounds): the vehicle still applies its own.
+_STRUCTURAL = DisturbanceBounds(max_payload_bytes=2**31, max_entries=2**31, max_accel=1e300,
+                                max_force_n=1e300, max_torque_nm=1e300, max_frequency_hz=1e300,
+                                max_time_s=1e300, max_id_chars=2**31)
+
+
+class LocalError(ValueError):
+    """An argument that is wrong before anything is sent; exit 2."""
+
+
+class LocalReject(ValueError):
+    """A document rejected here, before anything is sent; exit 1 like a vehicle's rejection."""
+
+
 def _payload_for(args) -> tuple[bytes, str | None]:
     if args.action == "file":
+        where = "stdin" if args.path == "-" else args.path
         try:
             raw = sys.stdin.buffer.read() if args.path == "-" else Path(args.path).read_bytes()
         except OSError as exc:
-            raise SystemExit(f"quadsto-gcs disturb: {args.path}: {exc.strerror}")
+            raise LocalError(f"{where}: {exc.strerror}") from None
+        try:
+            parse_document(raw, _STRUCTURAL)
+        except DisturbanceError as exc:
+            raise LocalReject(f"{where}: {exc} (checked here; nothing sent)") from None
         return raw, _document_id(raw)
     values = {name: getattr(args, name) for name, _ in WAVEFORMS[args.action]}
     entry = build_entry(args.action, channel=args.channel, force=args.force, torque=args.torque,
@@ -284,6 +320,10 @@ def _payload_for(args) -> tuple[bytes, str | None]:
     corr = args.id or uuid.uuid4().hex[:12]
     doc = {"version": 1, "id": corr, "disturbances": [entry]}
     text = json.dumps(doc)
+    try:
+        parse_document(text, _STRUCTURAL)
+    except DisturbanceError as exc:
+        raise LocalReject(f"{exc} (checked here; nothing sent)") from None
     if args.print:
         print(text)
     return text.encode(), corr
@@ -314,18 +354,28 @@ def run(args) -> int:
     """Execute `quadsto-gcs disturb ACTION`; returns the exit status."""
     if args.action == "schema":
         return _schema(args)
-    connect = args.connect or (None if args.zenoh_config else DEFAULT_CONNECT)
-    timeout_s = args.timeout_s if args.timeout_s is not None else (
-        None if args.action == "watch" else 5.0)
-    client = DisturbClient(args.vehicle, connect=connect, config_path=args.zenoh_config)
+    try:  # everything that can be checked here is, before any network I/O
+        name, connect, timeout_s, payload = _checked(args)
+    except LocalError as exc:
+        print(f"quadsto-gcs disturb: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except LocalReject as exc:
+        print(f"rejected: {exc}", file=sys.stderr)
+        return EXIT_REJECTED
+    # a bad --zenoh-config raises ChannelError here (exit 3, as before), still before any I/O
+    client = DisturbClient(name, connect=connect, config_path=args.zenoh_config)
     client.open()
     try:
         if args.action == "watch":
             return _watch(client, args.count, timeout_s)
         alive_s = 5.0 if timeout_s is None else timeout_s
         if not client.wait_alive(alive_s):
-            print(f"quadsto-gcs disturb: no vehicle {args.vehicle!r} reachable at "
-                  f"{connect or args.zenoh_config} within {alive_s:g} s", file=sys.stderr)
+            from .vehicles import alive_hint
+            where = connect or args.zenoh_config
+            scan = ([connect] if connect else []) + [
+                zenoh_endpoint_for(i) for i in range(16) if zenoh_endpoint_for(i) != connect]
+            print(f"quadsto-gcs disturb: no vehicle {name!r} reachable at {where} within "
+                  f"{alive_s:g} s" + alive_hint(scan, name), file=sys.stderr)
             return EXIT_NO_ANSWER
         if args.action == "show":
             reply = client.show(timeout_s)
@@ -337,7 +387,7 @@ def run(args) -> int:
         if args.action == "clear":
             ev = client.send(b"", timeout_s=timeout_s, clear=True)
         else:
-            payload, corr = _payload_for(args)
+            payload, corr = payload
             ev = client.send(payload, timeout_s=timeout_s, corr_id=corr,
                              applied=getattr(args, "wait_applied", False))
         if getattr(args, "wait_applied", False) and ev is not None and ev["event"] == "accepted":
@@ -348,6 +398,31 @@ def run(args) -> int:
         return _report(ev, timeout_s)
     finally:
         client.close()
+
+
+def _checked(args) -> tuple[str, str | None, float | None, tuple | None]:
+    """(vehicle name, endpoint, timeout, (payload, corr) or None), all checked locally."""
+    try:
+        check_instance(args.instance)
+        if args.zenoh_endpoint is not None:
+            check_zenoh_endpoint(args.zenoh_endpoint)
+    except ValueError as exc:
+        raise LocalError(str(exc)) from None
+    if args.timeout_s is not None and not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
+        raise LocalError(f"--timeout-s must be > 0, got {args.timeout_s}")
+    if getattr(args, "count", None) is not None and args.count < 1:
+        raise LocalError(f"--count must be >= 1, got {args.count}")
+    name = args.vehicle_name or vehicle_name_for(args.instance)
+    if not name or any(c in name for c in "/*$?#") or not name.isprintable():
+        raise LocalError(f"--vehicle-name {name!r} is not a valid key chunk (no / * $ ? #)")
+    if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
+        raise LocalError(f"--zenoh-config {args.zenoh_config}: no such file")
+    connect = args.zenoh_endpoint or (None if args.zenoh_config
+                                      else zenoh_endpoint_for(args.instance))
+    timeout_s = args.timeout_s if args.timeout_s is not None else (
+        None if args.action == "watch" else 5.0)
+    payload = _payload_for(args) if args.action not in ("watch", "show", "clear") else None
+    return name, connect, timeout_s, payload
 
 
 def _report(ev: dict | None, timeout_s: float) -> int:

@@ -29,6 +29,9 @@ from rich.live import Live  # noqa: E402
 from rich.panel import Panel  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from quadsto_sitl.cli_vocab import (add_alias, check_instance, check_mavlink_connect,  # noqa: E402
+                                    check_zenoh_endpoint)
+
 from .monitor_state import MonitorState  # noqa: E402
 from .tlog import TlogError, iter_tlog  # noqa: E402
 
@@ -138,19 +141,24 @@ def render(st: MonitorState, now_s: float, source: str):
 # ---------------------------------------------------------------------------- CLI
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", default="udpin:0.0.0.0:14550",
+    p.add_argument("--connect", default="udpin:0.0.0.0:14550", metavar="ADDR",
                    help="pymavlink connection string (default udpin:0.0.0.0:14550; also "
-                        "udpout:, tcp:, a serial device; or a .tlog file to replay)")
+                        "udp:, udpout:, tcp:, a serial device; or a .tlog file to replay)")
+    p.add_argument("--instance", type=int, default=None, metavar="N",
+                   help="PX4 SITL instance N: show system 1+N (and, with --zenoh-endpoint "
+                        "absent, no Zenoh); default: the first autopilot heard")
     p.add_argument("--sysid", type=int, default=None,
-                   help="vehicle to show (default: the first autopilot heard)")
+                   help="vehicle to show (default: 1+--instance, else the first autopilot heard)")
     p.add_argument("--duration-s", type=float, default=None, help="stop after this long")
     p.add_argument("--json", action="store_true",
                    help="no live view: print the final state as one JSON object")
-    p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
+    p.add_argument("--zenoh-endpoint", default=None, metavar="ENDPOINT",
                    help="also query the vehicle's active disturbances over Zenoh, e.g. "
                         "tcp/127.0.0.1:7447")
-    p.add_argument("--vehicle", default=None,
+    p.add_argument("--vehicle-name", default=None, metavar="NAME",
                    help="Zenoh vehicle name (default quad<sysid>)")
+    add_alias(p, "--zenoh", "--zenoh-endpoint", "zenoh_endpoint")
+    add_alias(p, "--vehicle", "--vehicle-name", "vehicle_name")
 
 
 class _ZenohPoller:
@@ -181,7 +189,7 @@ class _ZenohPoller:
             self.client.close()
 
 
-def _loop(conn, st: MonitorState, deadline: float, on_tick, zen) -> None:
+def _loop(conn, st: MonitorState, deadline: float, on_tick, zen, heard: dict) -> None:
     next_tick = 0.0
     while True:
         now = time.monotonic()
@@ -191,6 +199,9 @@ def _loop(conn, st: MonitorState, deadline: float, on_tick, zen) -> None:
         now = time.monotonic()
         if msg is not None:
             st.feed(msg, now)
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 \
+                    and len(heard) < 256:
+                heard[msg.get_srcSystem()] = f"quad{msg.get_srcSystem()}"
         if zen is not None:
             zen.poll(st, now)
         if now >= next_tick:
@@ -206,9 +217,30 @@ def _replay(path: Path, st: MonitorState) -> float:
     return t_end
 
 
-def run(args) -> int:
+def _checked(args) -> str | None:
+    """What is wrong with the arguments (checked before any socket), or None."""
     if args.duration_s is not None and not (math.isfinite(args.duration_s) and args.duration_s > 0):
-        print("quadsto-gcs monitor: --duration-s must be > 0", file=sys.stderr)
+        return "--duration-s must be > 0"
+    try:
+        if args.instance is not None:
+            check_instance(args.instance)
+            if args.sysid is None:
+                args.sysid = 1 + args.instance
+        if args.sysid is not None and not 1 <= args.sysid <= 255:
+            return f"--sysid must be in 1..255, got {args.sysid}"
+        if args.zenoh_endpoint is not None:
+            check_zenoh_endpoint(args.zenoh_endpoint)
+        if not Path(args.connect).is_file():
+            check_mavlink_connect(args.connect)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def run(args) -> int:
+    err = _checked(args)
+    if err:
+        print(f"quadsto-gcs monitor: {err}", file=sys.stderr)
         return EXIT_USAGE
     if Path(args.connect).is_file():
         st = MonitorState(sysid=args.sysid)
@@ -224,6 +256,11 @@ def run(args) -> int:
         return EXIT_OK if st.heartbeat is not None else EXIT_NOTHING_HEARD
     try:
         conn = mavutil.mavlink_connection(args.connect, dialect="common", autoreconnect=True)
+    except OSError as exc:
+        print(f"quadsto-gcs monitor: cannot open {args.connect}: {exc.strerror or exc}"
+              + (" (another ground station may hold it: give --connect udpin:0.0.0.0:PORT)"
+                 if exc.errno == 98 else ""), file=sys.stderr)
+        return EXIT_USAGE
     except Exception as exc:
         print(f"quadsto-gcs monitor: cannot open {args.connect}: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -231,17 +268,18 @@ def run(args) -> int:
         host, port = conn.port.getsockname()[:2]
         print(f"monitor: listening on {host}:{port}", file=sys.stderr, flush=True)
     st = MonitorState(sysid=args.sysid)
-    zen = _ZenohPoller(args.zenoh, args.vehicle) if args.zenoh else None
+    zen = _ZenohPoller(args.zenoh_endpoint, args.vehicle_name) if args.zenoh_endpoint else None
+    heard: dict[int, str] = {}  # every autopilot heard, for the "not this one" hint
     deadline = time.monotonic() + (args.duration_s if args.duration_s else math.inf)
     console = Console()
     try:
         if args.json or not console.is_terminal:
-            _loop(conn, st, deadline, lambda now: None, zen)
+            _loop(conn, st, deadline, lambda now: None, zen, heard)
         else:
             with Live(render(st, time.monotonic(), args.connect), console=console,
                       refresh_per_second=REFRESH_HZ, screen=False) as live:
                 _loop(conn, st, deadline,
-                      lambda now: live.update(render(st, now, args.connect)), zen)
+                      lambda now: live.update(render(st, now, args.connect)), zen, heard)
     except KeyboardInterrupt:
         pass
     finally:
@@ -253,4 +291,11 @@ def run(args) -> int:
         print(json.dumps(st.snapshot(now), default=str))
     elif not console.is_terminal:
         console.print(render(st, now, args.connect))
+    if st.heartbeat is None:
+        others = sorted(s for s in heard if s != st.sysid)
+        print(f"quadsto-gcs monitor: no HEARTBEAT from "
+              f"{'system ' + str(st.sysid) if st.sysid else 'a vehicle'} on {args.connect}"
+              + (f"; heard systems {', '.join(map(str, others))} (--sysid or --instance "
+                 f"chooses)" if others else "; nothing heard (quadsto-gcs vehicles lists the "
+                                            "live vehicles)"), file=sys.stderr)
     return EXIT_OK if st.heartbeat is not None else EXIT_NOTHING_HEARD

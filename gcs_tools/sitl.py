@@ -270,7 +270,7 @@ def push_disturbance_process(vehicle: SitlVehicle, document: dict, path: str | P
         raise SitlError("this vehicle runs without Zenoh: start it with zenoh=True")
     Path(path).write_text(json.dumps(document, indent=2))
     cmd = [sys.executable, "-m", "gcs_tools.cli", "disturb", "file", str(path),
-           "--connect", vehicle.zenoh_endpoint, "--vehicle", vehicle.name,
+           "--zenoh-endpoint", vehicle.zenoh_endpoint, "--vehicle-name", vehicle.name,
            "--timeout-s", str(timeout_s / 2)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             stdin=subprocess.DEVNULL, text=True)
