@@ -104,6 +104,9 @@ def _print(s: dict) -> None:
     rate = f"{s['runs_per_s']:.1f} runs/s" if s["runs_per_s"] else "nothing left to run"
     con.print(f"[bold]{s['name']}[/]: {s['successes']}/{s['runs']} runs succeed "
               f"({100 * s['success_rate']:.1f} %), {s['diverged']} diverged; {rate}")
-    for g in s["by_grid_point"]:
+    points = s["by_grid_point"]
+    for g in points[:12]:
         con.print(f"  {g['point']}: {100 * g['success_rate']:.1f} % of {g['runs']}")
+    if len(points) > 12:
+        con.print(f"  ... {len(points) - 12} more grid points in report.md")
     con.print(f"table {s['out']}/runs.parquet, report {s['out']}/report.md")

@@ -7,6 +7,7 @@ parameter, a heatmap over the first two grid dimensions, and the worst runs with
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import shlex
@@ -136,32 +137,50 @@ def _fig_success_vs(path: Path, spec, table) -> Path:
     return _save(fig, path)
 
 
+def _label(g) -> str:
+    return f"{g:g}" if isinstance(g, float) else str(g)
+
+
 def _fig_heatmap(path: Path, spec, table) -> Path | None:
-    dims = spec.grid_dims
+    """Success rate over the two largest grid dimensions, one panel per value of the others."""
+    dims = sorted(spec.grid_dims, key=lambda v: -len(v.grid))
     if len(dims) < 2:
         return None
-    a, b = dims[0], dims[1]
+    a, b, rest = dims[0], dims[1], dims[2:]
     ok = _col(table, "success").astype(float)
     xa, xb = table.column(a.key).to_pylist(), table.column(b.key).to_pylist()
-    grid = np.full((len(a.grid), len(b.grid)), np.nan)
-    for i, va in enumerate(a.grid):
-        for j, vb in enumerate(b.grid):
-            sel = np.array([p == va and q == vb for p, q in zip(xa, xb)])
-            if sel.any():
-                grid[i, j] = ok[sel].mean()
-    fig, ax = plt.subplots(figsize=(6, 5))
-    im = ax.imshow(grid, origin="lower", vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
-    ax.set_xticks(range(len(b.grid)), [f"{g:g}" if isinstance(g, float) else str(g) for g in b.grid])
-    ax.set_yticks(range(len(a.grid)), [f"{g:g}" if isinstance(g, float) else str(g) for g in a.grid])
-    ax.set_xlabel(b.key)
-    ax.set_ylabel(a.key)
-    for i in range(grid.shape[0]):
-        for j in range(grid.shape[1]):
-            if np.isfinite(grid[i, j]):
-                ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=8)
-    fig.colorbar(im, ax=ax, label="success rate")
-    ax.set_title("Success rate over the grid")
-    return _save(fig, path)
+    xr = [table.column(v.key).to_pylist() for v in rest]
+    combos = list(itertools.product(*(v.grid for v in rest)))
+    ncol = min(len(combos), 3)
+    nrow = math.ceil(len(combos) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4.4 * nrow), squeeze=False,
+                             layout="constrained")
+    for ax in axes.ravel()[len(combos):]:
+        ax.axis("off")
+    for ax, combo in zip(axes.ravel(), combos):
+        grid = np.full((len(a.grid), len(b.grid)), np.nan)
+        keep = np.array([all(col[k] == c for col, c in zip(xr, combo)) for k in range(len(xa))])
+        for i, va in enumerate(a.grid):
+            for j, vb in enumerate(b.grid):
+                sel = keep & np.array([p == va and q == vb for p, q in zip(xa, xb)])
+                if sel.any():
+                    grid[i, j] = ok[sel].mean()
+        im = ax.imshow(grid, origin="lower", vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
+        ax.set_xticks(range(len(b.grid)), [_label(g) for g in b.grid])
+        ax.set_yticks(range(len(a.grid)), [_label(g) for g in a.grid])
+        ax.set_xlabel(b.key)
+        ax.set_ylabel(a.key)
+        for i in range(grid.shape[0]):
+            for j in range(grid.shape[1]):
+                if np.isfinite(grid[i, j]):
+                    ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7)
+        ax.set_title(", ".join(f"{v.key.split('.')[-1]}={_label(c)}" for v, c in zip(rest, combo))
+                     or "success rate")
+    fig.colorbar(im, ax=axes.ravel().tolist(), label="success rate")
+    fig.suptitle("Success rate over the grid")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _save(fig, path: Path) -> Path:
