@@ -111,3 +111,24 @@ def test_sensor_noise_gets_the_run_seed(tmp_path):
         from quadsto_sitl.scenario import load_scenario
         load_scenario("case2", ["sensor.seed=-1"])
     assert math.isfinite(load_spec(_spec(tmp_path, body)).settle_s)
+
+
+def test_the_readme_study_specs_are_valid():
+    from sweep_support import REPO
+    for name, runs, grid in (("model_error", 600, 6), ("disturbance", 252, 252)):
+        spec = load_spec(REPO / "examples" / "sweeps" / f"{name}.toml")
+        assert (spec.runs, spec.grid_size) == (runs, grid)
+        assert len(plan(spec)) == runs
+
+
+def test_simulate_engine_cascade_needs_sweep_metrics(tmp_path, capsys):
+    import json
+
+    from quadsto_sitl.disturbances import case3_document
+    assert main(["simulate", "--scenario", "case3", "--engine", "cascade"]) == 2
+    assert "--engine cascade needs --sweep-metrics" in capsys.readouterr().err
+    doc = tmp_path / "d.json"
+    doc.write_text(json.dumps(case3_document()))
+    assert main(["simulate", "--scenario", "case3", "--sweep-metrics", "10", "--disturbance",
+                 str(doc)]) == 2
+    assert "takes the disturbance from the scenario" in capsys.readouterr().err
