@@ -341,6 +341,13 @@ class CascadeController:
         self.wrench = np.zeros(4)
         self.started = False
 
+    def set_trajectory(self, trajectory) -> None:
+        """Track `trajectory` (a Trajectory or reference.Segment) from the next step on; the
+        observer, filters and metrics keep their state."""
+        self.trajectory = trajectory
+        self.traj_kind = int(trajectory.code)
+        self.traj_p = trajectory.as_array()
+
     def reset(self, metrics: bool = True) -> None:
         """Forget the observer and filters (the next step restarts them); optionally the metrics."""
         self.started = False

@@ -76,7 +76,7 @@ def run_demo(args) -> int:
     out = Path(args.out or f"runs/demo-{datetime.now():%Y%m%d-%H%M%S}")
     out.mkdir(parents=True, exist_ok=True)
     doc = None if args.no_disturbance else case3_document(start_s=0.0, doc_id="demo-case3")
-    vehicle_args = ("--clock", "realtime") if args.realtime else ()
+    vehicle_args = ("--clock", "realtime" if args.realtime else "lockstep")
     clock = "real time" if args.realtime else "lockstep"
     con.print(f"[bold]quadsto-sitl demo[/]: vehicle ({clock}), offboard daemon (STO + BSMC), "
               f"{'case-3 disturbance over Zenoh' if doc else 'no disturbance'}; run folder {out}")

@@ -228,6 +228,11 @@ class OffboardCore:
         self.ctrl.traj_kind = hold.code
         self.ctrl.traj_p = hold.as_array()
 
+    def set_trajectory(self, trajectory) -> None:
+        """Fly `trajectory` (same clock: t = 0 at the start sample) from the next sample on."""
+        self.trajectory = trajectory
+        self.ctrl.set_trajectory(trajectory)
+
     # -- outputs ----------------------------------------------------------------------------
     @property
     def position_estimate(self) -> np.ndarray:

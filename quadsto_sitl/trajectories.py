@@ -17,6 +17,8 @@ from numba import njit
 
 HELIX, HOVER, FIGURE8 = 0, 1, 2
 KINDS = {"helix": HELIX, "hover": HOVER, "figure8": FIGURE8}
+SEGMENT = 3  # quadsto_sitl.reference.Segment: [t0, T, 4 x 6 quintic coefficients, 4 rates]
+N_SEGMENT_P = 30
 
 # Parameter vector layout.
 (T_AMP_PHI, T_W_PHI, T_AMP_THETA, T_W_THETA, T_AMP_PSI, T_W_PSI,
@@ -80,8 +82,38 @@ def _sin3(a, w, t):
 
 
 @njit(cache=True)
+def _segment(p, t, r, dr, ddr) -> None:
+    """A reference.Segment: quintics in tau = t - t0 for [psi x y z], then constant rates."""
+    tau = t - p[0]
+    if tau < 0.0:
+        tau = 0.0
+    big_t = p[1]
+    extra = 0.0
+    if tau > big_t:
+        extra = tau - big_t
+        tau = big_t
+    for j in range(2):
+        r[j], dr[j], ddr[j] = 0.0, 0.0, 0.0
+    for ch in range(4):
+        b = 2 + 6 * ch
+        c0, c1, c2, c3, c4, c5 = p[b], p[b + 1], p[b + 2], p[b + 3], p[b + 4], p[b + 5]
+        pos = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
+        vel = c1 + tau * (2.0 * c2 + tau * (3.0 * c3 + tau * (4.0 * c4 + tau * 5.0 * c5)))
+        acc = 2.0 * c2 + tau * (6.0 * c3 + tau * (12.0 * c4 + tau * 20.0 * c5))
+        if extra > 0.0:
+            vf = p[26 + ch]
+            pos += vf * extra
+            vel = vf
+            acc = 0.0
+        r[2 + ch], dr[2 + ch], ddr[2 + ch] = pos, vel, acc
+
+
+@njit(cache=True)
 def reference(kind, p, t, r, dr, ddr) -> None:
     """Fill r, dr, ddr (length 6, channels phi theta psi x y z) at time t."""
+    if kind == SEGMENT:
+        _segment(p, t, r, dr, ddr)
+        return
     r[0], dr[0], ddr[0] = _sin3(p[T_AMP_PHI], p[T_W_PHI], t)
     # theta_d = A cos(w t)
     w = p[T_W_THETA]

@@ -64,7 +64,7 @@ def test_daemon_killed_vehicle_fails_safe_and_lands_then_a_new_daemon_rearms():
                                         "--trajectory", "hover") as d1:
         with Relay(d1.port) as relay, launch_vehicle(
                 "--clock", "realtime", "--control-ms", "4", "--sensors", "partial",
-                "--setpoint-timeout-s", "1.0", gcs_target=gcs.port,
+                "--setpoint-timeout-s", "1.0", "--failsafe", "land", gcs_target=gcs.port,
                 offboard_target=relay.port) as v:
             log = GcsLog(gcs)
             wait_for(lambda: _flying(d1), 60, "daemon never armed")

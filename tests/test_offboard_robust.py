@@ -51,7 +51,7 @@ def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises(
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "5", "--trajectory", "hover") as d:
         with Relay(d.port) as relay, launch_vehicle(
                 "--clock", "realtime", "--control-ms", "4", "--sensors", "partial",
-                gcs_target=gcs.port, offboard_target=relay.port) as v:
+                "--failsafe", "land", gcs_target=gcs.port, offboard_target=relay.port) as v:
             wait_for(lambda: _armed(d), 60, "daemon never armed")
             time.sleep(1.5)
             relay.cut.set()

@@ -93,7 +93,8 @@ def test_controller_loss_in_real_time_triggers_failsafe_and_landing(sitl_flight)
         daemon.stop()
 
     flight = sitl_flight(duration_s=30.0, keep_vehicle=True, on_running=lose_controller,
-                         vehicle_args=("--clock", "realtime", "--setpoint-timeout-s", "0.5"))
+                         vehicle_args=("--clock", "realtime", "--setpoint-timeout-s", "0.5",
+                                      "--failsafe", "land"))
     g = flight.telemetry
     assert flight.summary["stopped_by"] == "SIGTERM"
     critical = g.wait_for("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL,

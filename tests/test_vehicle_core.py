@@ -101,7 +101,7 @@ def test_failsafe_land_then_disarm_and_rearm():
 
 def test_failsafe_disarm_action():
     c = make(initial_altitude_m=5.0)
-    c.params.set("QS_FS_ACTION", FS_DISARM)
+    c.params.set("COM_OBL_RC_ACT", FS_DISARM)
     c.params.set("COM_OF_LOSS_T", 0.1)
     c.arm()
     c.submit_setpoint([0, 0, 0, HOVER])

@@ -15,7 +15,8 @@ import pytest
 
 from quadsto_sitl.params import Airframe
 from vehicle.config import VehicleConfig
-from vehicle.handlers import COMMANDS, TABLE, Dispatcher, Result
+from vehicle import commands
+from vehicle.handlers import COMMANDS, TABLE, Dispatcher, Result, merge
 from vehicle.runner import VehicleProcess
 from vehicle.telemetry import mavlink
 
@@ -115,7 +116,16 @@ def test_dispatcher_merges_tables_and_refuses_duplicates():
     assert d.table["MISSION_COUNT"] is extra["MISSION_COUNT"]
     with pytest.raises(ValueError, match="COMMAND_LONG"):
         Dispatcher(TABLE, {"COMMAND_LONG": extra["MISSION_COUNT"]})
-    assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM in COMMANDS
+    assert mavlink.MAV_CMD_REQUEST_MESSAGE in COMMANDS
+    with pytest.raises(ValueError, match="512"):
+        merge(COMMANDS, {mavlink.MAV_CMD_REQUEST_MESSAGE: None})
+
+
+def test_runner_merges_the_flight_tables(proc):
+    assert proc.dispatch.table["SET_ACTUATOR_CONTROL_TARGET"] is commands.TABLE[
+        "SET_ACTUATOR_CONTROL_TARGET"]
+    assert proc.commands[mavlink.MAV_CMD_NAV_TAKEOFF] is commands.COMMANDS[
+        mavlink.MAV_CMD_NAV_TAKEOFF]
 
 
 def test_handlers_do_not_import_the_runner():

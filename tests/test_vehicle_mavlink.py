@@ -114,15 +114,15 @@ def _set(v, peer, name, value):
 
 def test_parameter_read_and_set(sitl):
     v, gcs, _ = sitl
-    by_name = _read(v, gcs, "QS_FS_ACTION")
+    by_name = _read(v, gcs, "COM_OBL_RC_ACT")
     by_index = _read(v, gcs, None, by_name.param_index)
-    assert by_index.param_id == "QS_FS_ACTION" and by_index.param_value == by_name.param_value
+    assert by_index.param_id == "COM_OBL_RC_ACT" and by_index.param_value == by_name.param_value
     m = _set(v, gcs, "COM_OF_LOSS_T", 2.5)
     assert m.param_value == 2.5
     assert _read(v, gcs, "COM_OF_LOSS_T").param_value == 2.5
     # Refused: read-only, out of range, NaN -> PARAM_VALUE with the unchanged value.
     assert _set(v, gcs, "MAV_SYS_ID", 9.0).param_value == 1.0
-    assert _set(v, gcs, "QS_FS_ACTION", 7.0).param_value == 0.0
+    assert _set(v, gcs, "COM_OBL_RC_ACT", 9.0).param_value == 5.0  # hold, the default
     assert _set(v, gcs, "COM_OF_LOSS_T", float("nan")).param_value == 2.5
     st = gcs.seen_or_recv("STATUSTEXT", 2.0, cond=lambda m: "MAV_SYS_ID is read-only" in m.text)
     assert st is not None

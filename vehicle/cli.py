@@ -25,7 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadsto-vehicle", description=__doc__.split("\n\n")[0])
     a = p.add_argument
     a("--instance", type=int, default=0, help="instance i: sysid 1+i, PX4 SITL ports (+i)")
-    a("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    a("--clock", choices=("lockstep", "realtime"), default="realtime",
+      help="realtime (default): steps paced by the wall clock, as PX4 SITL appears to a ground "
+      "station; lockstep: each step waits for the controller's stamped setpoint")
     a("--speed-factor", type=float, default=1.0, help="real-time mode: sim seconds per wall second")
     a("--control-ms", type=int, default=4, help="control step, whole milliseconds (default 4)")
     a("--physics-hz", type=int, default=1000,
@@ -47,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--offboard-target", metavar="HOST:PORT", help="controller (default 127.0.0.1:14540+i)")
     a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL)")
     a("--setpoint-timeout-s", type=float, default=1.0, help="setpoint loss timeout (sim time)")
-    a("--failsafe", choices=("land", "disarm"), default="land", help="action on setpoint loss")
+    a("--failsafe", choices=("hold", "land", "return", "disarm"), default="hold",
+      help="action on offboard setpoint loss (COM_OBL_RC_ACT; default hold, as PX4 without RC)")
     a("--tlog", metavar="PATH", help="write a telemetry log of both directions")
     a("--signing-key", metavar="HEX|FILE", help="MAVLink 2 signing key (64 hex digits or file)")
     a("--stats-file", metavar="PATH", help="JSON counters, rewritten every second and at exit")

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from quadsto_sitl.params import ConfigError
 
 from .core import CoreConfig
+from .params_table import FS_BY_NAME
 from .telemetry import Home
 
 Address = tuple[str, int]
@@ -35,7 +36,7 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
 @dataclass(frozen=True)
 class VehicleConfig:
     instance: int = 0
-    clock: str = "lockstep"  # "lockstep" | "realtime"
+    clock: str = "realtime"  # "realtime" | "lockstep" (asked for by the daemon, demo, tests)
     speed_factor: float = 1.0
     core: CoreConfig = field(default_factory=CoreConfig)
     airframe_path: str | None = None
@@ -53,7 +54,7 @@ class VehicleConfig:
     disturbance_bounds_path: str | None = None
     home: Home = field(default_factory=Home)
     setpoint_timeout_s: float = 1.0
-    failsafe_action: str = "land"  # "land" | "disarm"
+    failsafe_action: str = "hold"  # "hold" | "land" | "return" | "disarm" (COM_OBL_RC_ACT)
     resend_s: float = 0.25
     max_steps: int | None = None
     max_wall_s: float | None = None
@@ -65,8 +66,8 @@ class VehicleConfig:
             raise ConfigError(f"clock must be lockstep or realtime, got {self.clock!r}")
         if not (math.isfinite(self.speed_factor) and self.speed_factor > 0):
             raise ConfigError("speed factor must be a finite number > 0")
-        if self.failsafe_action not in ("land", "disarm"):
-            raise ConfigError("failsafe action must be land or disarm, got "
+        if self.failsafe_action not in FS_BY_NAME:
+            raise ConfigError("failsafe action must be hold, land, return or disarm, got "
                               f"{self.failsafe_action!r}")
         if not (math.isfinite(self.setpoint_timeout_s) and self.setpoint_timeout_s > 0):
             raise ConfigError("setpoint timeout must be > 0 s")

@@ -22,9 +22,13 @@ What the vehicle does, exactly (the runner only adds I/O around it):
    the plant integrates n = physics_hz T / 1000 RK4 sub-steps of T/n, the disturbance
    (DisturbanceSet table, or None) evaluated at each sub-step start t_k + i T/n, t_k computed as
    ``k * control_us / 1e6``. Then k += 1 and the failsafe rules run in integer microseconds:
-   armed, not in failsafe and ``t_{k+1} - t_last_setpoint > COM_OF_LOSS_T`` enters failsafe
-   (action QS_FS_ACTION: land, or disarm at once); a landing vehicle that has rested on the
-   ground for ``land_disarm_s`` disarms. Failsafe ends only with an explicit arm().
+   armed, under external control (a setpoint accepted since arming), not in failsafe and
+   ``t_{k+1} - t_last_setpoint > COM_OF_LOSS_T`` loses offboard; COM_OBL_RC_ACT says what
+   follows: land (failsafe "land", the built-in lander), disarm at once (failsafe "disarm"), or
+   hold / return, which the onboard autopilot flies (``loss_action`` tells the process; no
+   failsafe state, external control ends). A landing vehicle that has rested on the ground for
+   ``land_disarm_s`` disarms. Failsafe ends only with an explicit arm(). The onboard
+   autopilot's command enters by ``pilot()`` (armed, no failsafe), without the loss timer.
 
 Around it, the process (vehicle.runner) does, in lockstep: publish ATTITUDE then
 LOCAL_POSITION_NED of step k on the offboard link (re-sent unchanged every ``--resend-s`` of wall
@@ -55,7 +59,7 @@ from quadsto_sitl.params import Airframe, ConfigError
 from quadsto_sitl.rigidbody import RigidBodyPlant
 
 from .failsafe import land_command
-from .params_table import FS_DISARM, ParamTable
+from .params_table import FS_DISARM, FS_LAND, FS_RETURN, FS_TERMINATE, ParamTable
 
 # MAV_STATE and MAV_LANDED_STATE values (common dialect).
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
@@ -145,6 +149,8 @@ class VehicleCore:
         self.command_thrust_n = 0.0
         self.command_torque_nm = np.zeros(3)
         self.last_setpoint_us = 0
+        self.external = False  # a setpoint was accepted since arming: the loss timer runs
+        self.loss_action: int | None = None  # hold/return after an offboard loss, for the process
         self.ground_since_us: int | None = None
         self.applied_controls = np.zeros(8)
         self.applied_time_us = 0  # start of the step the applied controls were held over
@@ -217,6 +223,7 @@ class VehicleCore:
         self.command_thrust_n = 0.0
         self.command_torque_nm[:] = 0.0
         self.last_setpoint_us = self.time_us
+        self.external = False
         self.ground_since_us = None
         if not was:
             events.append(("INFO", "Armed"))
@@ -247,7 +254,16 @@ class VehicleCore:
         self.command_thrust_n = w.thrust_n
         self.command_torque_nm[:] = w.torque_flu_nm
         self.last_setpoint_us = self.time_us
+        self.external = True
         return (SetpointStatus.CLAMPED if w.n_clamped else SetpointStatus.ACCEPTED), w.n_clamped
+
+    def pilot(self, thrust_n: float, torque_flu_nm) -> None:
+        """Hold the onboard autopilot's wrench (armed, no failsafe); ends external control."""
+        if not self.armed or self.failsafe is not None:
+            return
+        self.command_thrust_n = float(thrust_n)
+        self.command_torque_nm[:] = torque_flu_nm
+        self.external = False
 
     # ------------------------------------------------------------------ the step
     def step(self, table: np.ndarray | None = None) -> list[tuple[str, str]]:
@@ -273,17 +289,24 @@ class VehicleCore:
 
     def _rules(self) -> list[tuple[str, str]]:
         now = self.time_us
-        if self.armed and self.failsafe is None:
+        if self.armed and self.failsafe is None and self.external:
             timeout_us = int(round(self.params["COM_OF_LOSS_T"] * 1e6))
             if now - self.last_setpoint_us > timeout_us:
                 lost = (now - self.last_setpoint_us) / 1e6
-                if int(self.params["QS_FS_ACTION"]) == FS_DISARM:
+                action = int(self.params["COM_OBL_RC_ACT"])
+                if action in (FS_TERMINATE, FS_DISARM):
                     self.failsafe = "disarm"
                     return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, disarming")] \
                         + self.disarm("failsafe")
-                self.failsafe = "land"
-                self.ground_since_us = None
-                return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, landing")]
+                if action == FS_LAND:
+                    self.failsafe = "land"
+                    self.ground_since_us = None
+                    return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, landing")]
+                self.external = False
+                self.loss_action = action
+                what = "returning" if action == FS_RETURN else "holding"
+                return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, {what} "
+                         f"(COM_OBL_RC_ACT {action})")]
         if self.armed and self.failsafe == "land":
             if self.plant.on_ground:
                 if self.ground_since_us is None:

@@ -7,8 +7,9 @@ never sends or steps itself; the loop (vehicle.runner) does. Handlers are looked
 type in tables (dicts type -> handler) merged by ``Dispatcher``; to add messages, write a
 module with its own table and pass it to the runner's Dispatcher (see vehicle.runner).
 
-Every COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK, looked up by command id in ``COMMANDS``:
-ARM_DISARM (400), GET_HOME_POSITION (410), GET_MESSAGE_INTERVAL (510), SET_MESSAGE_INTERVAL
+Every COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK, looked up by command id in the vehicle's
+merged command tables (``COMMANDS`` here, vehicle.commands.COMMANDS for flying):
+GET_HOME_POSITION (410), GET_MESSAGE_INTERVAL (510), SET_MESSAGE_INTERVAL
 (511), REQUEST_MESSAGE (512; 148 AUTOPILOT_VERSION, 242 HOME_POSITION and every streamable
 message), REQUEST_AUTOPILOT_CAPABILITIES (520); anything else MAV_RESULT_UNSUPPORTED. MAVLink
 FTP gets a NAK. PARAM_REQUEST_LIST is answered at most once per PARAM_LIST_INTERVAL_S per link
@@ -23,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from .config import VehicleConfig
-from .core import SetpointStatus, VehicleCore
+from .core import VehicleCore
 from .counters import Counters
 from .link import Link
 from .params_table import STREAM_PARAMS, ParamTable
@@ -67,6 +68,10 @@ class Vehicle(Protocol):
     params: ParamTable
     counters: Counters
     streams: dict[str, StreamScheduler]
+    commands: dict[int, Any]   # command id -> CommandHandler (merged tables)
+    onboard: Any               # vehicle.autopilot.Onboard: flight modes + autopilot
+
+    def announce(self, key: str, text: str) -> list: ...
 
     def now(self) -> float: ...
 
@@ -76,16 +81,22 @@ class Vehicle(Protocol):
 Handler = Callable[[Vehicle, Link, Any], Result]
 
 
+def merge(*tables: Mapping) -> dict:
+    """One dict from handler tables; a key claimed twice is an error."""
+    out: dict = {}
+    for t in tables:
+        for key, fn in t.items():
+            if key in out:
+                raise ValueError(f"two handlers for {key}")
+            out[key] = fn
+    return out
+
+
 class Dispatcher:
     """Message type -> handler, merged from tables; a type claimed twice is an error."""
 
     def __init__(self, *tables: Mapping[str, Handler]) -> None:
-        self.table: dict[str, Handler] = {}
-        for t in tables:
-            for name, fn in t.items():
-                if name in self.table:
-                    raise ValueError(f"two handlers for {name}")
-                self.table[name] = fn
+        self.table: dict[str, Handler] = merge(*tables)
 
     def __call__(self, vehicle: Vehicle, link: Link, msg) -> Result:
         t = msg.get_type()
@@ -96,37 +107,13 @@ class Dispatcher:
         return fn(vehicle, link, msg)
 
 
-# ---------------------------------------------------------------------- setpoints
-def _setpoint(v: Vehicle, link: Link, msg) -> Result:
-    c = v.counters
-    if msg.group_mlx != 0:
-        c.note("setpoint_wrong_group", f"group_mlx {msg.group_mlx} (only group 0)")
-        return NOTHING()
-    core = v.core
-    lockstep = v.cfg.clock == "lockstep"
-    if lockstep and msg.time_usec != core.time_us:
-        c.note("setpoint_stale", f"time_usec {msg.time_usec} while waiting for {core.time_us}")
-        return NOTHING()
-    status, n_clamped = core.submit_setpoint(msg.controls, msg.time_usec)
-    if status is SetpointStatus.NONFINITE:
-        c.note("setpoint_nonfinite", f"rejected whole: {list(msg.controls)}")
-    elif n_clamped:
-        c.note("setpoint_clamped", f"{n_clamped} value(s) clamped", n=1)
-    if status is SetpointStatus.IGNORED_DISARMED or status is SetpointStatus.IGNORED_FAILSAFE:
-        c.count(f"setpoint_{status.value}")
-    elif status is not SetpointStatus.NONFINITE:
-        c.count("setpoint_accepted")
-    # The stamped reply releases step k (even a rejected one: the command is held).
-    return Result(advance=lockstep)
-
-
 # ---------------------------------------------------------------------- commands
 CommandHandler = Callable[[Vehicle, Link, Any, tuple], Result]
 
 
 def _command(v: Vehicle, link: Link, msg) -> Result:
     """COMMAND_LONG / COMMAND_INT -> the handler for its command id, or UNSUPPORTED."""
-    fn = COMMANDS.get(msg.command)
+    fn = v.commands.get(msg.command)
     p = (msg.param1, msg.param2, msg.param3, msg.param4)
     if fn is None:
         v.counters.note("command_unsupported", f"command {msg.command}")
@@ -136,13 +123,6 @@ def _command(v: Vehicle, link: Link, msg) -> Result:
 
 def _ack(msg, result: int) -> Result:
     return Result([command_ack(msg.command, result, msg)])
-
-
-def _arm_disarm(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    if not math.isfinite(p[0]):
-        return _ack(msg, DENIED)
-    events = v.core.arm() if p[0] >= 0.5 else v.core.disarm("command")
-    return _ack(msg, ACCEPTED).say(events)
 
 
 def _set_message_interval(v: Vehicle, link: Link, msg, p: tuple) -> Result:
@@ -171,7 +151,6 @@ def _reply_with(msgid: int) -> CommandHandler:
 
 
 COMMANDS: dict[int, CommandHandler] = {
-    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
     mavlink.MAV_CMD_REQUEST_MESSAGE: _request_message,
@@ -269,7 +248,6 @@ def _ping(v: Vehicle, link: Link, msg) -> Result:
 
 
 TABLE: dict[str, Handler] = {
-    "SET_ACTUATOR_CONTROL_TARGET": _setpoint,
     "COMMAND_LONG": _command,
     "COMMAND_INT": _command,
     "PARAM_REQUEST_LIST": _param_list,

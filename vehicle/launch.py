@@ -112,13 +112,15 @@ class VehicleHandle:
 
 def launch_vehicle(*args: str, gcs_target: int | None = None, offboard_target: int | None = None,
                    no_zenoh: bool = True, timeout_s: float = 60.0,
-                   env: dict | None = None) -> VehicleHandle:
+                   env: dict | None = None, clock: str = "lockstep") -> VehicleHandle:
     """Start ``python -m vehicle.cli`` on free loopback ports and wait for its ready line.
 
     ``gcs_target``/``offboard_target`` are the peers' UDP ports on 127.0.0.1; ``args`` are more
-    CLI flags (they may override the binds). Raises RuntimeError if it does not get ready.
+    CLI flags (they may override the binds and ``--clock``). The clock is lockstep unless asked
+    otherwise (a bare ``quadsto-vehicle`` runs in real time; tests and tools want lockstep).
+    Raises RuntimeError if it does not get ready.
     """
-    cmd = [sys.executable, "-m", "vehicle.cli", "--gcs-bind", "127.0.0.1:0",
+    cmd = [sys.executable, "-m", "vehicle.cli", "--clock", clock, "--gcs-bind", "127.0.0.1:0",
            "--offboard-bind", "127.0.0.1:0"]
     if gcs_target is not None:
         cmd += ["--gcs-target", f"127.0.0.1:{gcs_target}"]

@@ -42,7 +42,10 @@ DEFAULT_GCS_RATES_HZ = {"QS_SR_ATT": 50.0, "QS_SR_LPOS": 30.0, "QS_SR_ATTQ": 10.
                         "QS_SR_GPOS": 5.0, "QS_SR_SYS": 1.0, "QS_SR_EXT": 1.0,
                         "QS_SR_HOME": 0.5, "QS_SR_ACT": 10.0}
 
-FS_LAND, FS_DISARM = 0, 1
+# COM_OBL_RC_ACT values (PX4's enum). Without RC, position/altitude/manual mean hold.
+FS_POSITION, FS_ALTITUDE, FS_MANUAL, FS_RETURN, FS_LAND, FS_HOLD, FS_TERMINATE, FS_DISARM = \
+    range(8)
+FS_BY_NAME = {"hold": FS_HOLD, "land": FS_LAND, "return": FS_RETURN, "disarm": FS_DISARM}
 
 
 def default_specs(airframe: Airframe, sysid: int, control_ms: int, physics_hz: int,
@@ -62,9 +65,22 @@ def default_specs(airframe: Airframe, sysid: int, control_ms: int, physics_hz: i
         ParamSpec("QS_TRQ_Y_MAX", ty, 1e-9, big, True, "yaw torque for controls[2] = 1 (N m)"),
         ParamSpec("COM_OF_LOSS_T", setpoint_timeout_s, 0.001, 3600, True,
                   "setpoint loss timeout, simulated time (s)"),
-        ParamSpec("QS_FS_ACTION", float(failsafe_action), 0, 1, True,
-                  "failsafe on setpoint loss: 0 land, 1 disarm"),
+        ParamSpec("COM_OBL_RC_ACT", float(failsafe_action), 0, 7, True,
+                  "offboard loss: 0-2,5 hold, 3 return, 4 land, 6-7 disarm"),
         ParamSpec("QS_LAND_SPEED", 0.7, 0.05, 10, True, "failsafe landing descent rate (m/s)"),
+        # PX4's names for the flight modes' references (vehicle.modes, quadsto_sitl.reference).
+        ParamSpec("MIS_TAKEOFF_ALT", 2.5, 0.5, 1000, True, "takeoff altitude above home (m)"),
+        ParamSpec("MPC_XY_CRUISE", 5.0, 0.1, 20, True, "horizontal cruise speed (m/s)"),
+        ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, 0.1, 8, True, "climb speed limit (m/s)"),
+        ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, 0.1, 4, True, "descent speed limit (m/s)"),
+        ParamSpec("MPC_ACC_HOR", 3.0, 0.2, 15, True, "horizontal acceleration limit (m/s^2)"),
+        ParamSpec("MPC_ACC_UP_MAX", 4.0, 0.2, 15, True, "vertical acceleration limit (m/s^2)"),
+        ParamSpec("MPC_TKO_SPEED", 1.5, 0.1, 5, True, "takeoff climb speed (m/s)"),
+        ParamSpec("MPC_LAND_SPEED", 0.7, 0.1, 3, True, "landing descent speed (m/s)"),
+        ParamSpec("MPC_YAWRAUTO_MAX", 45.0, 1, 360, True, "yaw rate limit in auto modes (deg/s)"),
+        ParamSpec("NAV_ACC_RAD", 2.0, 0.05, 200, True, "waypoint acceptance radius (m)"),
+        ParamSpec("RTL_RETURN_ALT", 60.0, 0.5, 1000, True, "return altitude above home (m)"),
+        ParamSpec("COM_DISARM_LAND", 2.0, -1, 20, True, "auto-disarm after landing (s, <= 0 off)"),
         ParamSpec("QS_MASS_KG", airframe.mass_kg, 0, big, False, "airframe mass (kg)"),
         ParamSpec("QS_IXX", airframe.ixx_kgm2, 0, big, False, "inertia x (kg m^2)"),
         ParamSpec("QS_IYY", airframe.iyy_kgm2, 0, big, False, "inertia y (kg m^2)"),

@@ -10,6 +10,7 @@ streams by wall clock from each link's StreamScheduler; STATUSTEXT on both links
 from __future__ import annotations
 
 import json
+import math
 import os
 import select
 import signal
@@ -24,10 +25,12 @@ from .clock import LockstepClock, RealtimeClock
 from .config import VehicleConfig
 from .core import VehicleCore
 from .counters import Counters
-from .handlers import TABLE as BASE_HANDLERS, Dispatcher, Result
+from . import commands, handlers
+from .autopilot import Onboard
+from .handlers import Dispatcher, Result, merge
+from .modes import GoTo
 from .link import Link
-from .params_table import (DEFAULT_GCS_RATES_HZ, FS_DISARM, FS_LAND, STREAM_PARAMS, ParamTable,
-                           default_specs)
+from .params_table import DEFAULT_GCS_RATES_HZ, FS_BY_NAME, STREAM_PARAMS, ParamTable, default_specs
 from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, AUTOPILOT_VERSION,
                       EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, HEARTBEAT, HOME_POSITION,
                       LOCAL_POSITION_NED, SYS_STATUS, StreamScheduler)
@@ -50,7 +53,7 @@ class VehicleProcess:
         self.airframe = airframe
         self.out = out
         self.counters = Counters(err)
-        action = FS_DISARM if cfg.failsafe_action == "disarm" else FS_LAND
+        action = FS_BY_NAME[cfg.failsafe_action]
         self.params = ParamTable(default_specs(airframe, cfg.sysid, cfg.core.control_ms,
                                                cfg.core.physics_hz, cfg.setpoint_timeout_s,
                                                action))
@@ -71,7 +74,14 @@ class VehicleProcess:
         self.realtime = None if self.lockstep else RealtimeClock(cfg.core.control_ms / 1000.0,
                                                                  cfg.speed_factor)
         self.channel = None
-        self.dispatch = Dispatcher(BASE_HANDLERS)
+        self.onboard = Onboard(airframe, self.core)
+        # Handler tables: add a module's TABLE (message type -> handler) / COMMANDS (command
+        # id -> handler) here; a type or command claimed twice is refused at start.
+        self.dispatch = Dispatcher(handlers.TABLE, commands.TABLE)
+        self.commands = merge(handlers.COMMANDS, commands.COMMANDS)
+        self._announced: dict[str, float] = {}
+        self._waiting_said_s = now
+        self._last_step_s = now
         self._warm_up(airframe, cfg)
         self._chunk_id = 0
         self._stop = False
@@ -90,6 +100,9 @@ class VehicleProcess:
         scratch.submit_setpoint([0.0, 0.0, 0.0, 0.5])
         scratch.step(case3_set().table)
         scratch.step(None)
+        pilot = Onboard(airframe, scratch)  # the onboard cascade and its reference planner
+        pilot.autopilot.fly(GoTo((0.0, 0.0, -1.0)), scratch.telemetry())
+        pilot.autopilot.step(scratch.telemetry())
         mav = tm.mavlink.MAVLink(None, cfg.sysid, 1)
         for m in (tm.heartbeat(scratch), tm.attitude(scratch), tm.local_position_ned(scratch),
                   tm.attitude_quaternion(scratch), tm.global_position_int(scratch, cfg.home),
@@ -109,7 +122,7 @@ class VehicleProcess:
         """The message `msgid` as the vehicle would send it now, or None if it has none."""
         core, home = self.core, self.cfg.home
         builders = {
-            HEARTBEAT: lambda: tm.heartbeat(core),
+            HEARTBEAT: lambda: tm.heartbeat(core, self.onboard.custom_mode),
             SYS_STATUS: lambda: tm.sys_status(core, self.errors_comm()),
             ATTITUDE: lambda: tm.attitude(core),
             ATTITUDE_QUATERNION: lambda: tm.attitude_quaternion(core),
@@ -133,6 +146,14 @@ class VehicleProcess:
                 for link in self.links:
                     link.send(m)
 
+    def announce(self, key: str, text: str, interval_s: float = 1.0) -> list:
+        """[("WARNING", text)] at most once per interval_s (wall clock) per key, else []."""
+        now = self.now()
+        if now - self._announced.get(key, -math.inf) < interval_s:
+            return []
+        self._announced[key] = now
+        return [("WARNING", text)]
+
     def announce_security(self) -> None:
         """STATUSTEXT WARNING with the signing rejections since the last call (if any)."""
         counts = tuple(self.counters.counts.get(n, 0) for n in SECURITY_COUNTERS)
@@ -153,13 +174,16 @@ class VehicleProcess:
         if self.channel is not None:
             events += self.channel.poll(self.core.time_us / 1e6)
             table = self.channel.table
+        self.onboard.before_step()
         events += self.core.step(table)
+        events += self.onboard.after_step()
         if events:
             self.statustext(events)
         if self.lockstep is not None:
             self.publish_step()
             self.lockstep.published(self.core.k, self.now())
         self.counters.count("steps")
+        self._last_step_s = self.now()
 
     # ---------------------------------------------------------------- lifecycle
     def start_channel(self) -> None:
@@ -259,6 +283,7 @@ class VehicleProcess:
                         self.counters.count("resends")
                     self.publish_step()
                 deadline = self.lockstep.next_deadline()
+                self._say_waiting(now)
             else:
                 if self.realtime.due(now):
                     self.advance()
@@ -297,6 +322,13 @@ class VehicleProcess:
                                            f"{msg.get_type()}: {type(exc).__name__}: {exc}")
                         continue
                     self.apply(link, result)
+
+    def _say_waiting(self, now: float) -> None:
+        """Lockstep: once a second without a step, say what the vehicle waits for."""
+        if now - max(self._waiting_said_s, self._last_step_s) >= 1.0:
+            self._waiting_said_s = now
+            self.statustext([("INFO", f"Lockstep: waiting for SET_ACTUATOR_CONTROL_TARGET "
+                              f"time_usec {self.core.time_us} on the offboard link")])
 
     def apply(self, link: Link, result: Result) -> None:
         """Carry out a handler's Result: statustexts (every link), replies, then the step."""

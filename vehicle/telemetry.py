@@ -41,11 +41,15 @@ class Home:
     alt_m: float = 488.0
 
 
-def heartbeat(core: VehicleCore) -> mavlink.MAVLink_message:
+def heartbeat(core: VehicleCore, custom_mode: int | None = None) -> mavlink.MAVLink_message:
+    """HEARTBEAT with PX4's custom_mode (vehicle.modes); without one, the actuator-only view:
+    AUTO.LAND in the failsafe lander, else OFFBOARD."""
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if core.armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    if core.failsafe == "land":
+    if custom_mode is not None:
+        custom = custom_mode
+    elif core.failsafe == "land":
         custom = (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LAND << 24)
     else:
         custom = PX4_MAIN_OFFBOARD << 16
@@ -75,6 +79,15 @@ def _lat_lon(home: Home, north_m: float, east_m: float) -> tuple[int, int]:
     east_radius_m = EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
     lon = home.lon_deg + math.degrees(east_m / east_radius_m)
     return _i32(lat * 1e7), _i32(lon * 1e7)
+
+
+def ned_from_global(home: Home, lat_deg: float, lon_deg: float, alt_amsl_m: float
+                    ) -> tuple[float, float, float]:
+    """Local NED (m) of a global point: the inverse of the flat-earth projection above."""
+    north = math.radians(lat_deg - home.lat_deg) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - home.lon_deg) * EARTH_RADIUS_M * math.cos(
+        math.radians(home.lat_deg))
+    return north, east, home.alt_m - alt_amsl_m
 
 
 def _i16(v: float) -> int:

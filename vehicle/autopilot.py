@@ -1,0 +1,163 @@
+"""The vehicle's onboard autopilot: the paper's cascade on the vehicle's own measurements.
+
+`Autopilot` runs quadsto_sitl.offboard_core.OffboardCore, the very class the offboard daemon
+runs (STO on the measured [phi theta psi x y z], position BSMC -> attitude BSMC), once per
+control step on the step's telemetry (float32 NED/FRD, with the configured sensor noise) and
+hands the wrench to VehicleCore.pilot. Its references are quadsto_sitl.reference segments,
+planned to each goal with the limits of PX4's MPC_* parameters and re-planned from the current
+reference state, so position, velocity and acceleration stay continuous across goal changes.
+
+`Onboard` joins the flight-mode machine (vehicle.modes) to the autopilot and the core: it turns
+the machine's Decisions into arming, goals and STATUSTEXTs. No sockets here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from quadsto_sitl import frames
+from quadsto_sitl.cascade import CascadeConfig
+from quadsto_sitl.offboard_core import OffboardCore
+from quadsto_sitl.params import Airframe
+from quadsto_sitl.reference import Limits, hold, plan
+
+from .core import Telemetry, VehicleCore
+from .modes import Decision, External, FlightModes, GoTo, Idle, Mode, Sample, Velocity
+
+
+def _paper(position_ned) -> np.ndarray:
+    return np.array([position_ned[0], -position_ned[1], -position_ned[2]], dtype=np.float64)
+
+
+class Autopilot:
+    """Goals (vehicle.modes GoTo / Velocity) -> smooth references -> cascade wrench."""
+
+    def __init__(self, airframe: Airframe, core: VehicleCore,
+                 config: CascadeConfig = CascadeConfig()) -> None:
+        self.airframe = airframe
+        self.vcore = core
+        self.config = config
+        self.period_s = core.cfg.control_ms / 1000.0
+        self.oc: OffboardCore | None = None
+        self.segment = None
+        self.goal = None
+        self.start_ms = 0
+
+    @property
+    def engaged(self) -> bool:
+        return self.oc is not None
+
+    def limits(self, speed_mps: float = math.nan) -> Limits:
+        p = self.vcore.params
+        return Limits(p["MPC_XY_CRUISE"], p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"],
+                      p["MPC_ACC_HOR"], p["MPC_ACC_UP_MAX"],
+                      math.radians(p["MPC_YAWRAUTO_MAX"])).with_horizontal_speed(speed_mps)
+
+    def _t(self, tel: Telemetry) -> float:
+        return (tel.time_boot_ms - self.start_ms) * 1e-3
+
+    def disengage(self) -> None:
+        self.oc, self.segment, self.goal = None, None, None
+
+    def fly(self, goal, tel: Telemetry) -> None:
+        """Plan the reference to `goal` from the state at this step (engaging if needed)."""
+        start = None
+        if self.oc is None:
+            self.oc = OffboardCore(self.airframe, hold(0.0, [0.0] * 4), self.config,
+                                   self.vcore.scales(),
+                                   duration_s=math.inf, period_s=self.period_s)
+            self.oc.start()
+            self.start_ms = tel.time_boot_ms
+            _, _, psi = frames.euler_paper_from_ned(*tel.attitude[0:3])
+            pos, vel = _paper(tel.local_ned[0:3]), _paper(tel.local_ned[3:6])
+            start = ([psi, *pos], [0.0, *vel])
+        t0 = self._t(tel)
+        if isinstance(goal, GoTo):
+            target = [math.nan if math.isnan(goal.yaw_ned) else -goal.yaw_ned,
+                      *_paper(goal.position_ned)]
+            seg = plan(t0, self.limits(goal.speed_mps), previous=self.segment, start=start,
+                       position=target)
+        else:
+            v = _paper(goal.velocity_ned)
+            seg = plan(t0, self.limits(), previous=self.segment, start=start,
+                       velocity=[-goal.yaw_rate, *v])
+        self.segment, self.goal = seg, goal
+        self.oc.set_trajectory(seg)
+
+    def step(self, tel: Telemetry) -> np.ndarray | None:
+        """The wrench [thrust_n, tau_roll, tau_pitch, tau_yaw] (FLU) for this step, or None."""
+        if self.oc.process(tel.time_boot_ms, tel.attitude, tel.local_ned) is None:
+            return None
+        return self.oc.ctrl.wrench
+
+    def reached(self, tel: Telemetry, radius_m: float) -> bool:
+        """The reference has arrived; for a position goal the vehicle is within radius_m too."""
+        if self.segment is None or self._t(tel) < self.segment.end_s:
+            return False
+        if not isinstance(self.goal, GoTo):
+            return True
+        g = self.segment.goal()
+        return float(np.linalg.norm(_paper(tel.local_ned[0:3]) - g[1:4])) <= radius_m
+
+
+class Onboard:
+    """Flight modes + autopilot + core: Decisions carried out, one call per event."""
+
+    def __init__(self, airframe: Airframe, core: VehicleCore,
+                 config: CascadeConfig = CascadeConfig()) -> None:
+        self.core = core
+        self.modes = FlightModes(core.params)
+        self.autopilot = Autopilot(airframe, core, config)
+
+    def sample(self) -> Sample:
+        c = self.core
+        t = c.telemetry()
+        return Sample(c.time_us / 1e6, c.armed, c.plant.on_ground, tuple(t.local_ned[0:3]),
+                      t.attitude[2], c.failsafe is not None)
+
+    @property
+    def custom_mode(self) -> int:
+        if self.core.failsafe == "land":
+            return Mode.LAND.custom_mode  # the core's own failsafe lander
+        return self.modes.mode.custom_mode
+
+    def apply(self, d: Decision) -> list:
+        """Carry out a Decision; returns the STATUSTEXT events to send."""
+        texts = list(d.texts)
+        if d.arm is True:
+            texts = self.core.arm() + texts
+        elif d.arm is False:
+            texts += self.core.disarm(d.reason)
+        if d.goal is not None:
+            if isinstance(d.goal, (GoTo, Velocity)) and self.core.armed:
+                self.autopilot.fly(d.goal, self.core.telemetry())
+            else:
+                self.autopilot.disengage()
+        return texts
+
+    def before_step(self) -> None:
+        """The autopilot's (or idle) command for this step; External leaves the setpoints."""
+        c = self.core
+        if not c.armed or c.failsafe is not None or isinstance(self.modes.goal, External):
+            return
+        if isinstance(self.modes.goal, Idle) or not self.autopilot.engaged:
+            c.pilot(0.0, (0.0, 0.0, 0.0))
+            return
+        w = self.autopilot.step(c.telemetry())
+        if w is not None:
+            c.pilot(w[0], w[1:4])
+
+    def after_step(self) -> list:
+        """Mode logic after a physics step (offboard loss, takeoff done, landing, RTL phases)."""
+        texts = []
+        s = self.sample()
+        if self.core.loss_action is not None:
+            action, self.core.loss_action = self.core.loss_action, None
+            texts += self.apply(self.modes.offboard_lost(s, action))
+            s = self.sample()
+        reached = self.autopilot.engaged and self.autopilot.reached(
+            self.core.telemetry(), self.core.params["NAV_ACC_RAD"])
+        texts += self.apply(self.modes.step(s, reached))
+        return texts

@@ -1,0 +1,212 @@
+"""Flight commands and offboard setpoints: handlers that feed vehicle.modes through Onboard.
+
+Commands (COMMAND_LONG and COMMAND_INT alike; COMMAND_INT's x, y are degE7 in global frames):
+COMPONENT_ARM_DISARM (400; disarm in the air DENIED unless param2 = 21196), NAV_TAKEOFF (22;
+param7 AMSL, NaN = MIS_TAKEOFF_ALT; a value below home's altitude is taken as relative, as
+MAVProxy sends it), NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), DO_SET_MODE (176; param2/3 = PX4
+main/sub mode), DO_REPOSITION (192; MAVSDK goto_location: param1 speed, param4 yaw rad,
+lat/lon/alt AMSL), DO_CHANGE_SPEED (178), MISSION_START (300), DO_SET_HOME (179).
+
+Setpoints: SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED) and SET_POSITION_TARGET_GLOBAL_INT
+(GLOBAL_INT / GLOBAL_RELATIVE_ALT_INT) by type_mask: position (+ yaw) -> a GoTo, else
+velocity (+ yaw rate) -> a Velocity; acceleration/force-only and other frames are ignored.
+A used field that is not finite rejects the setpoint whole. SET_ACTUATOR_CONTROL_TARGET (group
+0) is the daemon's path: obeyed in OFFBOARD (or by an armed idle vehicle, which enters OFFBOARD).
+Whatever is ignored is counted and announced by STATUSTEXT at most once a second per kind.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .core import SetpointStatus
+from .handlers import ACCEPTED, DENIED, Handler, Result, Vehicle
+from .link import Link
+from .modes import FORCE_DISARM, GoTo, Mode, Velocity
+from .telemetry import command_ack, mavlink, ned_from_global
+
+GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: False,
+                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True,
+                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True}  # frame -> relative altitude
+POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 0b111, 0b111000, 0b111000000
+YAW_IGNORE, YAW_RATE_IGNORE = 1 << 10, 1 << 11
+
+
+def _decided(v: Vehicle, msg, decision) -> Result:
+    texts = v.onboard.apply(decision)
+    return Result([command_ack(msg.command, decision.result, msg)]).say(texts)
+
+
+def _global_params(msg) -> tuple[float, float, float, bool]:
+    """(lat_deg, lon_deg, alt_m, relative_alt) of a command's params 5-7."""
+    if msg.get_type() == "COMMAND_INT":
+        rel = GLOBAL_FRAMES.get(msg.frame, False)
+        return msg.x * 1e-7, msg.y * 1e-7, float(msg.z), rel
+    return float(msg.param5), float(msg.param6), float(msg.param7), False
+
+
+def _ned(v: Vehicle, lat: float, lon: float, alt: float, relative: bool) -> tuple:
+    home = v.cfg.home
+    n, e, d = ned_from_global(home, lat, lon, home.alt_m + alt if relative else alt)
+    return (n if math.isfinite(lat) else math.nan, e if math.isfinite(lon) else math.nan,
+            d if math.isfinite(alt) else math.nan)
+
+
+# ---------------------------------------------------------------------- commands
+def _arm_disarm(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    if not math.isfinite(p[0]):
+        return Result([command_ack(msg.command, DENIED, msg)])
+    s = v.onboard.sample()
+    if p[0] >= 0.5:
+        return _decided(v, msg, v.onboard.modes.arm(s))
+    return _decided(v, msg, v.onboard.modes.disarm(s, int(p[1]) == FORCE_DISARM))
+
+
+def _takeoff(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    _, _, alt, rel = _global_params(msg)
+    home_alt = v.cfg.home.alt_m
+    alt_rel = alt if (rel or (math.isfinite(alt) and alt <= home_alt)) else alt - home_alt
+    return _decided(v, msg, v.onboard.modes.takeoff(v.onboard.sample(), alt_rel))
+
+
+def _land(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    return _decided(v, msg, v.onboard.modes.land(v.onboard.sample()))
+
+
+def _rtl(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    return _decided(v, msg, v.onboard.modes.rtl(v.onboard.sample()))
+
+
+def _set_mode(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    if not all(math.isfinite(x) for x in p[0:3]) or not int(p[0]) & 1:
+        return Result([command_ack(msg.command, DENIED, msg)])  # custom mode flag required
+    mode = Mode.from_px4(int(p[1]), int(p[2]))
+    return _decided(v, msg, v.onboard.modes.set_mode(mode, v.onboard.sample()))
+
+
+def _reposition(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    lat, lon, alt, rel = _global_params(msg)
+    if msg.get_type() == "COMMAND_INT" and msg.frame not in GLOBAL_FRAMES:
+        return Result([command_ack(msg.command, DENIED, msg)])
+    target = _ned(v, lat, lon, alt, rel)
+    return _decided(v, msg, v.onboard.modes.reposition(v.onboard.sample(), target, p[3], p[0]))
+
+
+def _change_speed(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    kind = int(p[0]) if math.isfinite(p[0]) else -1
+    return _decided(v, msg, v.onboard.modes.change_speed(kind, p[1]))
+
+
+def _mission_start(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    first = int(p[0]) if math.isfinite(p[0]) and p[0] >= 0 else None
+    return _decided(v, msg, v.onboard.modes.start_mission(v.onboard.sample(), first))
+
+
+def _set_home(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    s = v.onboard.sample()
+    if p[0] >= 0.5:
+        return _decided(v, msg, v.onboard.modes.set_home(s, None))
+    lat, lon, alt, rel = _global_params(msg)
+    return _decided(v, msg, v.onboard.modes.set_home(s, _ned(v, lat, lon, alt, rel)))
+
+
+COMMANDS = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
+    mavlink.MAV_CMD_NAV_TAKEOFF: _takeoff,
+    mavlink.MAV_CMD_NAV_LAND: _land,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _rtl,
+    mavlink.MAV_CMD_DO_SET_MODE: _set_mode,
+    mavlink.MAV_CMD_DO_REPOSITION: _reposition,
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: _change_speed,
+    mavlink.MAV_CMD_MISSION_START: _mission_start,
+    mavlink.MAV_CMD_DO_SET_HOME: _set_home,
+}
+
+
+# ---------------------------------------------------------------------- setpoints
+def _ignored(v: Vehicle, kind: str, why: str) -> Result:
+    v.counters.note(f"setpoint_ignored.{kind}", why)
+    return Result().say(v.announce(kind, f"Setpoint ignored: {kind} {why}"))
+
+
+def _actuator(v: Vehicle, link: Link, msg) -> Result:
+    c = v.counters
+    if msg.group_mlx != 0:
+        c.note("setpoint_wrong_group", f"group_mlx {msg.group_mlx} (only group 0)")
+        return Result()
+    core = v.core
+    lockstep = v.cfg.clock == "lockstep"
+    if lockstep and msg.time_usec != core.time_us:
+        c.note("setpoint_stale", f"time_usec {msg.time_usec} while waiting for {core.time_us}")
+        return Result()
+    obey, decision = v.onboard.modes.actuator_setpoint(v.onboard.sample())
+    out = Result(advance=lockstep).say(v.onboard.apply(decision))
+    if not obey:  # the stamped reply still releases the lockstep step
+        mode = v.onboard.modes.mode.label
+        ign = _ignored(v, "SET_ACTUATOR_CONTROL_TARGET", f"in {mode}")
+        return out.say(ign.statustexts)
+    status, n_clamped = core.submit_setpoint(msg.controls, msg.time_usec)
+    if status is SetpointStatus.NONFINITE:
+        c.note("setpoint_nonfinite", f"rejected whole: {list(msg.controls)}")
+    elif n_clamped:
+        c.note("setpoint_clamped", f"{n_clamped} value(s) clamped", n=1)
+    if status is SetpointStatus.IGNORED_DISARMED or status is SetpointStatus.IGNORED_FAILSAFE:
+        c.count(f"setpoint_{status.value}")
+    elif status is not SetpointStatus.NONFINITE:
+        c.count("setpoint_accepted")
+    return out
+
+
+def _target(v: Vehicle, kind: str, msg, position) -> Result:
+    """A position/velocity setpoint by type_mask -> a goal for the mode machine."""
+    m = int(msg.type_mask)
+    if m & POS_IGNORE == 0:
+        yaw = math.nan if m & YAW_IGNORE else float(msg.yaw)
+        values, goal = position, GoTo(tuple(position), yaw)
+        finite = all(math.isfinite(x) for x in position) and not math.isinf(yaw)
+    elif m & VEL_IGNORE == 0:
+        rate = 0.0 if m & YAW_RATE_IGNORE else float(msg.yaw_rate)
+        values = (float(msg.vx), float(msg.vy), float(msg.vz), rate)
+        goal = Velocity(values[0:3], rate)
+        finite = all(math.isfinite(x) for x in values)
+    else:
+        return _ignored(v, kind, f"type_mask {m:#x}: neither a whole position nor a velocity")
+    if not finite:
+        v.counters.note("setpoint_nonfinite", f"{kind}: rejected whole: {values}")
+        return Result()
+    v.counters.count(f"setpoint_{kind}")
+    d = v.onboard.modes.offboard_setpoint(v.onboard.sample(), kind, goal)
+    out = Result().say(v.onboard.apply(d))
+    if v.onboard.modes.mode is not Mode.OFFBOARD:
+        out.say(_ignored(v, kind, f"in {v.onboard.modes.mode.label} (not OFFBOARD)").statustexts)
+    return out
+
+
+def _local(v: Vehicle, link: Link, msg) -> Result:
+    if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+        return _ignored(v, "SET_POSITION_TARGET_LOCAL_NED", f"frame {msg.coordinate_frame}")
+    return _target(v, "SET_POSITION_TARGET_LOCAL_NED", msg,
+                   (float(msg.x), float(msg.y), float(msg.z)))
+
+
+def _global(v: Vehicle, link: Link, msg) -> Result:
+    kind = "SET_POSITION_TARGET_GLOBAL_INT"
+    if msg.coordinate_frame not in (mavlink.MAV_FRAME_GLOBAL_INT,
+                                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        return _ignored(v, kind, f"frame {msg.coordinate_frame}")
+    rel = GLOBAL_FRAMES[msg.coordinate_frame]
+    return _target(v, kind, msg, _ned(v, msg.lat_int * 1e-7, msg.lon_int * 1e-7,
+                                      float(msg.alt), rel))
+
+
+def _attitude(v: Vehicle, link: Link, msg) -> Result:
+    return _ignored(v, "SET_ATTITUDE_TARGET", "(not flown by this vehicle)")
+
+
+TABLE: dict[str, Handler] = {
+    "SET_ACTUATOR_CONTROL_TARGET": _actuator,
+    "SET_POSITION_TARGET_LOCAL_NED": _local,
+    "SET_POSITION_TARGET_GLOBAL_INT": _global,
+    "SET_ATTITUDE_TARGET": _attitude,
+}
+"""Setpoint handlers (they replace handlers.TABLE's SET_ACTUATOR_CONTROL_TARGET)."""
