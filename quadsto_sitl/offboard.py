@@ -49,6 +49,7 @@ EXIT_OK, EXIT_USAGE, EXIT_VEHICLE = 0, 2, 3
 SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
 PERIOD_PARAM = "QS_CTRL_MS"
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+FORCE_DISARM = 21196.0  # PX4's magic param2: disarm even in the air
 LAND_LIMIT_S = 120.0  # simulated time allowed for --land-at-end to touch down
 RESTART_BACK_MS = 1000  # time_boot_ms this far below the last accepted one: a new vehicle clock
 RESTART_CONFIRM = 3     # ... on this many samples in a row (one stray packet is not a reboot)
@@ -511,11 +512,11 @@ class OffboardDaemon:
         period_ms = p.get(PERIOD_PARAM)
         return scales, (period_ms * 1e-3 if period_ms and period_ms > 0 else None)
 
-    def command(self, cmd: int, p1: float, what: str, timeout_s: float) -> None:
+    def command(self, cmd: int, p1: float, what: str, timeout_s: float, p2: float = 0.0) -> None:
         self.acks.pop(cmd, None)
 
         def ask():
-            self.send(self.mav.command_long_encode(self.target, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0))
+            self.send(self.mav.command_long_encode(self.target, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0))
 
         self._wait(what, lambda: cmd in self.acks, timeout_s, 0.5, ask)
         if self.acks[cmd] != mavlink.MAV_RESULT_ACCEPTED:
@@ -538,7 +539,9 @@ class OffboardDaemon:
         if a.disarm_at_exit or (a.end == "land" and core.landed):
             reason, self.stop_reason = self.stop_reason, None
             try:
-                self.command(CMD_ARM, 0.0, "disarm", 1.0 if reason else a.arm_timeout_s)
+                # Forced (21196): the user asked for it, and PX4 denies a plain in-air disarm.
+                self.command(CMD_ARM, 0.0, "disarm", 1.0 if reason else a.arm_timeout_s,
+                             FORCE_DISARM)
                 log("disarmed")
             except (VehicleError, KeyboardInterrupt) as exc:
                 log(f"disarm: {exc}")

@@ -100,7 +100,9 @@ def test_vehicle_disarmed_in_flight_by_someone_else_is_counted_and_rearmed():
         with launch_vehicle(*VEHICLE, gcs_target=gcs.port, offboard_target=d.port) as v:
             assert gcs.recv("HEARTBEAT", 60, _autopilot_hb(True)) is not None, "never armed"
             assert gcs.recv("LOCAL_POSITION_NED", 30, lambda m: m.z < -0.8) is not None
-            gcs.send_to(v.gcs_addr, gcs.mav.command_long_encode(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0))
+            # Forced (21196): PX4 denies a plain disarm in the air.
+            gcs.send_to(v.gcs_addr, gcs.mav.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0,
+                                                                0))
             assert gcs.recv("HEARTBEAT", 30, _autopilot_hb(False)) is not None, "not disarmed"
             assert gcs.recv("HEARTBEAT", 60, _autopilot_hb(True)) is not None, "not re-armed"
             doc = d.wait_json(120)

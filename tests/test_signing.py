@@ -43,7 +43,8 @@ def _cmd(command: int, p1: float = 0.0, p2: float = 0.0):
 
 
 def _arm(on: bool):
-    return _cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
+    # The disarm is forced (21196): these vehicles start in the air, where PX4 denies a plain one.
+    return _cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0, 0.0 if on else 21196.0)
 
 
 def _heartbeat_armed(peer: Peer, armed: bool, timeout_s: float = 5.0):

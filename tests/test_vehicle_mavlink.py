@@ -170,10 +170,14 @@ def test_get_home_position_and_unknowns(sitl):
     gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 9999))
     assert gcs.recv("COMMAND_ACK", 2.0, cond=lambda m: m.command == 512).result == \
         mavlink.MAV_RESULT_DENIED
-    for c in (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_SET_MODE, 31337):
+    # Flight commands exist now: a takeoff while disarmed and a mode (main 0) PX4 has not got
+    # are DENIED; an unknown command is UNSUPPORTED.
+    for c, result in ((mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_DENIED),
+                      (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED),
+                      (31337, mavlink.MAV_RESULT_UNSUPPORTED)):
         gcs.send_to(v.gcs_addr, cmd(c, 1.0))
         ack = gcs.recv("COMMAND_ACK", 2.0, cond=lambda m: m.command == c)
-        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        assert ack.result == result
     gcs.send_to(v.gcs_addr, mavlink.MAVLink_command_int_message(
         1, 1, 0, 31338, 0, 0, 0, 0, 0, 0, 0, 0, 0))
     assert gcs.recv("COMMAND_ACK", 2.0, cond=lambda m: m.command == 31338).result == \

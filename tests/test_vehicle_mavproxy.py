@@ -47,7 +47,7 @@ def test_mavproxy_connects_loads_params_shows_mode_and_attitude(tmp_path):
         text = "".join(lines)
         stats = v.stop()
     assert "Detected vehicle 1:1" in text, text
-    assert "Mode OFFBOARD" in text or "OFFBOARD>" in text, text
+    assert "Mode LOITER" in text or "LOITER>" in text, text  # PX4 AUTO.LOITER (hold) at boot
     assert "fence breach" not in text.lower(), text
     m = re.search(r"Received (\d+) parameters", text)
     assert m, text

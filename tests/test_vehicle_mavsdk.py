@@ -41,7 +41,13 @@ async def _session(port: int) -> dict:
             if armed:
                 out["armed"] = True
                 break
-        await ActionAsync(system).disarm()
+        action = ActionAsync(system)
+        try:  # 2 m up (the lockstep vehicle stands still): PX4 denies a plain disarm in the air
+            await action.disarm()
+            out["disarm"] = "ACCEPTED"
+        except Exception as exc:  # mavsdk's ActionError
+            out["disarm"] = str(exc)
+        await action.kill()  # the forced disarm (21196)
     return out
 
 
@@ -53,7 +59,9 @@ def test_mavsdk_sees_attitude_position_home_mode_params_and_arms():
     assert out["attitude"].roll_deg == 0.0
     assert out["pv"].position.down_m == pytest.approx(-2.0)
     assert out["home"].latitude_deg == pytest.approx(47.397742)
-    assert str(out["mode"]).endswith("OFFBOARD") or int(out["mode"]) == 7
+    from mavsdk.plugins.telemetry import FlightMode
+    assert out["mode"] == FlightMode.HOLD  # AUTO.LOITER at boot, as PX4 (was OFFBOARD)
+    assert "DENIED" in out["disarm"], out["disarm"]
     assert out["thr_max"] == pytest.approx(32.0)
     assert out["armed"] is True
-    assert stats["armed"] is False  # disarmed again through MAVSDK's action plugin
+    assert stats["armed"] is False  # disarmed again through MAVSDK's action plugin (kill)

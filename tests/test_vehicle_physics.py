@@ -135,6 +135,8 @@ def test_failsafe_realtime_by_simulated_time(peers):
                         "1", "--setpoint-timeout-s", "1.0", gcs_target=gcs.port,
                         offboard_target=ctl.port) as v:
         arm(ctl, v)
+        # One setpoint puts it under external control (OFFBOARD), then the controller is gone.
+        ctl.send_to(v.offboard_addr, setpoint_message(0, (0.0, 0.0, 0.0, HOVER)))
         st = gcs.seen_or_recv("STATUSTEXT", 5.0, cond=lambda m: "Failsafe" in m.text)
         assert st is not None  # 1 s of sim time at 4x: ~0.25 s of wall time
         ctl.drain()

@@ -59,7 +59,7 @@ def _arm_disarm(v: Vehicle, link: Link, msg, p: tuple) -> Result:
     s = v.onboard.sample()
     if p[0] >= 0.5:
         return _decided(v, msg, v.onboard.modes.arm(s))
-    return _decided(v, msg, v.onboard.modes.disarm(s, int(p[1]) == FORCE_DISARM))
+    return _decided(v, msg, v.onboard.modes.disarm(s, p[1] == FORCE_DISARM))  # NaN: not forced
 
 
 def _takeoff(v: Vehicle, link: Link, msg, p: tuple) -> Result:

@@ -1,0 +1,200 @@
+"""Flight modes (vehicle.modes) and the onboard autopilot (vehicle.autopilot), without sockets.
+
+The machine alone for PX4's answers; Onboard on a real VehicleCore, stepped as the runner steps
+it, for flights in simulated time (takeoff, hold, reposition, RTL, landing, auto-disarm).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from quadsto_sitl.params import Airframe
+from vehicle.autopilot import Onboard
+from vehicle.core import CoreConfig, VehicleCore
+from vehicle.modes import (ACCEPTED, BRAKE, DENIED, TEMP_REJECTED, External, FlightModes, GoTo,
+                           Idle, Mode, Sample, Velocity)
+from vehicle.params_table import FS_HOLD, FS_LAND, ParamTable, default_specs
+
+AF = Airframe()
+
+
+def _params(**values) -> ParamTable:
+    t = ParamTable(default_specs(AF, 1, 4, 1000, failsafe_action=FS_HOLD))
+    for k, v in values.items():
+        assert t.set(k, v) is None
+    return t
+
+
+GROUND = Sample(0.0, armed=True, on_ground=True)
+AIR = Sample(5.0, armed=True, on_ground=False, position_ned=(1.0, 2.0, -5.0), yaw_ned=0.3)
+
+
+def test_px4_encoding():
+    assert Mode.HOLD.custom_mode == (4 << 16) | (3 << 24)
+    assert Mode.OFFBOARD.custom_mode == 6 << 16 and Mode.POSCTL.custom_mode == 3 << 16
+    assert Mode.from_px4(4, 6) is Mode.LAND and Mode.from_px4(4, 0) is Mode.HOLD
+    assert Mode.from_px4(6, 9) is Mode.OFFBOARD and Mode.from_px4(1, 0) is None
+    assert Mode.HOLD.label == "AUTO.LOITER"
+
+
+def test_disarm_in_air_denied_unless_forced():
+    m = FlightModes(_params())
+    d = m.disarm(AIR, force=False)
+    assert d.result == DENIED and d.arm is None and "not landed" in d.texts[0][1]
+    d = m.disarm(AIR, force=True)
+    assert d.result == ACCEPTED and d.arm is False
+    assert m.disarm(GROUND, force=False).arm is False
+
+
+def test_takeoff_needs_arming_and_uses_mis_takeoff_alt():
+    m = FlightModes(_params(MIS_TAKEOFF_ALT=4.0))
+    assert m.takeoff(Sample(0.0, armed=False, on_ground=True), math.nan).result == DENIED
+    assert m.mode is Mode.HOLD  # nothing half-applied
+    d = m.takeoff(GROUND, math.nan)
+    assert d.result == ACCEPTED and m.mode is Mode.TAKEOFF
+    assert d.goal == GoTo((0.0, 0.0, -4.0), 0.0)
+    assert m.takeoff(GROUND, 7.0).goal.position_ned[2] == -7.0
+
+
+def test_offboard_refused_unless_setpoints_stream_then_lost_to_hold():
+    m = FlightModes(_params(COM_OF_LOSS_T=0.5))
+    d = m.set_mode(Mode.OFFBOARD, AIR)
+    assert d.result == TEMP_REJECTED and m.mode is Mode.HOLD
+    goal = GoTo((3.0, 0.0, -5.0), 0.0)
+    assert m.offboard_setpoint(AIR, "local", goal).goal is None  # not OFFBOARD: stored only
+    d = m.set_mode(Mode.OFFBOARD, Sample(5.2, True, False))
+    assert d.result == ACCEPTED and d.goal == goal and m.mode is Mode.OFFBOARD
+    new = Velocity((1.0, 0.0, 0.0))
+    assert m.offboard_setpoint(Sample(5.3, True, False), "local", new).goal == new
+    assert m.offboard_setpoint(Sample(5.4, True, False), "local", new).goal is None  # unchanged
+    assert m.step(Sample(5.8, True, False), False).goal is None  # 0.4 s: still streaming
+    d = m.step(Sample(6.0, True, False), False)
+    assert m.mode is Mode.HOLD and d.goal == BRAKE
+    assert any("Offboard lost" in t and "holding" in t for _, t in d.texts)
+
+
+def test_offboard_loss_to_land_per_com_obl_rc_act():
+    m = FlightModes(_params(COM_OF_LOSS_T=0.5, COM_OBL_RC_ACT=FS_LAND))
+    m.offboard_setpoint(AIR, "local", BRAKE)
+    m.set_mode(Mode.OFFBOARD, AIR)
+    d = m.step(Sample(6.0, True, False), False)
+    assert m.mode is Mode.LAND and isinstance(d.goal, Velocity) and d.goal.velocity_ned[2] > 0
+
+
+def test_actuator_setpoints_enter_offboard_only_from_idle():
+    m = FlightModes(_params())
+    m.arm(GROUND)
+    ok, d = m.actuator_setpoint(GROUND)
+    assert ok and m.mode is Mode.OFFBOARD and isinstance(d.goal, External)
+    m2 = FlightModes(_params())
+    m2.arm(GROUND)
+    m2.takeoff(GROUND, math.nan)
+    ok, _ = m2.actuator_setpoint(GROUND)
+    assert not ok and m2.mode is Mode.TAKEOFF  # ignored while the autopilot flies
+
+
+def test_bad_inputs_change_nothing():
+    m = FlightModes(_params())
+    assert m.set_mode(None, AIR).result == DENIED
+    assert m.change_speed(0, math.nan).result == DENIED
+    assert m.change_speed(2, 3.0).result == DENIED  # climb speed: not supported
+    assert m.set_home(AIR, (math.nan, 0.0, 0.0)).result == DENIED and m.home_ned == (0, 0, 0)
+    assert m.start_mission(AIR, None).result == TEMP_REJECTED and m.mode is Mode.HOLD
+    assert m.rtl(GROUND).result == TEMP_REJECTED
+    assert m.reposition(GROUND, (1.0, 1.0, -3.0), math.nan, -1).result == TEMP_REJECTED
+    assert m.set_mode(Mode.READY, AIR).result == TEMP_REJECTED and m.mode is Mode.HOLD
+
+
+# ------------------------------------------------------------------ flights in simulated time
+class Flight:
+    """A VehicleCore + Onboard stepped exactly as vehicle.runner steps them."""
+
+    def __init__(self, **params) -> None:
+        cfg = CoreConfig()
+        self.core = VehicleCore(AF, cfg, _params(**params))
+        self.ob = Onboard(AF, self.core)
+        self.texts: list[str] = []
+
+    def do(self, decision) -> int:
+        self.texts += [t for _, t in self.ob.apply(decision)]
+        return decision.result
+
+    def run(self, seconds: float, until=None) -> None:
+        for _ in range(int(round(seconds / 0.004))):
+            self.ob.before_step()
+            self.texts += [t for _, t in self.core.step(None)]
+            self.texts += [t for _, t in self.ob.after_step()]
+            if until is not None and until():
+                return
+
+    @property
+    def ned(self) -> np.ndarray:
+        return np.array(self.core.telemetry().local_ned[0:3])
+
+
+def test_takeoff_hold_reposition_rtl_land_disarm():
+    f = Flight(MIS_TAKEOFF_ALT=3.0, RTL_RETURN_ALT=4.0, COM_DISARM_LAND=1.0)
+    m = f.ob.modes
+    assert f.do(m.arm(f.ob.sample())) == ACCEPTED and f.core.armed
+    assert f.do(m.takeoff(f.ob.sample(), math.nan)) == ACCEPTED
+    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
+    assert m.mode is Mode.HOLD and "Takeoff complete" in f.texts
+    f.run(1.0)
+    assert abs(f.ned[2] + 3.0) < 0.05 and np.hypot(*f.ned[0:2]) < 0.05
+    # In-air disarm: denied, still armed and flying.
+    assert f.do(m.disarm(f.ob.sample(), force=False)) == DENIED and f.core.armed
+    # Reposition 6 m north, 2 m east, 2 m higher, at 2 m/s.
+    assert f.do(m.reposition(f.ob.sample(), (6.0, 2.0, -5.0), math.nan, 2.0)) == ACCEPTED
+    f.run(12.0)
+    assert np.linalg.norm(f.ned - [6.0, 2.0, -5.0]) < 0.1
+    vmax = 0.0
+    assert f.do(m.rtl(f.ob.sample())) == ACCEPTED and m.mode is Mode.RTL
+    for _ in range(200):  # up to 20 s: return (at 5 m altitude, above RTL_RETURN_ALT), land
+        f.run(0.1)
+        vmax = max(vmax, float(np.hypot(*f.core.telemetry().local_ned[3:5])))
+        if not f.core.armed:
+            break
+    assert not f.core.armed and f.core.plant.on_ground
+    assert np.hypot(*f.ned[0:2]) < 0.2  # landed at home
+    assert vmax <= 2.0 * 1.05  # the reposition speed (2 m/s) holds for the rest of the flight
+    assert "Landing detected" in f.texts and m.mode is Mode.HOLD
+
+
+def test_offboard_velocity_then_loss_holds_in_place():
+    f = Flight(COM_OF_LOSS_T=0.5, MIS_TAKEOFF_ALT=2.0)
+    m = f.ob.modes
+    f.do(m.arm(f.ob.sample()))
+    f.do(m.takeoff(f.ob.sample(), math.nan))
+    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
+    vel = Velocity((1.0, -0.5, 0.0))
+    for _ in range(3):  # a stream of the same setpoint, then OFFBOARD
+        f.do(m.offboard_setpoint(f.ob.sample(), "local", vel))
+        f.run(0.05)
+    assert f.do(m.set_mode(Mode.OFFBOARD, f.ob.sample())) == ACCEPTED
+    for _ in range(60):  # 3 s streaming at 20 Hz
+        f.do(m.offboard_setpoint(f.ob.sample(), "local", vel))
+        f.run(0.05)
+    v = f.core.telemetry().local_ned[3:6]
+    assert v[0] == pytest.approx(1.0, abs=0.05) and v[1] == pytest.approx(-0.5, abs=0.05)
+    f.run(1.0)  # the stream stops: COM_OF_LOSS_T later, hold (brake) where it is
+    assert m.mode is Mode.HOLD and any("Offboard lost" in t for t in f.texts)
+    f.run(3.0)
+    here = f.ned.copy()
+    f.run(1.0)
+    assert np.linalg.norm(f.ned - here) < 0.02 and abs(f.ned[2] + 2.0) < 0.1
+    assert isinstance(m.goal, Velocity) and f.core.armed
+
+
+def test_land_from_hover_then_auto_disarm_after_com_disarm_land():
+    f = Flight(MIS_TAKEOFF_ALT=1.5, COM_DISARM_LAND=0.5)
+    m = f.ob.modes
+    f.do(m.arm(f.ob.sample()))
+    f.do(m.takeoff(f.ob.sample(), math.nan))
+    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
+    assert f.do(m.land(f.ob.sample())) == ACCEPTED and m.mode is Mode.LAND
+    f.run(10.0, until=lambda: not f.core.armed)
+    assert not f.core.armed and "Landing detected" in f.texts
+    assert isinstance(m.goal, Idle) and m.mode is Mode.HOLD
