@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
     "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
     "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
+    "export": ("gcs_tools.export", "convert a .tlog to MCAP (Foxglove, PlotJuggler) or CSV"),
 }
 
 
@@ -34,8 +36,12 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries JSON output
+        from vehicle.zenoh_channel import route_zenoh_log_to_stderr
+        route_zenoh_log_to_stderr()
     first = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(first if first in COMMANDS else None).parse_args(argv)
+    # No (or an unknown) command: stubs only, so `quadsto-gcs --help` imports no tool.
+    args = build_parser(first if first in COMMANDS else "").parse_args(argv)
     try:
         return int(args._run(args))
     except KeyboardInterrupt:

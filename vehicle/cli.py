@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import traceback
 
-from quadsto_sitl.params import ConfigError, load_airframe
+from quadsto_sitl.errors import ConfigError
 
-from .config import VehicleConfig, parse_address
-from .core import CoreConfig
-from .link import parse_key
-from .telemetry import Home
+# The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
+# so that ``quadsto-vehicle --help`` is quick.
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--offboard-bind", metavar="HOST:PORT",
       help="offboard link local address (default 127.0.0.1:14580+i)")
     a("--offboard-target", metavar="HOST:PORT", help="controller (default 127.0.0.1:14540+i)")
+    a("--bind-all", action="store_true",
+      help="bind the default local ports on all interfaces (0.0.0.0), for a GCS on another host")
     a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL)")
     a("--setpoint-timeout-s", type=float, default=1.0, help="setpoint loss timeout (sim time)")
     a("--failsafe", choices=("hold", "land", "return", "disarm"), default="hold",
@@ -67,7 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
+def config_from_args(ns: argparse.Namespace):
+    """The VehicleConfig the options describe (ConfigError if they are wrong)."""
+    from .config import VehicleConfig, parse_address
+    from .core import CoreConfig
+    from .link import parse_key
+    from .telemetry import Home
+
     core = CoreConfig(control_ms=ns.control_ms, physics_hz=ns.physics_hz, sensors=ns.sensors,
                       noise_seed=ns.seed, noise_attitude_rad=ns.noise_attitude_rad,
                       noise_rate_radps=ns.noise_rate_radps, noise_position_m=ns.noise_position_m,
@@ -98,19 +105,24 @@ def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
         zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
         vehicle_name=ns.vehicle_name, disturbance_bounds_path=ns.disturbance_bounds, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
         failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
-        max_wall_s=ns.max_wall_s)
+        max_wall_s=ns.max_wall_s, bind_host="0.0.0.0" if ns.bind_all else "127.0.0.1")
 
 
 def main(argv: list[str] | None = None) -> int:
+    if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries the JSON lines
+        from .zenoh_channel import route_zenoh_log_to_stderr
+        route_zenoh_log_to_stderr()
     ns = build_parser().parse_args(argv)
     try:
+        from quadsto_sitl.params import load_airframe
+
         cfg = config_from_args(ns)
         airframe = load_airframe(cfg.airframe_path)
         if cfg.disturbance_bounds_path is not None:
             from quadsto_sitl.disturbances import load_bounds
             load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
         from .runner import VehicleProcess  # after validation: imports numba kernels
-        proc = VehicleProcess(cfg, airframe)
+        proc = VehicleProcess(cfg, airframe, out=sys.stdout)
     except ConfigError as exc:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2
