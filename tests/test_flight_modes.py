@@ -198,3 +198,78 @@ def test_land_from_hover_then_auto_disarm_after_com_disarm_land():
     f.run(10.0, until=lambda: not f.core.armed)
     assert not f.core.armed and "Landing detected" in f.texts
     assert isinstance(m.goal, Idle) and m.mode is Mode.HOLD
+
+
+# ------------------------------------------------------------------ missions (vehicle.mission)
+def _mission(f: Flight, raws) -> "MissionStore":
+    from vehicle.mission import MissionStore
+    from vehicle.mission_items import MissionLimits, parse_item
+    from vehicle.telemetry import Home
+    store = MissionStore()
+    items = [parse_item(i, r, Home(), MissionLimits()) for i, r in enumerate(raws)]
+    assert all(not isinstance(it, tuple) for it in items), items
+    store.replace(items, list(raws))
+    f.ob.attach_mission(store, Home())
+    return store
+
+
+def _raw(cmd, n_m=0.0, e_m=0.0, alt_m=0.0, p1=0.0, p2=0.0, p4=math.nan, here=False):
+    from vehicle.mission_items import RawItem
+    from vehicle.telemetry import Home, mavlink as mav
+    h = Home()
+    lat = h.lat_deg + math.degrees(n_m / 6378137.0)
+    lon = h.lon_deg + math.degrees(e_m / (6378137.0 * math.cos(math.radians(h.lat_deg))))
+    x, y = (0, 0) if here else (int(round(lat * 1e7)), int(round(lon * 1e7)))
+    return RawItem(mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 1, p1, p2, 0.0, p4, x, y, alt_m)
+
+
+def test_mission_takeoff_waypoints_speed_land_every_item_reached():
+    from vehicle.telemetry import mavlink as mav
+    f = Flight(COM_DISARM_LAND=0.5)
+    store = _mission(f, [
+        _raw(mav.MAV_CMD_NAV_TAKEOFF, alt_m=3.0, here=True),
+        _raw(mav.MAV_CMD_NAV_WAYPOINT, 6.0, 0.0, 3.0, p2=0.3),
+        _raw(mav.MAV_CMD_DO_CHANGE_SPEED, p1=1.0, p2=1.5),
+        _raw(mav.MAV_CMD_NAV_WAYPOINT, 6.0, 4.0, 4.0, p1=1.0, p2=0.3),
+        _raw(mav.MAV_CMD_NAV_LOITER_TIME, 0.0, 4.0, 4.0, p1=0.5),
+        _raw(mav.MAV_CMD_NAV_LAND, 0.0, 0.0),
+    ])
+    m = f.ob.modes
+    assert f.do(m.start_mission(f.ob.sample(), None)) == DENIED  # disarmed: nothing started
+    assert m.mode is Mode.HOLD
+    f.do(m.arm(f.ob.sample()))
+    assert f.do(m.start_mission(f.ob.sample(), None)) == ACCEPTED and m.mode is Mode.MISSION
+    reached, speeds = [], []
+    for _ in range(600):  # up to 60 s of simulated time
+        f.run(0.1)
+        for msg in store.take_broadcasts():
+            if msg.get_type() == "MISSION_ITEM_REACHED":
+                reached.append(msg.seq)
+        if reached and reached[-1] >= 2:
+            speeds.append(float(np.hypot(*f.core.telemetry().local_ned[3:5])))
+        if not f.core.armed:
+            break
+    assert reached == [0, 1, 2, 3, 4, 5]
+    assert not f.core.armed and f.core.plant.on_ground and np.hypot(*f.ned[0:2]) < 0.5
+    assert max(speeds) <= 1.5 * 1.05  # DO_CHANGE_SPEED 1.5 m/s held after item 2
+    assert store.state == mav.MISSION_STATE_COMPLETE and m.mode is Mode.HOLD
+    assert "Mission: landed" in f.texts
+
+
+def test_mission_rtl_item_hands_over_and_mode_change_pauses():
+    from vehicle.telemetry import mavlink as mav
+    f = Flight(RTL_RETURN_ALT=3.0, COM_DISARM_LAND=0.5)
+    store = _mission(f, [_raw(mav.MAV_CMD_NAV_TAKEOFF, alt_m=2.0, here=True),
+                         _raw(mav.MAV_CMD_NAV_WAYPOINT, 3.0, 0.0, 2.0),
+                         _raw(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)])
+    m = f.ob.modes
+    f.do(m.arm(f.ob.sample()))
+    f.do(m.start_mission(f.ob.sample(), None))
+    f.run(2.0)
+    f.do(m.set_mode(Mode.HOLD, f.ob.sample()))  # the pilot takes over mid-mission
+    assert store.state == mav.MISSION_STATE_PAUSED and m.mode is Mode.HOLD
+    f.do(m.set_mode(Mode.MISSION, f.ob.sample()))  # resumes at the current item
+    f.run(30.0, until=lambda: m.mode is Mode.RTL)
+    assert m.mode is Mode.RTL and store.state == mav.MISSION_STATE_COMPLETE
+    f.run(30.0, until=lambda: not f.core.armed)
+    assert not f.core.armed and np.hypot(*f.ned[0:2]) < 0.3

@@ -24,6 +24,7 @@ from quadsto_sitl.params import Airframe
 from quadsto_sitl.reference import Limits, hold, plan
 
 from .core import Telemetry, VehicleCore
+from .mission_exec import MissionExecutor
 from .modes import Decision, External, FlightModes, GoTo, Idle, Mode, Sample, Velocity
 
 
@@ -110,6 +111,10 @@ class Onboard:
         self.core = core
         self.modes = FlightModes(core.params)
         self.autopilot = Autopilot(airframe, core, config)
+
+    def attach_mission(self, store, home) -> None:
+        """Fly `store` (vehicle.mission.MissionStore) in AUTO.MISSION, positions from `home`."""
+        self.modes.mission = MissionExecutor(store, self.core.params, home)
 
     def sample(self) -> Sample:
         c = self.core

@@ -154,6 +154,8 @@ class FlightModes:
     def _enter(self, mode: Mode, goal, d: Decision, phase: str = "") -> Decision:
         if mode is not self.mode:
             d.say("INFO", f"Mode: {mode.label}")
+            if self.mode is Mode.MISSION and self.mission is not None:
+                self.mission.pause()
         self.mode, self.phase, self.goal = mode, phase, goal
         self._landed_s = None
         d.goal = goal
@@ -272,7 +274,18 @@ class FlightModes:
         if not s.armed:
             return Decision(DENIED).say("CRITICAL", "Mission denied: disarmed")
         d = self._enter(Mode.MISSION, Idle(), Decision(ACCEPTED))
-        d.goal = self.goal = self.mission.start(s, first_item)
+        return self._mission_result(s, d, *self.mission.start(s, first_item))
+
+    def _mission_result(self, s: Sample, d: Decision, goal, texts, done) -> Decision:
+        d.texts += texts
+        if goal is not None:
+            self.goal = d.goal = goal
+        if done == "rtl":
+            r = self.rtl(s)
+            r.result, r.texts = d.result, d.texts + r.texts
+            return r
+        if done == "hold":
+            return self._hold(s, d)
         return d
 
     # ---------------------------------------------------------------- setpoints
@@ -332,12 +345,9 @@ class FlightModes:
             self.phase = "land"
             self.goal = d.goal = Velocity((0.0, 0.0, self.params["MPC_LAND_SPEED"]))
         if m is Mode.MISSION and self.mission is not None:
-            goal, texts, done = self.mission.step(s, reached)
-            d.texts += texts
-            if goal is not None:
-                self.goal = d.goal = goal
-            if done:
-                return self._hold(s, d)
+            d = self._mission_result(s, d, *self.mission.step(s, reached))
+            if self.mode is not Mode.MISSION:
+                return d
         if self.phase == "landed" or (isinstance(self.goal, Velocity) and s.on_ground
                                       and self.goal.velocity_ned[2] > 0):
             return self._landing(s, d)
