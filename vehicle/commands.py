@@ -125,9 +125,10 @@ COMMANDS = {
 
 
 # ---------------------------------------------------------------------- setpoints
-def _ignored(v: Vehicle, kind: str, why: str) -> Result:
+def _ignored(v: Vehicle, kind: str, why: str, reason: str = "mode") -> Result:
+    """Counted, and announced at most once a second per (kind, reason)."""
     v.counters.note(f"setpoint_ignored.{kind}", why)
-    return Result().say(v.announce(kind, f"Setpoint ignored: {kind} {why}"))
+    return Result().say(v.announce(f"{kind}:{reason}", f"Setpoint ignored: {kind} {why}"))
 
 
 def _actuator(v: Vehicle, link: Link, msg) -> Result:
@@ -171,7 +172,8 @@ def _target(v: Vehicle, kind: str, msg, position) -> Result:
         goal = Velocity(values[0:3], rate)
         finite = all(math.isfinite(x) for x in values)
     else:
-        return _ignored(v, kind, f"type_mask {m:#x}: neither a whole position nor a velocity")
+        return _ignored(v, kind, f"type_mask {m:#x}: neither a whole position nor a velocity",
+                        "type_mask")
     if not finite:
         v.counters.note("setpoint_nonfinite", f"{kind}: rejected whole: {values}")
         return Result()
@@ -185,7 +187,8 @@ def _target(v: Vehicle, kind: str, msg, position) -> Result:
 
 def _local(v: Vehicle, link: Link, msg) -> Result:
     if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
-        return _ignored(v, "SET_POSITION_TARGET_LOCAL_NED", f"frame {msg.coordinate_frame}")
+        return _ignored(v, "SET_POSITION_TARGET_LOCAL_NED", f"frame {msg.coordinate_frame}",
+                        "frame")
     return _target(v, "SET_POSITION_TARGET_LOCAL_NED", msg,
                    (float(msg.x), float(msg.y), float(msg.z)))
 
@@ -194,7 +197,7 @@ def _global(v: Vehicle, link: Link, msg) -> Result:
     kind = "SET_POSITION_TARGET_GLOBAL_INT"
     if msg.coordinate_frame not in (mavlink.MAV_FRAME_GLOBAL_INT,
                                     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-        return _ignored(v, kind, f"frame {msg.coordinate_frame}")
+        return _ignored(v, kind, f"frame {msg.coordinate_frame}", "frame")
     rel = GLOBAL_FRAMES[msg.coordinate_frame]
     return _target(v, kind, msg, _ned(v, msg.lat_int * 1e-7, msg.lon_int * 1e-7,
                                       float(msg.alt), rel))
