@@ -19,14 +19,14 @@ One control step, compiled (`cascade_step`), from the six measured channels
 6. The STO is fed the command as applied: thrust and torques rounded as the caller sends them
    (`round_float32`), and the physical thrust direction (model.thrust_direction) for ux, uy.
 
-With `compensation` sto or eso (compensation.py) both loops subtract the bounded disturbance
-estimate from their desired accelerations (steps 2 and 5); the ESO runs beside the STO and its
-rates replace the STO's once it has converged. "none" leaves every operation as above.
+With `compensation` sto or eso (compensation.py, which also runs the observers for both this
+kernel and the offline engine) both loops subtract the bounded disturbance estimate from their
+desired accelerations (steps 2 and 5); the ESO runs beside the STO and its rates replace the
+STO's once it has converged. "none" leaves every operation as above.
 
 Tracking metrics (ISE, IAE, sum of squares per state, and the 3-D position error over
 t >= `late_start_s`) are accumulated in the same kernel from the measurements the controller saw.
 The roll and pitch errors are measured against the filtered phi_d, theta_d actually tracked.
-(About 460 lines: one compiled step, its packed layouts and the configuration they come from.)
 """
 
 from __future__ import annotations
@@ -37,14 +37,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .compensation import ESO, KP, NONE, STO as COMP_STO, CompensationConfig, \
-    config_of as compensation_config_of, \
-    compensated_counted, eso_step, lowpass_step
+from .compensation import KP, NONE, OB, CompensationConfig, compensated_counted, \
+    config_of as compensation_config_of, observe_after_law, observe_before_law, start_observers
 from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gains_table, \
     paper_inputs, stc_accel
 from .kernel_util import clamp, packed_layout, sign
-from .model import STATE_NAMES, known_accel, thrust_direction
-from .observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
+from .model import STATE_NAMES, thrust_direction
+from .observer import IMPLICIT, KINDS as OBSERVER_KINDS
 from .params import P_G, P_M, Airframe, ConfigError
 from .trajectories import reference
 
@@ -61,13 +60,10 @@ CP = packed_layout("CP", (
 # Packed controller state (cascade_step's `st`): controller state first, then the metrics, so
 # that a resynchronisation (`st[:ST.ise] = 0`) forgets the one and keeps the other.
 ST = packed_layout("ST", (
-    ("z1h", 6), ("z2h", 6),      # STO estimates
+    ("obs", OB.size),            # STO estimates, the ESO beside it, compensation (OB)
     ("u", 6),                    # applied input [u1..u4, ux, uy]
     ("w", 6),                    # STC integral states
     ("filt", 6),                 # phi_d, theta_d command filters: (x, dx, ddx) each
-    ("z3h", 6),                  # ESO disturbance states
-    ("dhat", 6),                 # disturbance estimate used by the compensation
-    ("comp_on", 6),              # 1 while a channel's compensation is on
     ("ise", 6), ("iae", 6), ("sse", 6),   # metrics per state
     "late_sse", "late_n", "n",   # 3-D position sum of squares over t >= late_start, counts
     "comp_events"))              # compensation switched off (observer diverged), all segments
@@ -242,8 +238,7 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     r, vhat : out, the references tracked and the velocity estimates used (6 each).
     wrench : out, [thrust_n, tau_roll, tau_pitch, tau_yaw] (FLU, N m), as sent.
     """
-    z1h = st[ST.z1h:ST.z1h + 6]
-    z2h = st[ST.z2h:ST.z2h + 6]
+    ob = st[ST.obs:ST.obs + OB.size]
     u = st[ST.u:ST.u + 6]
     w = st[ST.w:ST.w + 6]
     use_obs = cp[CP.use_observer] > 0.5
@@ -251,27 +246,12 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     rnd = cp[CP.round32] > 0.5
     kp = cp[CP.comp:CP.comp + KP.size]
     comp = int(kp[KP.kind])
-    run_obs = use_obs or comp != NONE
-    eso = comp == ESO
-    z3h = st[ST.z3h:ST.z3h + 6]
-    dh = st[ST.dhat:ST.dhat + 6]
-    on = st[ST.comp_on:ST.comp_on + 6]
-    f = np.empty(6)
-    inj = np.empty(6)
+    dh, on = ob[OB.dhat:OB.dhat + 6], ob[OB.on:OB.on + 6]
     if first:
         st[:ST.ise] = 0.0  # controller state only; metrics survive a resynchronisation
-        for i in range(6):
-            z1h[i] = y[i]
-            z2h[i] = 0.0
-            on[i] = 1.0
+        start_observers(ob, y, np.zeros(6))
         u[0] = ap[P_M] * ap[P_G]
-    elif run_obs and implicit and not eso:
-        known_accel(y, z2h, u, ap, f)
-        sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-        if comp == COMP_STO:
-            lowpass_step(dh, inj, kp[KP.filter_s], h)
-    for i in range(6):
-        vhat[i] = z2h[i] if use_obs else vmeas[i]
+    observe_before_law(ob, kp, use_obs, implicit, first, y, u, ap, lam, alpha, h, vmeas, vhat)
     dr = np.empty(6)
     ddr = np.empty(6)
     reference(traj_kind, traj_p, t, r, dr, ddr)
@@ -318,15 +298,7 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     u[5] = uy
     for j in range(4):
         wrench[j] = u[j]
-    if eso:
-        known_accel(y, z2h, u, ap, f)
-        eso_step(z1h, z2h, z3h, y, f, kp[KP.eso_lipschitz], h)
-        dh[:] = z3h
-    elif run_obs and not implicit:
-        known_accel(y, z2h, u, ap, f)
-        sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-        if comp == COMP_STO:
-            lowpass_step(dh, inj, kp[KP.filter_s], h)
+    observe_after_law(ob, kp, use_obs, implicit, y, u, ap, lam, alpha, h)
     # Metrics from what the controller saw.
     for i in range(6):
         e = r[i] - y[i]
@@ -383,12 +355,12 @@ class CascadeController:
     @property
     def position_estimate(self) -> np.ndarray:
         """STO estimates of [phi theta psi x y z] (a view into the state)."""
-        return self.state[ST.z1h:ST.z1h + 6]
+        return self.state[ST.obs + OB.z1h:ST.obs + OB.z1h + 6]
 
     @property
     def disturbance_estimate(self) -> np.ndarray:
         """The estimate d_hat the compensation uses (zeros when it is off)."""
-        return self.state[ST.dhat:ST.dhat + 6]
+        return self.state[ST.obs + OB.dhat:ST.obs + OB.dhat + 6]
 
     def reset(self, metrics: bool = True) -> None:
         """Forget the observer and filters (the next step restarts them); optionally the metrics."""

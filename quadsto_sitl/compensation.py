@@ -44,6 +44,8 @@ import numpy as np
 from numba import njit
 
 from .kernel_util import clamp, packed_layout, sign
+from .model import known_accel
+from .observer import sto_explicit_step, sto_implicit_step
 from .params import ConfigError
 
 NONE, STO, ESO = 0, 1, 2
@@ -55,6 +57,10 @@ ESO_K1, ESO_K2, ESO_K3 = 2.0, 2.12, 1.1
 KP = packed_layout("KP", ("kind", ("bound", 6), "divergence", "filter_s", "eso_lipschitz", "gate", "gate_s"))
 # Per-channel compensation state (`on` arrays): waiting for the observer, on, switched off.
 WAITING, ON, OFF = 0.0, 1.0, -1.0
+# The estimators' packed state (one float64[OB.size] per loop): the STO, the ESO beside it,
+# the estimate used, the per-channel switch and the time its gate has been held.
+OB = packed_layout("OB", (("z1h", 6), ("z2h", 6), ("z1e", 6), ("z2e", 6), ("z3h", 6),
+                          ("dhat", 6), ("on", 6), ("gate_in", 6)))
 
 
 @dataclass(frozen=True)
@@ -201,6 +207,67 @@ def compensated_counted(acc: float, i: int, dh, kp, on, counter, k: int) -> floa
     if was_on and on[i] == OFF:
         counter[k] += 1.0
     return out
+
+
+@njit(cache=True)
+def start_observers(ob, z1h0, z2h0) -> None:
+    """Both observers from the same initial estimates; compensation waiting, no estimate."""
+    ob[:] = 0.0
+    for i in range(6):
+        ob[OB.z1h + i] = z1h0[i]
+        ob[OB.z1e + i] = z1h0[i]
+        ob[OB.z2h + i] = z2h0[i]
+        ob[OB.z2e + i] = z2h0[i]
+
+
+@njit(cache=True)
+def observe_before_law(ob, kp, use_obs, implicit, first, y, u, ap, lam, alpha, h, vmeas, vhat):
+    """The estimation that precedes the control law, one control step, in place on `ob`.
+
+    The implicit STO steps on the new measurement y (from the last applied input u), then the
+    gate, then the rates the law uses: the STO's (the ESO's once its channel is on) or vmeas.
+    With kind none and use_obs this is exactly the paper scheme's implicit step.
+    """
+    comp = int(kp[KP.kind])
+    eso = comp == ESO
+    z1h, z2h = ob[OB.z1h:OB.z1h + 6], ob[OB.z2h:OB.z2h + 6]
+    on = ob[OB.on:OB.on + 6]
+    if (use_obs or comp == STO) and implicit and not first:
+        f, inj = np.empty(6), np.empty(6)
+        known_accel(y, z2h, u, ap, f)
+        sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+        if comp == STO:
+            lowpass_step(ob[OB.dhat:OB.dhat + 6], inj, kp[KP.filter_s], h)
+    if comp != NONE:
+        gate_step(on, ob[OB.gate_in:OB.gate_in + 6], y, ob[OB.z1e:OB.z1e + 6] if eso else z1h,
+                  kp, h)
+    for i in range(6):
+        if not use_obs:
+            vhat[i] = vmeas[i]
+        elif eso and on[i] == ON:  # the ESO's rates once it has converged (no chattering)
+            vhat[i] = ob[OB.z2e + i]
+        else:
+            vhat[i] = z2h[i]
+
+
+@njit(cache=True)
+def observe_after_law(ob, kp, use_obs, implicit, y, u, ap, lam, alpha, h) -> None:
+    """The estimation that follows the law (the input u of this step known): the ESO and the
+    explicit STO step from y(t_k) to t_{k+1}."""
+    comp = int(kp[KP.kind])
+    f = np.empty(6)
+    if comp == ESO:
+        z2e, z3h = ob[OB.z2e:OB.z2e + 6], ob[OB.z3h:OB.z3h + 6]
+        known_accel(y, z2e, u, ap, f)
+        eso_step(ob[OB.z1e:OB.z1e + 6], z2e, z3h, y, f, kp[KP.eso_lipschitz], h)
+        ob[OB.dhat:OB.dhat + 6] = z3h
+    if (use_obs or comp == STO) and not implicit:
+        inj = np.empty(6)
+        z2h = ob[OB.z2h:OB.z2h + 6]
+        known_accel(y, z2h, u, ap, f)
+        sto_explicit_step(ob[OB.z1h:OB.z1h + 6], z2h, y, f, lam, alpha, h, inj)
+        if comp == STO:
+            lowpass_step(ob[OB.dhat:OB.dhat + 6], inj, kp[KP.filter_s], h)
 
 
 def off_events(on: np.ndarray) -> int:

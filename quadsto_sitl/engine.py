@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .compensation import ESO, KP, NONE, ON, STO, WAITING, CompensationConfig, compensated, \
-    eso_step, gate_step, lowpass_step, off_events
+from .compensation import KP, NONE, OB, CompensationConfig, compensated, observe_after_law, \
+    observe_before_law, off_events, start_observers
 from .controllers import BSMC, bsmc_accel, paper_inputs, stc_accel
 from .disturbances import evaluate as disturbance_at
-from .model import known_accel, reduced_rhs
-from .observer import IMPLICIT, sto_explicit_step, sto_implicit_step
+from .model import reduced_rhs
+from .observer import IMPLICIT
 from .params import P_G, P_M
 from .trajectories import reference
 
@@ -64,25 +64,17 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
     for i in range(6):
         q[i] = x[2 * i]
         vtrue[i] = x[2 * i + 1]
-    z1h = q + offset_pos
-    z2h = vtrue + offset_vel
+    ob = np.zeros(OB.size)  # STO (the paper's), ESO and compensation state
+    start_observers(ob, q + offset_pos, vtrue + offset_vel)
+    dh, comp_on = ob[OB.dhat:OB.dhat + 6], ob[OB.on:OB.on + 6]
     w = np.zeros(6)  # STC integral states
     comp = int(kp[KP.kind])
-    run_sto = use_observer or comp == STO
-    eso = comp == ESO
-    z1e = z1h.copy()   # the ESO's own estimates, same start as the STO's
-    z2e = z2h.copy()
-    z3h = np.zeros(6)  # ESO disturbance state
-    inj = np.zeros(6)  # STO output injection alpha sign(e1)
-    dh = np.zeros(6)   # disturbance estimate used
-    comp_on = np.full(6, WAITING)
-    gate_in = np.zeros(6)
+    vmeas = np.empty(6)
     u = np.zeros(6)
     u[0] = ap[P_M] * ap[P_G]  # hover thrust until the first control update
     y = np.empty(6)
     vhat = np.empty(6)
     acc = np.empty(6)
-    f = np.empty(6)
     r = np.empty(6)
     dr = np.empty(6)
     ddr = np.empty(6)
@@ -101,6 +93,7 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
     log_u = np.empty((n_log, 6))
     log_dhat = np.zeros((n_log, 6))
     h = dt * control_every
+    implicit = observer_kind == IMPLICIT
     for k in range(n_steps):
         t = k * dt
         reference(traj_kind, traj_p, t, r, dr, ddr)
@@ -118,22 +111,10 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
         if k % control_every == 0:
             for i in range(6):
                 y[i] = np.float32(q[i]) if float32_meas else q[i]
-            if run_sto and observer_kind == IMPLICIT and k > 0:
-                known_accel(y, z2h, u, ap, f)
-                sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-                if comp == STO:
-                    lowpass_step(dh, inj, kp[KP.filter_s], h)
-            if comp != NONE:
-                gate_step(comp_on, gate_in, y, z1e if eso else z1h, kp, h)
-            if use_observer:
-                vhat[:] = z2h
-                if eso:  # the ESO's rates once it has converged (no chattering)
-                    for i in range(6):
-                        if comp_on[i] == ON:
-                            vhat[i] = z2e[i]
-            else:
-                for i in range(6):
-                    vhat[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            for i in range(6):
+                vmeas[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            observe_before_law(ob, kp, use_observer, implicit, k == 0, y, u, ap, lam, alpha, h,
+                               vmeas, vhat)
             for i in range(6):
                 e = r[i] - y[i]
                 de = dr[i] - vhat[i]
@@ -144,15 +125,7 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
                 if comp != NONE:
                     acc[i] = compensated(acc[i], i, dh, kp, comp_on)
             paper_inputs(y, vhat, acc, ap, u)
-            if eso:
-                known_accel(y, z2e, u, ap, f)
-                eso_step(z1e, z2e, z3h, y, f, kp[KP.eso_lipschitz], h)
-                dh[:] = z3h
-            if run_sto and observer_kind != IMPLICIT:
-                known_accel(y, z2h, u, ap, f)
-                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-                if comp == STO:
-                    lowpass_step(dh, inj, kp[KP.filter_s], h)
+            observe_after_law(ob, kp, use_observer, implicit, y, u, ap, lam, alpha, h)
         if k % log_every == 0:
             j = k // log_every
             log_t[j] = t
@@ -167,7 +140,7 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
                 x[i] += dt * dx[i]
         else:
             x = _rk4(x, u, table, t, dt, ap)
-    return ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u, log_dhat, comp_on, sse_set, n_set
+    return ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u, log_dhat, comp_on.copy(), sse_set, n_set
 
 
 @dataclass(frozen=True)

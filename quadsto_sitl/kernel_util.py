@@ -2,7 +2,7 @@
 
 `sign` and `clamp` are the one copy every kernel uses. `packed_layout` turns one tuple of field
 names (with widths) into a namedtuple of offsets: a global namedtuple is a compile-time constant
-to numba, so a kernel indexes `st[ST.z1h + i]` and the Python side packs and reads the same
+to numba, so a kernel indexes `st[ST.filt + i]` and the Python side packs and reads the same
 array through the same names, with no hand-numbered constants to keep in agreement.
 """
 

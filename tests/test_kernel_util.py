@@ -40,7 +40,7 @@ def test_cascade_layouts_cover_their_arrays_without_overlap():
     offsets = sorted(v for k, v in ST._asdict().items() if k != "size")
     assert offsets == sorted(set(offsets)) and offsets[0] == 0
     # Metrics come after the controller state: a resync keeps them.
-    assert all(getattr(ST, k) < ST.ise for k in ("z1h", "z2h", "u", "w", "filt"))
+    assert all(getattr(ST, k) < ST.ise for k in ("obs", "u", "w", "filt"))
     assert c.cp[CP.torque_max:CP.torque_max + 3].tolist() == list(AF.max_torque_nm)
 
 
