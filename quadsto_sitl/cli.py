@@ -27,6 +27,11 @@ def _add_simulate(sub) -> None:
                    help="rms_settled covers t >= this (default 5 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write run.json, the logged trajectories and figures")
+    p.add_argument("--engine", choices=("paper", "cascade"), default="paper",
+                   help="with --sweep-metrics: the sweep engine to run (default paper)")
+    p.add_argument("--sweep-metrics", metavar="DIVERGE_ABS_ERROR", type=float,
+                   help="also run the sweep kernel and print its metric row (what `sweep` "
+                        "records; a run stops as diverged when an |error| exceeds this)")
     p.set_defaults(func=cmd_simulate)
 
 
@@ -44,6 +49,20 @@ def cmd_simulate(args) -> int:
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
+    if args.sweep_metrics is not None and args.disturbance:
+        raise ConfigError("--sweep-metrics takes the disturbance from the scenario, not --disturbance")
+    if args.engine != "paper" and args.sweep_metrics is None:
+        raise ConfigError(f"--engine {args.engine} needs --sweep-metrics (it runs without logs)")
+    sweep_row = None
+    if args.sweep_metrics is not None:
+        from .sweep.batch import run_one
+        sweep_row, _ = run_one(args.scenario, args.overrides, args.engine, args.settle_s,
+                               args.sweep_metrics)
+    if args.engine != "paper":
+        doc = {"scenario": sc.resolved(), "engine": args.engine, "settle_s": args.settle_s,
+               "sweep_metrics": sweep_row}
+        print(json.dumps(doc) if args.json else json.dumps(sweep_row, indent=2))
+        return 0
     res = run_scenario(sc, args.settle_s)
     metrics = metrics_from_sums(res.ise, res.iae, res.rms)
     for name, v in zip(metrics, res.rms_settled()):
@@ -52,6 +71,8 @@ def cmd_simulate(args) -> int:
            "compensation_off_events": res.compensation_off_events,
            "steps": res.steps, "loop_wall_s": res.loop_wall_s,
            "steps_per_s": res.steps / res.loop_wall_s if res.loop_wall_s > 0 else None}
+    if sweep_row is not None:
+        doc["sweep_metrics"] = sweep_row
     if args.out:
         doc["out"] = str(_write_run(Path(args.out), sc, res, doc))
     if args.json:
@@ -188,6 +209,8 @@ EXTERNAL: dict[str, tuple[str, str, str]] = {
     "demo": ("quadsto_sitl.demo", "add_demo_parser",
              "fly the helix with vehicle, daemon and Zenoh disturbances as real processes; "
              "write a run folder"),
+    "sweep": ("quadsto_sitl.sweep.cli", "add_sweep_parser",
+              "Monte-Carlo / grid robustness sweep on all local cores or a Dask cluster"),
     "fleet": ("quadsto_sitl.fleet", "add_fleet_parser",
               "fly N vehicles + N offboard daemons (PX4 multi-instance ports), one GCS sees "
               "them all"),
