@@ -27,12 +27,11 @@ import time
 import numpy as np
 from numba import njit
 
-from ..compensation import ESO, KP, NONE, OFF, ON, STO, WAITING, compensated, eso_step, \
-    gate_step, lowpass_step
+from ..compensation import KP, NONE, OB, OFF, compensated, observe_after_law, observe_before_law, \
+    start_observers
 from ..controllers import BSMC, CONTROLLERS, bsmc_accel, paper_inputs, stc_accel
 from ..engine import EULER, INTEGRATORS, RunResult, _accel_total, _rk4
-from ..model import known_accel
-from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
+from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS
 from ..params import P_G, P_M
 from ..rigidbody import mix, pack_params
 from ..trajectories import reference
@@ -60,19 +59,13 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
     for i in range(6):
         q[i] = x[2 * i]
         vtrue[i] = x[2 * i + 1]
-    z1h = q + offset_pos
-    z2h = vtrue + offset_vel
+    ob = np.zeros(OB.size)  # STO, ESO and compensation state (compensation.py)
+    start_observers(ob, q + offset_pos, vtrue + offset_vel)
+    dh, comp_on = ob[OB.dhat:OB.dhat + 6], ob[OB.on:OB.on + 6]
     w = np.zeros(6)  # STC integral states
     comp = int(kp[KP.kind])
-    run_sto = use_observer or comp == STO
-    eso = comp == ESO
-    z1e = z1h.copy()
-    z2e = z2h.copy()
-    z3h = np.zeros(6)
-    inj = np.zeros(6)
-    dh = np.zeros(6)
-    comp_on = np.full(6, WAITING)
-    gate_in = np.zeros(6)
+    implicit = observer_kind == IMPLICIT
+    vmeas = np.empty(6)
     u = np.zeros(6)
     u[0] = ap[P_M] * ap[P_G]  # the model's hover thrust until the first control update
     ua = u.copy()  # what the plant gets
@@ -90,7 +83,6 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
     y = np.empty(6)
     vhat = np.empty(6)
     acc = np.empty(6)
-    f = np.empty(6)
     r = np.empty(6)
     dr = np.empty(6)
     ddr = np.empty(6)
@@ -139,22 +131,10 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 if noisy:
                     yi += noise[i] * np.random.standard_normal()
                 y[i] = np.float32(yi) if float32_meas else yi
-            if run_sto and observer_kind == IMPLICIT and k > 0:
-                known_accel(y, z2h, u, ap, f)
-                sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-                if comp == STO:
-                    lowpass_step(dh, inj, kp[KP.filter_s], h)
-            if comp != NONE:
-                gate_step(comp_on, gate_in, y, z1e if eso else z1h, kp, h)
-            if use_observer:
-                vhat[:] = z2h
-                if eso:
-                    for i in range(6):
-                        if comp_on[i] == ON:
-                            vhat[i] = z2e[i]
-            else:
-                for i in range(6):
-                    vhat[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            for i in range(6):
+                vmeas[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            observe_before_law(ob, kp, use_observer, implicit, k == 0, y, u, ap, lam, alpha, h,
+                               vmeas, vhat)
             for i in range(6):
                 e = r[i] - y[i]
                 de = dr[i] - vhat[i]
@@ -165,15 +145,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 if comp != NONE:
                     acc[i] = compensated(acc[i], i, dh, kp, comp_on)
             paper_inputs(y, vhat, acc, ap, u)
-            if eso:
-                known_accel(y, z2e, u, ap, f)
-                eso_step(z1e, z2e, z3h, y, f, kp[KP.eso_lipschitz], h)
-                dh[:] = z3h
-            if run_sto and observer_kind != IMPLICIT:
-                known_accel(y, z2h, u, ap, f)
-                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-                if comp == STO:
-                    lowpass_step(dh, inj, kp[KP.filter_s], h)
+            observe_after_law(ob, kp, use_observer, implicit, y, u, ap, lam, alpha, h)
             m[M_CTRL_STEPS] += 1.0
             if mix(u[0], u[1], u[2], u[3], prm_plant, f_rot, applied) > 0:
                 m[M_SAT_STEPS] += 1.0
