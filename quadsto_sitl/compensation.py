@@ -30,9 +30,17 @@ z2' = f(z, u) + d(t), two estimators of d run at the control step:
     control step in both observer settings.
 
 Compensation: the controller's desired acceleration of channel i becomes
-acc_i - clamp(d_hat_i, -bound_i, bound_i). If an estimate is not finite or exceeds
-`divergence` (an observer that lost the sliding mode, a broken sensor), compensation of that
-channel is switched off for the rest of the run and the event is counted.
+acc_i - clamp(d_hat_i, -bound_i, bound_i). A channel starts WAITING and turns ON once its
+observer's output error has stayed below `gate` (1e-3 rad or m) for `gate_s` (0.2 s): the
+injection is d only on the sliding set, and from a wrong start (the paper's case 2: 0.1 off)
+both observers' estimates peak while they converge, and e1 crosses zero on the way. If an
+estimate is not finite or exceeds `divergence` (an observer that lost the sliding mode, a
+broken sensor), that channel goes OFF for the rest of the run and the event is counted.
+
+Defaults. Paper model (scenario `[controller]`): bound 5 (the suite peaks at 3), divergence 50.
+Cascade (`[cascade]`): bound 20 rad/s^2 on the attitude channels (a 0.2 N m roll torque on the
+paper's airframe is 17 rad/s^2) and 5 m/s^2 on the position channels (a 30 %-of-weight gust is
+2.9 m/s^2; a wrong estimate can tilt the thrust by half a g at most), divergence 100.
 """
 
 from __future__ import annotations
@@ -54,7 +62,8 @@ COMPENSATIONS = {"none": NONE, "sto": STO, "eso": ESO}
 ESO_K1, ESO_K2, ESO_K3 = 2.0, 2.12, 1.1
 
 # Packed compensation parameters (what the kernels read).
-KP = packed_layout("KP", ("kind", ("bound", 6), "divergence", "filter_s", "eso_lipschitz", "gate", "gate_s"))
+KP = packed_layout("KP", ("kind", ("bound", 6), "divergence", "filter_s", "eso_lipschitz",
+                          "gate", "gate_s"))
 # Per-channel compensation state (`on` arrays): waiting for the observer, on, switched off.
 WAITING, ON, OFF = 0.0, 1.0, -1.0
 # The estimators' packed state (one float64[OB.size] per loop): the STO, the ESO beside it,

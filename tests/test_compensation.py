@@ -158,8 +158,9 @@ def test_bad_values_are_one_line_errors(kw, msg):
         config_from_mapping(kw)
     assert "\n" not in str(exc.value) and str(exc.value).startswith("cascade.")
     key, val = next(iter(kw.items()))
+    literal = "nan" if isinstance(val, float) and math.isnan(val) else json.dumps(val)  # TOML
     with pytest.raises(ConfigError, match=msg):
-        load_scenario("case3", [f"controller.{key}={json.dumps(val) if not isinstance(val, float) or math.isfinite(val) else 'nan'}"])
+        load_scenario("case3", [f"controller.{key}={literal}"])
 
 
 def run_cli(*args):
