@@ -188,9 +188,15 @@ def test_simulate_json_has_rms_settled_and_settle_s(tmp_path):
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "none, sto, eso" in bad.stderr
 
 
-def test_offboard_compensation_option_is_checked():
+def test_offboard_compensation_option_is_checked(tmp_path):
     p = run_cli("offboard", "--compensation", "magic")
     assert p.returncode == 2 and "invalid choice" in p.stderr
+    for body, msg in (('compensation = "magic"', "cascade.compensation must be one of"),
+                      ('compensation = "eso"\neso_lipschitz = -2', "cascade.eso_lipschitz must be")):
+        cfg = tmp_path / "c.toml"
+        cfg.write_text(f"[cascade]\n{body}\n")
+        p = run_cli("offboard", "--config", str(cfg))
+        assert p.returncode == 2 and msg in p.stderr and p.stderr.count("\n") == 1, p.stderr
 
 
 def _torque_hover(comp, roll_nm, yaw_nm):
