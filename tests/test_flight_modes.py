@@ -273,3 +273,28 @@ def test_mission_rtl_item_hands_over_and_mode_change_pauses():
     assert m.mode is Mode.RTL and store.state == mav.MISSION_STATE_COMPLETE
     f.run(30.0, until=lambda: not f.core.armed)
     assert not f.core.armed and np.hypot(*f.ned[0:2]) < 0.3
+
+
+def test_offboard_attitude_and_body_rate_setpoints_fly_the_stabiliser():
+    from vehicle.modes import Attitude
+    f = Flight(MIS_TAKEOFF_ALT=3.0)
+    m = f.ob.modes
+    f.do(m.arm(f.ob.sample()))
+    f.do(m.takeoff(f.ob.sample(), math.nan))
+    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
+    hover = AF.hover_thrust_n / AF.max_thrust_n
+    att = Attitude(hover / math.cos(0.1), attitude_ned=(0.1, 0.0, 0.5))
+    f.do(m.offboard_setpoint(f.ob.sample(), "attitude", att))
+    assert f.do(m.set_mode(Mode.OFFBOARD, f.ob.sample())) == ACCEPTED
+
+    def stream(goal, seconds):
+        for _ in range(int(seconds * 10)):
+            f.do(m.offboard_setpoint(f.ob.sample(), "attitude", goal))
+            f.run(0.1)
+
+    stream(att, 2.0)
+    roll, pitch, yaw = f.core.telemetry().attitude[0:3]
+    assert (roll, pitch, yaw) == pytest.approx((0.1, 0.0, 0.5), abs=0.01)
+    assert not f.ob.autopilot.engaged and m.mode is Mode.OFFBOARD  # the cascade is off
+    stream(Attitude(hover, body_rates_frd=(0.0, 0.0, 0.4)), 1.0)
+    assert f.core.telemetry().attitude[5] == pytest.approx(0.4, abs=0.02)

@@ -125,3 +125,55 @@ def test_mavsdk_takeoff_goto_offboard_rtl_land_disarm():
     c = stats["counters"]
     assert c.get("setpoint_SET_POSITION_TARGET_LOCAL_NED", 0) > 20
     assert c.get("handler_error", 0) == 0 and c.get("setpoint_nonfinite", 0) == 0
+
+
+async def _attitude_flight(port: int, hover: float) -> dict:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.offboard import Attitude, AttitudeRate
+    from mavsdk.plugins.telemetry import FlightMode
+
+    out: dict = {}
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=20)
+        tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        await action.set_takeoff_altitude(3.0)
+        await action.arm()
+        await action.takeoff()
+        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 10)
+        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20)
+        thrust = hover / math.cos(math.radians(8.0))
+        await offboard.set_attitude(Attitude(8.0, 0.0, 0.0, thrust))
+        await asyncio.sleep(0.3)
+        await offboard.start()
+        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10)
+        att = await _until(tel.subscribe_attitude_euler(),
+                           lambda a: abs(a.roll_deg - 8.0) < 0.5 and abs(a.pitch_deg) < 0.5, 10)
+        out["attitude"] = (att.roll_deg, att.pitch_deg)
+        await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 20.0, hover))
+        rate = await _until(tel.subscribe_attitude_angular_velocity_body(),
+                            lambda r: abs(math.degrees(r.yaw_rad_s) - 20.0) < 1.0, 10)
+        out["yaw_rate_deg_s"] = math.degrees(rate.yaw_rad_s)
+        await offboard.stop()
+        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10)
+        await action.land()
+        await _until(tel.subscribe_armed(), lambda a: not a, 40)
+    return out
+
+
+def test_mavsdk_offboard_attitude_and_rates():
+    from quadsto_sitl.params import Airframe
+    af = Airframe()
+    port = free_udp_port()
+    with launch_vehicle(gcs_target=port, clock="realtime") as v:
+        out = asyncio.run(asyncio.wait_for(_attitude_flight(port, af.hover_thrust_n /
+                                                            af.max_thrust_n), 180))
+        stats = v.stop()
+    assert out["attitude"][0] == pytest.approx(8.0, abs=0.5)
+    assert out["yaw_rate_deg_s"] == pytest.approx(20.0, abs=1.0)
+    assert stats["counters"].get("setpoint_SET_ATTITUDE_TARGET", 0) > 10
+    assert not stats["armed"]

@@ -25,7 +25,8 @@ from quadsto_sitl.reference import Limits, hold, plan
 
 from .core import Telemetry, VehicleCore
 from .mission_exec import MissionExecutor
-from .modes import Decision, External, FlightModes, GoTo, Idle, Mode, Sample, Velocity
+from .failsafe import attitude_command
+from .modes import Attitude, Decision, External, FlightModes, GoTo, Idle, Mode, Sample, Velocity
 
 
 def _paper(position_ned) -> np.ndarray:
@@ -109,6 +110,7 @@ class Onboard:
     def __init__(self, airframe: Airframe, core: VehicleCore,
                  config: CascadeConfig = CascadeConfig()) -> None:
         self.core = core
+        self.airframe = airframe
         self.modes = FlightModes(core.params)
         self.autopilot = Autopilot(airframe, core, config)
 
@@ -147,7 +149,18 @@ class Onboard:
         c = self.core
         if not c.armed or c.failsafe is not None or isinstance(self.modes.goal, External):
             return
-        if isinstance(self.modes.goal, Idle) or not self.autopilot.engaged:
+        g = self.modes.goal
+        if isinstance(g, Attitude):
+            phi, theta, psi = (None, None, None) if g.attitude_ned is None else \
+                frames.euler_paper_from_ned(*g.attitude_ned)
+            rates = None if g.body_rates_frd is None else frames.body_flu_from_frd(
+                g.body_rates_frd)
+            thrust, torque = attitude_command(
+                c.plant.measurement_array(), self.airframe, g.thrust * c.scales().max_thrust_n,
+                None if phi is None else (phi, theta, psi), rates)
+            c.pilot(thrust, torque)
+            return
+        if isinstance(g, Idle) or not self.autopilot.engaged:
             c.pilot(0.0, (0.0, 0.0, 0.0))
             return
         w = self.autopilot.step(c.telemetry())

@@ -10,7 +10,9 @@ lat/lon/alt AMSL), DO_CHANGE_SPEED (178), MISSION_START (300), DO_SET_HOME (179)
 Setpoints: SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED) and SET_POSITION_TARGET_GLOBAL_INT
 (GLOBAL_INT / GLOBAL_RELATIVE_ALT_INT) by type_mask: position (+ yaw) -> a GoTo, else
 velocity (+ yaw rate) -> a Velocity; acceleration/force-only and other frames are ignored.
-A used field that is not finite rejects the setpoint whole. SET_ACTUATOR_CONTROL_TARGET (group
+SET_ATTITUDE_TARGET: quaternion (NED), else all three body rates (FRD), with thrust 0..1
+(clamped) -> an Attitude, flown by the built-in stabiliser (vehicle.failsafe).
+A used field that is not finite (or a quaternion of norm outside 0.9-1.1) rejects it whole. SET_ACTUATOR_CONTROL_TARGET (group
 0) is the daemon's path: obeyed in OFFBOARD (or by an armed idle vehicle, which enters OFFBOARD).
 Whatever is ignored is counted and announced by STATUSTEXT at most once a second per kind.
 """
@@ -22,7 +24,7 @@ import math
 from .core import SetpointStatus
 from .handlers import ACCEPTED, DENIED, Handler, Result, Vehicle
 from .link import Link
-from .modes import FORCE_DISARM, GoTo, Mode, Velocity
+from .modes import FORCE_DISARM, Attitude, GoTo, Mode, Velocity
 from .telemetry import command_ack, mavlink, ned_from_lat_lon
 
 GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: False,
@@ -30,6 +32,7 @@ GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: 
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True}  # frame -> relative altitude
 POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 0b111, 0b111000, 0b111000000
 YAW_IGNORE, YAW_RATE_IGNORE = 1 << 10, 1 << 11
+ATT_RATES_IGNORE, ATT_THRUST_IGNORE, ATT_IGNORE = 0b111, 1 << 6, 1 << 7
 
 
 def _decided(v: Vehicle, msg, decision) -> Result:
@@ -177,6 +180,11 @@ def _target(v: Vehicle, kind: str, msg, position) -> Result:
     if not finite:
         v.counters.note("setpoint_nonfinite", f"{kind}: rejected whole: {values}")
         return Result()
+    return _offboard_goal(v, kind, goal)
+
+
+def _offboard_goal(v: Vehicle, kind: str, goal) -> Result:
+    """A valid setpoint: recorded (the stream OFFBOARD needs), flown only in OFFBOARD."""
     v.counters.count(f"setpoint_{kind}")
     d = v.onboard.modes.offboard_setpoint(v.onboard.sample(), kind, goal)
     out = Result().say(v.onboard.apply(d))
@@ -203,8 +211,39 @@ def _global(v: Vehicle, link: Link, msg) -> Result:
                                       float(msg.alt), rel))
 
 
+def _euler_from_quaternion(w: float, x: float, y: float, z: float) -> tuple:
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
 def _attitude(v: Vehicle, link: Link, msg) -> Result:
-    return _ignored(v, "SET_ATTITUDE_TARGET", "(not flown by this vehicle)")
+    """Quaternion (NED) or body rates (FRD) + thrust 0..1, by type_mask (PX4's bits)."""
+    kind = "SET_ATTITUDE_TARGET"
+    m = int(msg.type_mask)
+    if m & ATT_THRUST_IGNORE:
+        return _ignored(v, kind, f"type_mask {m:#x}: no thrust", "type_mask")
+    thrust = float(msg.thrust)
+    if not m & ATT_IGNORE:
+        q = [float(c) for c in msg.q]
+        norm = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else math.nan
+        if not (math.isfinite(thrust) and 0.9 <= norm <= 1.1):
+            v.counters.note("setpoint_nonfinite", f"{kind}: q {q} thrust {thrust}")
+            return Result()
+        goal = Attitude(thrust, attitude_ned=_euler_from_quaternion(*(c / norm for c in q)))
+    elif m & ATT_RATES_IGNORE == 0:
+        rates = (float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate))
+        if not all(math.isfinite(x) for x in (*rates, thrust)):
+            v.counters.note("setpoint_nonfinite", f"{kind}: rates {rates} thrust {thrust}")
+            return Result()
+        goal = Attitude(thrust, body_rates_frd=rates)
+    else:
+        return _ignored(v, kind, f"type_mask {m:#x}: neither attitude nor all rates", "type_mask")
+    if not 0.0 <= thrust <= 1.0:
+        v.counters.note("setpoint_clamped", f"{kind}: thrust {thrust:g} outside [0, 1]")
+        goal = Attitude(min(max(thrust, 0.0), 1.0), goal.attitude_ned, goal.body_rates_frd)
+    return _offboard_goal(v, kind, goal)
 
 
 TABLE: dict[str, Handler] = {

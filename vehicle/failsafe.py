@@ -1,7 +1,9 @@
-"""The vehicle's built-in failsafe lander: level the attitude, descend at a set rate.
+"""The vehicle's built-in stabiliser: the failsafe lander and SET_ATTITUDE_TARGET's attitude loop.
 
-Used only after setpoint loss with the "land" action. It reads the true (noise-free) state, as
-an autopilot's estimator would after convergence. Paper frame (z up, body FLU).
+``land_command`` levels the attitude and descends at a set rate (after setpoint loss with the
+"land" action); ``attitude_command`` holds an attitude (or body rates) with a collective thrust
+(OFFBOARD attitude setpoints). Both read the true (noise-free) state, as an autopilot's
+estimator would after convergence. Paper frame (z up, body FLU).
 """
 
 from __future__ import annotations
@@ -22,14 +24,22 @@ def land_command(meas: np.ndarray, airframe: Airframe, descent_mps: float
                  ) -> tuple[float, np.ndarray]:
     """(thrust_n, torque_flu_nm) from a 15-value paper measurement (see rigidbody.measure)."""
     phi, theta = meas[0], meas[1]
-    p, q, r = meas[6], meas[7], meas[8]
     vz = meas[14]
     az = K_VZ * (-descent_mps - vz)
     tilt = max(math.cos(phi) * math.cos(theta), MIN_TILT_COS)
     thrust = airframe.mass_kg * (airframe.gravity_mps2 + az) / tilt
-    torque = np.array([
-        airframe.ixx_kgm2 * (-KP_ATT * phi - KD_ATT * p),
-        airframe.iyy_kgm2 * (-KP_ATT * theta - KD_ATT * q),
-        airframe.izz_kgm2 * (-KD_ATT * r),
-    ])
-    return thrust, torque
+    return attitude_command(meas, airframe, thrust, (0.0, 0.0, meas[2]))  # level, yaw held
+
+
+def attitude_command(meas: np.ndarray, airframe: Airframe, thrust_n: float,
+                     attitude_rad=None, rates_flu=None) -> tuple[float, np.ndarray]:
+    """(thrust_n, torque_flu_nm) tracking attitude (phi, theta, psi; paper) or body rates."""
+    i = np.array([airframe.ixx_kgm2, airframe.iyy_kgm2, airframe.izz_kgm2])
+    rates = np.asarray(meas[6:9], dtype=np.float64)
+    if attitude_rad is not None:
+        err = np.array([attitude_rad[0] - meas[0], attitude_rad[1] - meas[1],
+                        math.remainder(attitude_rad[2] - meas[2], 2 * math.pi)])
+        torque = i * (KP_ATT * err - KD_ATT * rates)
+    else:
+        torque = i * (KD_ATT * (np.asarray(rates_flu, dtype=np.float64) - rates))
+    return float(thrust_n), torque

@@ -89,6 +89,16 @@ class Velocity:
 
 
 @dataclass(frozen=True)
+class Attitude:
+    """SET_ATTITUDE_TARGET: attitude_ned (roll, pitch, yaw) or body_rates_frd, with a collective
+    thrust (0..1 of QS_THR_MAX_N); the built-in stabiliser flies it, not the cascade."""
+
+    thrust: float
+    attitude_ned: tuple | None = None
+    body_rates_frd: tuple | None = None
+
+
+@dataclass(frozen=True)
 class Idle:
     """Autopilot off, rotors at zero thrust (on the ground)."""
 
