@@ -15,6 +15,9 @@ into Zenoh in (put -> callback), waiting for the next step (callback -> poll) an
 the telemetry hop (poll -> telemetry received).
 
 The step reported by the event (sim time) is checked against the telemetry's time_boot_ms.
+What the vehicle adds over Zenoh is printed per trial (its callback -> the acting step's
+telemetry: the wait for the next step, the step, the UDP hop) and as the end-to-end
+percentiles minus the bare baseline's.
 Prints p50 / p99 / max in ms and the vehicle's own step-period jitter, next to a baseline
 measured in the same run: a bare Zenoh put -> subscriber callback between two sessions (what
 the machine's scheduling allows; on a loaded 2-core machine its p99 alone reaches milliseconds).
@@ -204,7 +207,7 @@ def main() -> int:
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     tel = Telemetry(off)
     client = None
-    acts, events, mismatched, missed = [], [], 0, 0
+    acts, events, added, mismatched, missed = [], [], [], 0, 0
     parts: dict[str, list] = {"put -> vehicle callback (Zenoh in)": [],
                               "callback -> poll at the next step": [],
                               "poll -> telemetry of that step received": []}
@@ -253,6 +256,7 @@ def main() -> int:
             parts["poll -> telemetry of that step received"].append(
                 (hit[0] - ev["mono_s"]) * 1e3)
             acts.append((hit[0] - t_put) * 1e3)
+            added.append((hit[0] - acc["mono_s"]) * 1e3)
             # the telemetry of step k+1 shows a force applied during step k -> k+1
             if hit[1] != int(round(ev["sim_time_s"] * 1000)) + 1:
                 mismatched += 1
@@ -280,6 +284,7 @@ def main() -> int:
               "missed": missed, "step_mismatch": mismatched,
               "breakdown": {k: percentiles(v) for k, v in parts.items() if v},
               "zenoh_baseline_put_to_callback": baseline, "loadavg_at_start": load,
+              "vehicle_added_after_callback": percentiles(added) if added else None,
               "flood": flood,
               "vehicle_step_jitter": vehicle_stats.get("realtime"),
               "vehicle_zenoh_counters": vehicle_stats.get("zenoh")}
@@ -300,6 +305,12 @@ def main() -> int:
         print(f"baseline bare Zenoh put -> callback: p50 {b['p50_ms']:.3f} ms  "
               f"p99 {b['p99_ms']:.3f} ms  max {b['max_ms']:.3f} ms  (load avg "
               f"{load[0]:.2f} on {os.cpu_count()} cores)")
+        d = result["vehicle_added_after_callback"]
+        if a and d:
+            print(f"the vehicle adds over bare Zenoh: per trial (its callback -> the acting "
+                  f"step's telemetry) p50 {d['p50_ms']:.3f} ms  p99 {d['p99_ms']:.3f} ms; "
+                  f"end to end minus the baseline: p50 {a['p50_ms'] - b['p50_ms']:+.3f} ms  "
+                  f"p99 {a['p99_ms'] - b['p99_ms']:+.3f} ms")
         if flood:
             for w in ("during_flood", "calm_after"):
                 f = flood[w]
