@@ -6,6 +6,7 @@ import math
 import os
 import struct
 
+import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -14,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from quadsto_sitl.mavwire.fastpack import (ATTITUDE, LOCAL_POSITION_NED,  # noqa: E402
                                            SET_ACTUATOR_CONTROL_TARGET, FramePacker, crc16,
-                                           decode_setpoint)
+                                           decode_setpoint, setpoint_message)
 
 f32 = st.floats(width=32, allow_nan=True, allow_infinity=True)
 u32 = st.integers(0, 2**32 - 1)
@@ -115,3 +116,23 @@ def test_field_order_is_the_wire_order():
     assert LOCAL_POSITION_NED.unpacker.format in ("<Iffffff", b"<Iffffff")
     with pytest.raises(struct.error):
         FramePacker(ATTITUDE, _pair(1, 1, 0)).pack(1, 2.0)  # too few fields: an error, not junk
+
+
+@settings(max_examples=200, deadline=None)
+@given(u8, u8, u8, st.integers(0, 2**64 - 1), st.lists(f32z, min_size=8, max_size=8), u8, u8, u8)
+def test_setpoint_message_is_what_parse_buffer_makes(sysid, compid, seq, t_us, c, group, ts, tc):
+    frame = SET_ACTUATOR_CONTROL_TARGET(t_us, group, ts, tc, c).pack(_pair(sysid, compid, seq))
+    ref = mavlink.MAVLink(None, 1, 1).parse_buffer(frame)[0]
+    m = setpoint_message(frame)
+    assert m.get_type() == ref.get_type() and m.get_msgId() == ref.get_msgId()
+    assert m.get_msgbuf() == ref.get_msgbuf() and m.get_payload() == ref.get_payload()
+    assert m.get_crc() == ref.get_crc() and m.get_signed() == ref.get_signed() is False
+    h, rh = m.get_header(), ref.get_header()
+    assert (h.msgId, h.incompat_flags, h.compat_flags, h.mlen, h.seq, h.srcSystem,
+            h.srcComponent) == (rh.msgId, rh.incompat_flags, rh.compat_flags, rh.mlen, rh.seq,
+                                rh.srcSystem, rh.srcComponent)
+    assert (m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) == (sysid, compid, seq)
+    assert (m.time_usec, m.group_mlx, m.target_system, m.target_component) == (
+        ref.time_usec, ref.group_mlx, ref.target_system, ref.target_component)
+    assert np.array(m.controls).tobytes() == np.array(ref.controls).tobytes()
+    assert setpoint_message(frame[:-1]) is None

@@ -59,10 +59,15 @@ def test_vehicle_counters_stay_bounded_and_kernel_drops_are_counted():
     n_unknown, n_burst = 20_000, 30_000
     with Peer() as gcs, Peer() as ctl, Peer() as flood:
         with launch_vehicle(gcs_target=gcs.port, offboard_target=ctl.port) as v:
+            gcs_probes = 0
             for i in range(n_unknown):  # 20,000 distinct unknown message ids
                 flood.send_raw(v.gcs_addr, _unknown_id_frame(0x010000 + i, i))
-                if i % 200 == 199:
-                    time.sleep(0.002)  # let the vehicle keep up: these must be read, not dropped
+                if i % 500 == 499:  # these must be read, not dropped: let the vehicle catch up
+                    # (an answer to a probe comes after every datagram sent before it)
+                    flood.send_to(v.gcs_addr, mavlink.MAVLink_param_request_read_message(
+                        1, 1, b"QS_CTRL_MS", -1))
+                    gcs_probes += 1
+                    assert flood.recv("PARAM_VALUE", 10.0) is not None
             hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 4).pack(flood.mav)
             for _ in range(n_burst):  # as fast as possible: the socket buffer overflows
                 flood.send_raw(v.offboard_addr, hb)
@@ -86,7 +91,7 @@ def test_vehicle_counters_stay_bounded_and_kernel_drops_are_counted():
     # Every datagram of the burst was either read by the vehicle or dropped by the kernel and
     # counted there (loopback loses nothing else).
     assert c["offboard.rx_datagrams"] + drops["offboard"] == n_burst + probes
-    assert c["gcs.rx_datagrams"] + drops["gcs"] == n_unknown
+    assert c["gcs.rx_datagrams"] + drops["gcs"] == n_unknown + gcs_probes
 
 
 def _daemon(signed: bool):

@@ -22,7 +22,8 @@ from collections import deque
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from quadsto_sitl.mavwire.fastpack import ATTITUDE, LOCAL_POSITION_NED, FramePacker  # noqa: E402
+from quadsto_sitl.mavwire.fastpack import (ATTITUDE, LOCAL_POSITION_NED,  # noqa: E402
+                                           FramePacker, setpoint_message)
 from quadsto_sitl.signing import parse_signing_key  # noqa: E402
 
 from .counters import Counters  # noqa: E402
@@ -199,6 +200,13 @@ class Link:
             self._window_n = 0
 
     def _parse(self, data: bytes, addr, out: list) -> None:
+        # The lockstep setpoint (one unsigned frame, good CRC) without pymavlink's per-byte
+        # parser; the same message object and the same checks below. A signing link always
+        # parses with pymavlink (unsigned setpoints are refused there).
+        fast = None if self.signed else setpoint_message(data)
+        if fast is not None:
+            self._accept([fast], addr, out)
+            return
         m = self.mav
         m.buf = bytearray()  # one datagram = whole frames; never join two datagrams
         m.buf_index = 0
@@ -212,6 +220,11 @@ class Link:
             return
         if m.buf_len() > 0:
             self.counters.note("malformed", f"{self.name}: truncated frame ({m.buf_len()} bytes)")
+        self._accept(msgs, addr, out)
+
+    def _accept(self, msgs: list, addr, out: list) -> None:
+        """Count and filter parsed messages; append those the vehicle acts on to `out`."""
+        m = self.mav
         good = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":

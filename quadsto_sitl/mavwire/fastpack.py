@@ -28,8 +28,8 @@ try:  # what pymavlink itself uses when it can
 except ImportError:  # pragma: no cover - pymavlink depends on fastcrc
     _mcrf4xx = None
 
-__all__ = ["FramePacker", "crc16", "decode_setpoint", "ATTITUDE", "LOCAL_POSITION_NED",
-           "SET_ACTUATOR_CONTROL_TARGET"]
+__all__ = ["FramePacker", "crc16", "decode_setpoint", "setpoint_message", "ATTITUDE",
+           "LOCAL_POSITION_NED", "SET_ACTUATOR_CONTROL_TARGET"]
 
 ATTITUDE = mavlink.MAVLink_attitude_message
 LOCAL_POSITION_NED = mavlink.MAVLink_local_position_ned_message
@@ -94,3 +94,21 @@ def decode_setpoint(data: bytes) -> tuple | None:
         return None
     v = _SP_BODY.unpack((data[10:10 + plen] + _SP_PAD)[:_SP_SIZE])
     return (data[5], data[6], data[4], v[0], list(v[1:9]), v[9], v[10], v[11])
+
+
+def setpoint_message(data: bytes):
+    """The pymavlink message object parse_buffer makes of `data` when decode_setpoint accepts
+    it (same fields, header, buffer, CRC and payload slice), else None. For callers that
+    dispatch message objects: it skips parse_buffer's per-byte state machine, not the object."""
+    d = decode_setpoint(data)
+    if d is None:
+        return None
+    sysid, compid, seq, time_usec, controls, group, ts, tc = d
+    m = SET_ACTUATOR_CONTROL_TARGET(time_usec, group, ts, tc, controls)
+    plen = data[1]
+    m._signed = False
+    m._msgbuf = bytearray(data)
+    m._payload = m._msgbuf[6:-2]  # pymavlink's slice, as MAVLink.decode takes it
+    m._crc = data[10 + plen] | (data[11 + plen] << 8)
+    m._header = mavlink.MAVLink_header(_SP_ID, 0, 0, plen, seq, sysid, compid)
+    return m
