@@ -51,11 +51,15 @@ class Home:
     alt_m: float = 488.0
 
 
-def heartbeat(core: VehicleCore) -> mavlink.MAVLink_message:
+def heartbeat(core: VehicleCore, custom_mode: int | None = None) -> mavlink.MAVLink_message:
+    """HEARTBEAT with PX4's custom_mode (vehicle.modes); without one, the actuator-only view:
+    AUTO.LAND in the failsafe lander, else OFFBOARD."""
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if core.armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    if core.failsafe == "land":
+    if custom_mode is not None:
+        custom = custom_mode
+    elif core.failsafe == "land":
         custom = (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LAND << 24)
     else:
         custom = PX4_MAIN_OFFBOARD << 16
