@@ -12,6 +12,8 @@ import importlib
 import os
 import sys
 
+from quadsto_sitl.cli_vocab import NoAbbrevParser
+
 COMMANDS: dict[str, tuple[str, str]] = {
     "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
     "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
@@ -24,9 +26,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; only `selected`'s module is imported (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="quadsto-gcs", description=__doc__.splitlines()[0],
-                                     allow_abbrev=False)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = NoAbbrevParser(prog="quadsto-gcs", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=NoAbbrevParser)
     for name, (module, help_text) in COMMANDS.items():
         if selected is not None and name != selected:
             sub.add_parser(name, help=help_text, allow_abbrev=False)

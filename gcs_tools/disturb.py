@@ -24,7 +24,7 @@ from pathlib import Path
 
 import zenoh
 
-from quadsto_sitl.cli_vocab import (add_alias, check_instance, check_zenoh_endpoint,
+from quadsto_sitl.cli_vocab import (NoAbbrevParser, add_alias, check_instance, check_zenoh_endpoint,
                                     vehicle_name_for, zenoh_endpoint_for)
 from quadsto_sitl.disturbances import DisturbanceBounds, DisturbanceError, parse_document
 from vehicle.zenoh_channel import keys, make_config, wait_alive
@@ -233,7 +233,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_alias(g, "--connect", "--zenoh-endpoint", "zenoh_endpoint")
     add_alias(g, "--zenoh", "--zenoh-endpoint", "zenoh_endpoint")  # monitor's old spelling
     add_alias(g, "--vehicle", "--vehicle-name", "vehicle_name")
-    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION",
+                           parser_class=NoAbbrevParser)
 
     f = sub.add_parser("file", parents=[common], allow_abbrev=False,
                        help="put a JSON document from a file ('-' = stdin)")

@@ -1,5 +1,7 @@
 """The `quadsto-sitl` command: offline simulation, the paper reproduction, the offboard
-daemon and the demo. Errors in what the user gave print one line and exit 2, no traceback.
+daemon, the demo, robustness sweeps and fleets.
+
+Errors in what the user gave print one line and exit 2, no traceback.
 
 Only the chosen sub-command's module is imported (``--help`` loads no numerics)."""
 
@@ -12,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from .cli_vocab import NoAbbrevParser
 from .errors import ConfigError, DisturbanceError
 
 EXIT_USAGE = 2
@@ -219,8 +222,9 @@ EXTERNAL: dict[str, tuple[str, str, str]] = {
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; of EXTERNAL, only `selected`'s module is imported (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="quadsto-sitl", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = NoAbbrevParser(prog="quadsto-sitl",
+                            description=" ".join(__doc__.split("\n\n")[0].split()))
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=NoAbbrevParser)
     _add_simulate(sub)
     _add_paper(sub)
     for name, (module, fn, help_text) in EXTERNAL.items():

@@ -22,7 +22,7 @@ import difflib
 import re
 import sys
 
-__all__ = ["new_parser", "add_alias", "did_you_mean", "zenoh_endpoint_for", "vehicle_name_for",
+__all__ = ["new_parser", "NoAbbrevParser", "add_alias", "did_you_mean", "zenoh_endpoint_for", "vehicle_name_for",
            "check_zenoh_endpoint", "check_instance", "check_mavlink_connect", "ZENOH_BASE_PORT", "ZENOH_PROTOCOLS"]
 
 ZENOH_BASE_PORT = 7447
@@ -31,10 +31,18 @@ ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpi
 _ENDPOINT = re.compile(r"^(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^\s#?]+)(?:[?#]\S*)?$")
 
 
+class NoAbbrevParser(argparse.ArgumentParser):
+    """An ArgumentParser that never expands prefixes; give it as add_subparsers(parser_class=)
+    so every sub-command's parser is one too."""
+
+    def __init__(self, *args, **kw) -> None:
+        kw.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kw)
+
+
 def new_parser(**kw) -> argparse.ArgumentParser:
     """An ArgumentParser that never expands prefixes (allow_abbrev=False)."""
-    kw.setdefault("allow_abbrev", False)
-    return argparse.ArgumentParser(**kw)
+    return NoAbbrevParser(**kw)
 
 
 class _Deprecated(argparse.Action):

@@ -104,7 +104,9 @@ def from_mapping(cls, data: dict, where: str):
     known = {f.name: f for f in fields(cls)}
     unknown = sorted(set(data) - set(known))
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(known)}")
+        from .cli_vocab import did_you_mean
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}"
+                          f"{did_you_mean(unknown[0], known)}; known: {', '.join(known)}")
     kwargs = {}
     for k, v in data.items():
         default = getattr(cls(), k) if _has_defaults(cls) else None

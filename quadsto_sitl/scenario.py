@@ -8,6 +8,7 @@ The paper's cases ship as data/scenarios/{case1,case2,case3,stc}.toml.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import disturbances, uncertainty
+from .cli_vocab import did_you_mean
 from .compensation import CompensationConfig, config_of as compensation_config_of
 from .controllers import CONTROLLERS, BsmcGains, StcGains, gains_table
 from .engine import INTEGRATORS, RunResult, run_arrays
@@ -198,9 +200,23 @@ def load_scenario(spec: str, overrides: list[str] = (), disturbance_file: str | 
         raise ConfigError(f"{path}: unknown section(s) {', '.join(unknown)}; known: {', '.join(SECTIONS)}")
     for ov in overrides:
         section, key, value = parse_override(ov)
+        known = _section_keys(section)
+        if known is not None and key not in known:
+            raise ConfigError(f"--set {ov!r}: unknown key(s) {key} in [{section}]"
+                              f"{did_you_mean(key, known)}; known: {', '.join(known)}")
         data.setdefault(section, {})[key] = value
     return build_scenario(data, base_dir=path.parent, where=str(path),
                           disturbance_file=disturbance_file)
+
+
+def _section_keys(section: str) -> tuple[str, ...] | None:
+    """The keys a --set may name in `section` (None: the section's own loader checks them)."""
+    cls = {"sim": SimConfig, "controller": ControllerConfig, "observer": ObserverConfig,
+           "trajectory": Trajectory, "airframe": Airframe}.get(section)
+    if cls is None:
+        return None
+    names = tuple(f.name for f in dataclasses.fields(cls))
+    return names + ("file",) if section == "airframe" else names
 
 
 def _floatify(cls, data: dict) -> dict:

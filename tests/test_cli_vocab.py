@@ -141,3 +141,17 @@ def test_monitor_without_its_vehicle_names_who_it_heard():
 def test_nothing_alive_says_how_to_find_vehicles():
     r = gcs("vehicles", "--zenoh-endpoint", endpoint(free_port()), "--connect", "none")
     assert r.returncode == 3
+
+
+def test_quadsto_sitl_help_is_whole_and_set_suggests(capsys):
+    from quadsto_sitl.cli import main as sitl_main
+    r = subprocess.run([sys.executable, "-m", "quadsto_sitl.cli", "--help"], capture_output=True,
+                       text=True, timeout=60)
+    assert "offboard daemon, the demo, robustness sweeps and fleets." in " ".join(r.stdout.split())
+    assert sitl_main(["simulate", "--set", "sim.dtt=1e-3"]) == 2
+    err = capsys.readouterr().err
+    assert "--set 'sim.dtt=1e-3': unknown key(s) dtt in [sim] (did you mean 'dt'?)" in err
+    assert "case1.toml" not in err
+    r = subprocess.run([sys.executable, "-m", "quadsto_sitl.cli", "simulate", "--dur", "1"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unrecognized arguments: --dur" in r.stderr
