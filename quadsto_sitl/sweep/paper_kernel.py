@@ -10,7 +10,7 @@ What it adds, all off by default:
 - the applied input is the command delayed by `delay_steps` physics steps, then passed through
   a first-order lag of time constant `lag_s` (thrust and the three torques);
 - seeded Gaussian noise on the measured channels (numba's Mersenne Twister, seeded per run);
-- metrics beyond ISE/IAE/RMS, accumulated on the fly into `m` (indices M_*): RMS over
+- metrics beyond ISE/IAE/RMS, accumulated on the fly into `m` (layout M): RMS over
   t >= settle_s, maximum |error|, 3-D settled position RMS, the fraction of control steps whose
   rotor forces (the '+' mixer of u1..u4, `rigidbody.mix`) leave [0, max_rotor_thrust_n] (the
   paper model applies them unclamped), and divergence: an |error| above `diverge_bound` or a
@@ -27,21 +27,20 @@ import time
 import numpy as np
 from numba import njit
 
-from ..compensation import ESO, KP, NONE, OFF, ON, STO, WAITING, compensated, eso_step, \
-    gate_step, lowpass_step
+from ..compensation import KP, NONE, OB, OFF, compensated, observe_after_law, observe_before_law, \
+    start_observers
 from ..controllers import BSMC, CONTROLLERS, bsmc_accel, paper_inputs, stc_accel
 from ..engine import EULER, INTEGRATORS, RunResult, _accel_total, _rk4
-from ..model import known_accel
-from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS, sto_explicit_step, sto_implicit_step
+from ..kernel_util import packed_layout
+from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS
 from ..params import P_G, P_M
 from ..rigidbody import mix, pack_params
 from ..trajectories import reference
 
-# The metrics vector `m` of one run.
-M_ISE, M_IAE, M_SSE, M_SSE_SETTLED, M_MAX_ABS = 0, 6, 12, 18, 24  # six each
-(M_POS_SSE_SETTLED, M_STEPS, M_SETTLED_STEPS, M_SAT_STEPS, M_CTRL_STEPS, M_DIVERGED,
- M_COMP_OFF) = range(30, 37)
-N_METRICS = 37
+# The metrics vector `m` of one run (shared with cascade_kernel).
+M = packed_layout("M", (("ise", 6), ("iae", 6), ("sse", 6), ("sse_settled", 6), ("max_abs", 6),
+                        "pos_sse_settled", "steps", "settled_steps", "sat_steps", "ctrl_steps",
+                        "diverged", "comp_off"))
 
 
 @njit(cache=True)
@@ -60,19 +59,13 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
     for i in range(6):
         q[i] = x[2 * i]
         vtrue[i] = x[2 * i + 1]
-    z1h = q + offset_pos
-    z2h = vtrue + offset_vel
+    ob = np.zeros(OB.size)  # STO, ESO and compensation state (compensation.py)
+    start_observers(ob, q + offset_pos, vtrue + offset_vel)
+    dh, comp_on = ob[OB.dhat:OB.dhat + 6], ob[OB.on:OB.on + 6]
     w = np.zeros(6)  # STC integral states
     comp = int(kp[KP.kind])
-    run_sto = use_observer or comp == STO
-    eso = comp == ESO
-    z1e = z1h.copy()
-    z2e = z2h.copy()
-    z3h = np.zeros(6)
-    inj = np.zeros(6)
-    dh = np.zeros(6)
-    comp_on = np.full(6, WAITING)
-    gate_in = np.zeros(6)
+    implicit = observer_kind == IMPLICIT
+    vmeas = np.empty(6)
     u = np.zeros(6)
     u[0] = ap[P_M] * ap[P_G]  # the model's hover thrust until the first control update
     ua = u.copy()  # what the plant gets
@@ -90,7 +83,6 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
     y = np.empty(6)
     vhat = np.empty(6)
     acc = np.empty(6)
-    f = np.empty(6)
     r = np.empty(6)
     dr = np.empty(6)
     ddr = np.empty(6)
@@ -115,23 +107,23 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
             q[i] = x[2 * i]
             vtrue[i] = x[2 * i + 1]
             e = r[i] - q[i]
-            m[M_ISE + i] += e * e * dt
-            m[M_IAE + i] += abs(e) * dt
-            m[M_SSE + i] += e * e
+            m[M.ise + i] += e * e * dt
+            m[M.iae + i] += abs(e) * dt
+            m[M.sse + i] += e * e
             ae = abs(e)
             if not ae <= diverge_bound:  # also NaN
                 bad = True
-            elif ae > m[M_MAX_ABS + i]:
-                m[M_MAX_ABS + i] = ae
+            elif ae > m[M.max_abs + i]:
+                m[M.max_abs + i] = ae
             if settled:
-                m[M_SSE_SETTLED + i] += e * e
+                m[M.sse_settled + i] += e * e
                 if i >= 3:
-                    m[M_POS_SSE_SETTLED] += e * e
-        m[M_STEPS] += 1.0
+                    m[M.pos_sse_settled] += e * e
+        m[M.steps] += 1.0
         if settled:
-            m[M_SETTLED_STEPS] += 1.0
+            m[M.settled_steps] += 1.0
         if bad:
-            m[M_DIVERGED] = 1.0
+            m[M.diverged] = 1.0
             break
         if k % control_every == 0:
             for i in range(6):
@@ -139,22 +131,10 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 if noisy:
                     yi += noise[i] * np.random.standard_normal()
                 y[i] = np.float32(yi) if float32_meas else yi
-            if run_sto and observer_kind == IMPLICIT and k > 0:
-                known_accel(y, z2h, u, ap, f)
-                sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-                if comp == STO:
-                    lowpass_step(dh, inj, kp[KP.filter_s], h)
-            if comp != NONE:
-                gate_step(comp_on, gate_in, y, z1e if eso else z1h, kp, h)
-            if use_observer:
-                vhat[:] = z2h
-                if eso:
-                    for i in range(6):
-                        if comp_on[i] == ON:
-                            vhat[i] = z2e[i]
-            else:
-                for i in range(6):
-                    vhat[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            for i in range(6):
+                vmeas[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
+            observe_before_law(ob, kp, use_observer, implicit, k == 0, y, u, ap, lam, alpha, h,
+                               vmeas, vhat)
             for i in range(6):
                 e = r[i] - y[i]
                 de = dr[i] - vhat[i]
@@ -165,18 +145,10 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 if comp != NONE:
                     acc[i] = compensated(acc[i], i, dh, kp, comp_on)
             paper_inputs(y, vhat, acc, ap, u)
-            if eso:
-                known_accel(y, z2e, u, ap, f)
-                eso_step(z1e, z2e, z3h, y, f, kp[KP.eso_lipschitz], h)
-                dh[:] = z3h
-            if run_sto and observer_kind != IMPLICIT:
-                known_accel(y, z2h, u, ap, f)
-                sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
-                if comp == STO:
-                    lowpass_step(dh, inj, kp[KP.filter_s], h)
-            m[M_CTRL_STEPS] += 1.0
+            observe_after_law(ob, kp, use_observer, implicit, y, u, ap, lam, alpha, h)
+            m[M.ctrl_steps] += 1.0
             if mix(u[0], u[1], u[2], u[3], prm_plant, f_rot, applied) > 0:
-                m[M_SAT_STEPS] += 1.0
+                m[M.sat_steps] += 1.0
         if log_every > 0 and k % log_every == 0:
             j = k // log_every
             log_t[j] = t
@@ -200,7 +172,7 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
             x = _rk4(x, ua, table, t, dt, ap_plant)
     for i in range(6):
         if comp_on[i] == OFF:
-            m[M_COMP_OFF] += 1.0
+            m[M.comp_off] += 1.0
     return log_t, log_x, log_r, log_vhat, log_u, log_dhat
 
 
@@ -224,7 +196,7 @@ def scenario_args(sc) -> tuple:
 
 def run_metrics(sc, settle_s: float, diverge_bound: float) -> tuple[np.ndarray, float]:
     """One run without logs: (metrics vector m, loop wall time in s)."""
-    m = np.zeros(N_METRICS)
+    m = np.zeros(M.size)
     args = scenario_args(sc)
     t0 = time.perf_counter()
     paper_run(*args, float(settle_s), float(diverge_bound), 0, m)
@@ -233,16 +205,16 @@ def run_metrics(sc, settle_s: float, diverge_bound: float) -> tuple[np.ndarray, 
 
 def run_scenario_logged(sc, settle_s: float = 5.0, diverge_bound: float = math.inf) -> RunResult:
     """What scenario.run_scenario returns, for a plant apart from its model or noisy sensors."""
-    m = np.zeros(N_METRICS)
+    m = np.zeros(M.size)
     args = scenario_args(sc)
     t0 = time.perf_counter()
     lt, lx, lr, lv, lu, ld = paper_run(*args, float(settle_s), float(diverge_bound),
                                        int(sc.sim.log_every), m)
     wall = time.perf_counter() - t0
-    n = int(m[M_STEPS])
-    rms = np.sqrt(m[M_SSE:M_SSE + 6] / max(n, 1))
+    n = int(m[M.steps])
+    rms = np.sqrt(m[M.sse:M.sse + 6] / max(n, 1))
     keep = lt.size if n >= sc.sim.n_steps else (n + sc.sim.log_every - 1) // sc.sim.log_every
-    return RunResult(m[M_ISE:M_ISE + 6].copy(), m[M_IAE:M_IAE + 6].copy(), rms, n, wall,
+    return RunResult(m[M.ise:M.ise + 6].copy(), m[M.iae:M.iae + 6].copy(), rms, n, wall,
                      lt[:keep], lx[:keep], lr[:keep], lv[:keep], lu[:keep], ld[:keep],
-                     int(m[M_COMP_OFF]), m[M_SSE_SETTLED:M_SSE_SETTLED + 6].copy(),
-                     int(m[M_SETTLED_STEPS]), float(settle_s))
+                     int(m[M.comp_off]), m[M.sse_settled:M.sse_settled + 6].copy(),
+                     int(m[M.settled_steps]), float(settle_s))
