@@ -347,7 +347,8 @@ class CascadeController:
         self.started = False
 
     def set_trajectory(self, trajectory) -> None:
-        """Track `trajectory` from the next step on (its own clock: the caller's `t_s`)."""
+        """Track `trajectory` (a Trajectory or reference.Segment) from the next step on, on the
+        caller's clock `t_s`; the observer, filters and metrics keep their state."""
         self.trajectory = trajectory
         self.traj_kind = int(trajectory.code)
         self.traj_p = trajectory.as_array()

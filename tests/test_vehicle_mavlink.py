@@ -118,15 +118,15 @@ def _set(v, peer, name, value):
 
 def test_parameter_read_and_set(sitl):
     v, gcs, _ = sitl
-    by_name = _read(v, gcs, "QS_FS_ACTION")
+    by_name = _read(v, gcs, "COM_OBL_RC_ACT")
     by_index = _read(v, gcs, None, by_name.param_index)
-    assert by_index.param_id == "QS_FS_ACTION" and by_index.param_value == by_name.param_value
+    assert by_index.param_id == "COM_OBL_RC_ACT" and by_index.param_value == by_name.param_value
     m = _set(v, gcs, "COM_OF_LOSS_T", 2.5)
     assert m.param_value == 2.5
     assert _read(v, gcs, "COM_OF_LOSS_T").param_value == 2.5
     # Refused: read-only, out of range, NaN -> PARAM_VALUE with the unchanged value.
     assert _set(v, gcs, "MAV_SYS_ID", 9.0).param_value == 1.0
-    assert _set(v, gcs, "QS_FS_ACTION", 7.0).param_value == 0.0
+    assert _set(v, gcs, "COM_OBL_RC_ACT", 9.0).param_value == 5.0  # hold, the default
     assert _set(v, gcs, "COM_OF_LOSS_T", float("nan")).param_value == 2.5
     st = gcs.seen_or_recv("STATUSTEXT", 2.0, cond=lambda m: "MAV_SYS_ID is read-only" in m.text)
     assert st is not None
@@ -174,10 +174,14 @@ def test_get_home_position_and_unknowns(sitl):
     gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 9999))
     assert gcs.recv("COMMAND_ACK", 2.0, cond=lambda m: m.command == 512).result == \
         mavlink.MAV_RESULT_DENIED
-    for c in (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_SET_MODE, 31337):
+    # Flight commands exist now: a takeoff while disarmed and a mode (main 0) PX4 has not got
+    # are DENIED; an unknown command is UNSUPPORTED.
+    for c, result in ((mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_DENIED),
+                      (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED),
+                      (31337, mavlink.MAV_RESULT_UNSUPPORTED)):
         gcs.send_to(v.gcs_addr, cmd(c, 1.0))
         ack = gcs.recv("COMMAND_ACK", 2.0, cond=lambda m: m.command == c)
-        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        assert ack.result == result
     gcs.send_to(v.gcs_addr, mavlink.MAVLink_command_int_message(
         1, 1, 0, 31338, 0, 0, 0, 0, 0, 0, 0, 0, 0))
     assert gcs.recv("COMMAND_ACK", 2.0, cond=lambda m: m.command == 31338).result == \
