@@ -181,6 +181,7 @@ class Flight:
     cmd_t_s: np.ndarray           # (j,) SET_ACTUATOR_CONTROL_TARGET time_usec (a vehicle's own
     cmd: np.ndarray               # (j, 4)  tlog records what the controller sent it)
     armed: list = field(default_factory=list)           # [(boot_t_s, armed, system_status)]
+    modes: list = field(default_factory=list)           # [(boot_t_s, offboard or no PX4 mode)]
     statustext: list = field(default_factory=list)      # [(boot_t_s, severity, text)]
     debug_arrays: dict = field(default_factory=dict)    # {name: (t_s array, (k, len) array)}
     wall_span_s: float = 0.0
@@ -208,9 +209,12 @@ class Flight:
         return None
 
     def _controlled_at(self, t_s: float) -> bool:
-        """Whether the vehicle was outside failsafe at boot time t_s: no "Failsafe: ..."
-        STATUSTEXT (sent at the very step) without its "Failsafe cleared" / "landing complete"
-        since, and the latest HEARTBEAT (1 Hz, so it lags) not CRITICAL or EMERGENCY."""
+        """Whether applied thrust at boot time t_s is an offboard controller's: the vehicle
+        outside failsafe (no "Failsafe: ..." STATUSTEXT, sent at the very step, without its
+        "Failsafe cleared" / "landing complete" since; the latest HEARTBEAT not CRITICAL or
+        EMERGENCY) and in OFFBOARD by the HEARTBEAT before or the one after t_s (1 Hz: the
+        mode change may fall between; a vehicle without PX4 modes counts as OFFBOARD). The
+        vehicle's own autopilot (AUTO.TAKEOFF, LAND, RTL...) is no controller."""
         in_failsafe = False
         for t, _, text in self.statustext:
             if t > t_s:
@@ -224,8 +228,23 @@ class Flight:
             if t > t_s:
                 break
             status = st
-        return not in_failsafe and status not in (mavlink2.MAV_STATE_CRITICAL,
-                                                  mavlink2.MAV_STATE_EMERGENCY)
+        before = after = None
+        for t, offboard in self.modes:
+            if t <= t_s:
+                before = offboard
+            else:
+                after = offboard
+                break
+        mode_ok = not self.modes or bool(before) or bool(after)
+        return not in_failsafe and mode_ok and status not in (mavlink2.MAV_STATE_CRITICAL,
+                                                              mavlink2.MAV_STATE_EMERGENCY)
+
+
+def _offboard_or_unknown(hb) -> bool:
+    """A HEARTBEAT in PX4's OFFBOARD main mode (6), or one without PX4 custom modes."""
+    if not hb.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or hb.custom_mode == 0:
+        return True
+    return (hb.custom_mode >> 16) & 0xFF == 6
 
 
 def add_statustext(out: list, chunks: dict, t_s: float, m) -> None:
@@ -301,6 +320,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
         elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
             armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             fl.armed.append((last_t, armed, int(m.system_status)))
+            fl.modes.append((last_t, _offboard_or_unknown(m)))
         elif kind == "STATUSTEXT":
             add_statustext(fl.statustext, chunks, last_t, m)
     fl.att_t_s, fl.att = np.array(att_t), np.array(att).reshape(-1, 6)

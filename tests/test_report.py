@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 
 import numpy as np
 import pytest
@@ -319,15 +320,22 @@ def test_a_log_without_controller_setpoints_is_said_plainly_and_exits_4(tmp_path
 
 
 @pytest.mark.sitl
-def test_a_real_vehicle_armed_without_a_controller_gives_exit_4(sitl_vehicle, tmp_path, capsys):
-    v = sitl_vehicle("--clock", "realtime", "--setpoint-timeout-s", "0.5")
+def test_a_real_vehicle_flown_by_its_own_autopilot_has_no_controller_setpoints(
+        sitl_vehicle, tmp_path, capsys):
+    """A GCS arms and takes off (AUTO.TAKEOFF): the vehicle's own thrust, no controller's."""
+    v = sitl_vehicle("--clock", "realtime")
     rec = v.gcs
     rec.wait_for("HEARTBEAT", timeout_s=20.0)
     rec.send(m2.MAVLink_command_long_message(v.sysid, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                              1, 0, 0, 0, 0, 0, 0))
-    rec.wait_for("HEARTBEAT", lambda m: m.system_status == m2.MAV_STATE_CRITICAL,
+    rec.wait_for("HEARTBEAT", lambda m: m.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED,
                  timeout_s=20.0)
-    rec.wait_for("ACTUATOR_CONTROL_TARGET", lambda m: m.controls[3] > 0, timeout_s=10.0)
+    rec.send(m2.MAVLink_command_long_message(v.sysid, 1, m2.MAV_CMD_NAV_TAKEOFF, 0,
+                                             0, 0, 0, math.nan, math.nan, math.nan, 2.0))
+    assert rec.wait_for("ACTUATOR_CONTROL_TARGET", lambda m: m.controls[3] > 0,
+                        timeout_s=20.0) is not None
+    rec.wait_for("HEARTBEAT", lambda m: (m.custom_mode >> 16) & 0xFF == 4, timeout_s=5.0)
+    time.sleep(1.5)  # a HEARTBEAT after the first thrust
     path = rec.tlog.path
     v.stop()
     fl = load_flight(path)
