@@ -130,6 +130,14 @@ class Flight:
             if until is not None and until():
                 return
 
+    def airborne(self) -> None:
+        """Arm, take off (MIS_TAKEOFF_ALT) and wait for Hold."""
+        m = self.ob.modes
+        assert self.do(m.arm(self.ob.sample())) == ACCEPTED and self.core.armed
+        assert self.do(m.takeoff(self.ob.sample(), math.nan)) == ACCEPTED
+        self.run(8.0, until=lambda: m.mode is Mode.HOLD)
+        assert m.mode is Mode.HOLD and "Takeoff complete" in self.texts
+
     @property
     def ned(self) -> np.ndarray:
         return np.array(self.core.telemetry().local_ned[0:3])
@@ -138,10 +146,7 @@ class Flight:
 def test_takeoff_hold_reposition_rtl_land_disarm():
     f = Flight(MIS_TAKEOFF_ALT=3.0, RTL_RETURN_ALT=4.0, COM_DISARM_LAND=1.0)
     m = f.ob.modes
-    assert f.do(m.arm(f.ob.sample())) == ACCEPTED and f.core.armed
-    assert f.do(m.takeoff(f.ob.sample(), math.nan)) == ACCEPTED
-    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
-    assert m.mode is Mode.HOLD and "Takeoff complete" in f.texts
+    f.airborne()
     f.run(1.0)
     assert abs(f.ned[2] + 3.0) < 0.05 and np.hypot(*f.ned[0:2]) < 0.05
     # In-air disarm: denied, still armed and flying.
@@ -166,9 +171,7 @@ def test_takeoff_hold_reposition_rtl_land_disarm():
 def test_offboard_velocity_then_loss_holds_in_place():
     f = Flight(COM_OF_LOSS_T=0.5, MIS_TAKEOFF_ALT=2.0)
     m = f.ob.modes
-    f.do(m.arm(f.ob.sample()))
-    f.do(m.takeoff(f.ob.sample(), math.nan))
-    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
+    f.airborne()
     vel = Velocity((1.0, -0.5, 0.0))
     for _ in range(3):  # a stream of the same setpoint, then OFFBOARD
         f.do(m.offboard_setpoint(f.ob.sample(), "local", vel))
@@ -191,9 +194,7 @@ def test_offboard_velocity_then_loss_holds_in_place():
 def test_land_from_hover_then_auto_disarm_after_com_disarm_land():
     f = Flight(MIS_TAKEOFF_ALT=1.5, COM_DISARM_LAND=0.5)
     m = f.ob.modes
-    f.do(m.arm(f.ob.sample()))
-    f.do(m.takeoff(f.ob.sample(), math.nan))
-    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
+    f.airborne()
     assert f.do(m.land(f.ob.sample())) == ACCEPTED and m.mode is Mode.LAND
     f.run(10.0, until=lambda: not f.core.armed)
     assert not f.core.armed and "Landing detected" in f.texts
@@ -279,9 +280,7 @@ def test_offboard_attitude_and_body_rate_setpoints_fly_the_stabiliser():
     from vehicle.modes import Attitude
     f = Flight(MIS_TAKEOFF_ALT=3.0)
     m = f.ob.modes
-    f.do(m.arm(f.ob.sample()))
-    f.do(m.takeoff(f.ob.sample(), math.nan))
-    f.run(8.0, until=lambda: m.mode is Mode.HOLD)
+    f.airborne()
     hover = AF.hover_thrust_n / AF.max_thrust_n
     att = Attitude(hover / math.cos(0.1), attitude_ned=(0.1, 0.0, 0.5))
     f.do(m.offboard_setpoint(f.ob.sample(), "attitude", att))
