@@ -14,6 +14,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
     "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
     "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
+    "qgc-check": ("gcs_tools.qgc_connect", "replay QGroundControl's connect sequence, check "
+                  "PX4's answers"),
 }
 
 
