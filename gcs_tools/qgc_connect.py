@@ -7,7 +7,9 @@ sysid 255 / compid 190:
 1. HEARTBEAT from the autopilot (compid 1, MAV_AUTOPILOT_PX4, custom-mode flag);
 2. REQUEST_MESSAGE(AUTOPILOT_VERSION): ACCEPTED, a version >= 1.4.1 (below it QGC asks for a
    firmware upgrade), MAVLINK2 and MISSION_INT capabilities;
-3. REQUEST_PROTOCOL_VERSION: ACCEPTED and PROTOCOL_VERSION 200;
+3. REQUEST_PROTOCOL_VERSION: ACCEPTED and PROTOCOL_VERSION 200, or UNSUPPORTED with the
+   MAVLINK2 capability bit (QGC then uses MAVLink 2 from the capability bits; pymavlink has no
+   PROTOCOL_VERSION message, so the vehicle answers that way);
 4. PARAM_REQUEST_LIST: every index 0..count-1 once, one fixed count;
 5. mission, fence and rally download (MISSION_REQUEST_LIST per type -> MISSION_COUNT of that
    type -> MISSION_REQUEST_INT per item -> MISSION_ITEM_INT; then MISSION_ACK);
@@ -93,13 +95,16 @@ class QgcSession:
         return {"ok": bool(ok), "result": ack.result, "version": ".".join(map(str, version)),
                 "capabilities": caps}
 
-    def protocol_version(self) -> dict:
+    def protocol_version(self, capabilities: int) -> dict:
         ack = self.command(mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1)
-        pv = self.recv("PROTOCOL_VERSION")
-        ok = ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED and pv is not None \
-            and pv.version >= 200
-        return {"ok": bool(ok), "result": None if ack is None else ack.result,
-                "version": None if pv is None else pv.version}
+        if ack is None:
+            return {"ok": False, "why": "no COMMAND_ACK"}
+        v2 = bool(capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+        if ack.result == mavlink.MAV_RESULT_ACCEPTED:
+            pv = self.recv("PROTOCOL_VERSION")
+            return {"ok": pv is not None and pv.version >= 200, "result": ack.result}
+        return {"ok": ack.result == mavlink.MAV_RESULT_UNSUPPORTED and v2, "result": ack.result,
+                "fallback": "MAVLINK2 capability bit"}
 
     def parameters(self) -> dict:
         self.conn.mav.param_request_list_send(*self.target)
@@ -159,8 +164,9 @@ def replay(connect: str, modes: list[str], timeout_s: float = 5.0) -> list[dict]
         out.append({"step": "heartbeat", **first})
         if not first["ok"] and "sysid" not in first:
             return out
-        out.append({"step": "autopilot_version", **s.autopilot_version()})
-        out.append({"step": "protocol_version", **s.protocol_version()})
+        av = s.autopilot_version()
+        out.append({"step": "autopilot_version", **av})
+        out.append({"step": "protocol_version", **s.protocol_version(av.get("capabilities", 0))})
         out.append({"step": "parameters", **s.parameters()})
         for mtype, name in ((0, "mission"), (1, "fence"), (2, "rally")):
             out.append({"step": f"download_{name}", **s.download(mtype)})

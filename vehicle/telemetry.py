@@ -276,3 +276,4 @@ def ftp_nak(msg) -> mavlink.MAVLink_message:
 
 def message_interval(msgid: int, interval_us: int) -> mavlink.MAVLink_message:
     return mavlink.MAVLink_message_interval_message(msgid, interval_us)
+
