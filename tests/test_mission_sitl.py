@@ -1,0 +1,225 @@
+"""The mission protocol of a real vehicle process with real clients: MAVSDK, MAVProxy, pymavlink.
+
+The vehicle runs in real time (as a bare `quadsto-vehicle` appears to a ground station) on
+loopback ports; every process is stopped by PID.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import re
+import shutil
+import subprocess
+import threading
+import time
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from quadsto_sitl.procs import stop_process  # noqa: E402
+from vehicle.launch import Peer, free_udp_port, launch_vehicle  # noqa: E402
+from vehicle.telemetry import Home, _lat_lon  # noqa: E402
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
+HOME = Home()
+MAVPROXY = shutil.which("mavproxy.py")
+REALTIME = ("--clock", "realtime")
+
+
+def latlon(north_m: float, east_m: float) -> tuple[float, float]:
+    lat, lon = _lat_lon(HOME, north_m, east_m)
+    return lat / 1e7, lon / 1e7
+
+
+# ---------------------------------------------------------------------- MAVSDK
+async def _mavsdk_mission(port: int) -> dict:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.plugins.mission import MissionError, MissionItem, MissionPlan
+    from mavsdk.plugins.mission_raw import MissionItem as RawItem
+    out: dict = {}
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=15)
+        items = []
+        for i, (n, e, alt) in enumerate([(0, 0, 4), (8, 0, 5), (8, 8, 5), (0, 8, 4)]):
+            lat, lon = latlon(n, e)
+            items.append(MissionItem(lat, lon, alt, 2.0 + i, i % 2 == 1, math.nan, math.nan,
+                                     MissionItem.CameraAction.NONE, math.nan, math.nan,
+                                     0.5 + 0.25 * i, 90.0 * i, math.nan,
+                                     MissionItem.VehicleAction.NONE))
+        out["sent"] = items
+        mission = MissionAsync(system)
+        await mission.upload_mission(MissionPlan(items))
+        out["got"] = (await mission.download_mission()).mission_items
+        raw = MissionRawAsync(system)
+        out["fence"] = await raw.download_geofence()
+        out["rally"] = await raw.download_rallypoints()
+        # an unsupported item (DO_SET_SERVO) is refused whole: the mission stays
+        bad = [RawItem(0, 6, 16, 1, 1, 0, 0.5, 0, math.nan, *latlon_e7(1, 1), 5.0, 0),
+               RawItem(1, 2, 183, 0, 1, 1, 1500, 0, 0, 0, 0, 0.0, 0)]
+        try:
+            await raw.upload_mission(bad)
+            out["bad_upload"] = "accepted"
+        except Exception as exc:  # MissionRawError(UNSUPPORTED)
+            out["bad_upload"] = str(exc)
+        out["after_bad"] = (await mission.download_mission()).mission_items
+        try:
+            await mission.upload_mission(MissionPlan([MissionItem(
+                91.0, 8.5, 5, 2, False, math.nan, math.nan, MissionItem.CameraAction.NONE,
+                math.nan, math.nan, 1.0, 0, math.nan, MissionItem.VehicleAction.NONE)]))
+            out["out_of_range"] = "accepted"
+        except MissionError as exc:
+            out["out_of_range"] = str(exc)
+    return out
+
+
+def latlon_e7(n: float, e: float) -> tuple[int, int]:
+    return _lat_lon(HOME, n, e)
+
+
+def test_mavsdk_mission_upload_download_fence_rally_and_rejections():
+    pytest.importorskip("mavsdk.asyncio")
+    port = free_udp_port()
+    with launch_vehicle(*REALTIME, gcs_target=port) as v:
+        out = asyncio.run(asyncio.wait_for(_mavsdk_mission(port), 90))
+        stats = v.stop()
+    sent, got = out["sent"], out["got"]
+    assert len(got) == 4
+    for a, b in zip(sent, got):
+        assert b.latitude_deg == pytest.approx(a.latitude_deg, abs=1e-7)
+        assert b.longitude_deg == pytest.approx(a.longitude_deg, abs=1e-7)
+        assert b.relative_altitude_m == pytest.approx(a.relative_altitude_m)
+        assert b.speed_m_s == pytest.approx(a.speed_m_s)
+        assert b.is_fly_through == a.is_fly_through
+        assert b.acceptance_radius_m == pytest.approx(a.acceptance_radius_m)
+        assert b.yaw_deg == pytest.approx(a.yaw_deg)
+    assert out["fence"] == [] and out["rally"] == []
+    assert "UNSUPPORTED" in out["bad_upload"].upper(), out["bad_upload"]
+    assert len(out["after_bad"]) == 4  # the previous mission is untouched
+    assert out["out_of_range"] != "accepted"
+    c = stats["counters"]
+    assert c["mission_accepted"] == 1 and c["mission_rejected"] == 2
+
+
+# ---------------------------------------------------------------------- MAVProxy
+WPL = """QGC WPL 110
+0\t1\t3\t22\t0\t0\t0\tnan\t{lat0:.7f}\t{lon0:.7f}\t3.000000\t1
+1\t0\t3\t16\t0\t1.0\t0\t0\t{lat1:.7f}\t{lon1:.7f}\t4.000000\t1
+2\t0\t3\t178\t1\t3.0\t-1\t0\t0\t0\t0\t1
+3\t0\t3\t19\t2.0\t0\t0\t0\t{lat2:.7f}\t{lon2:.7f}\t4.000000\t1
+4\t0\t3\t20\t0\t0\t0\t0\t0\t0\t0\t1
+"""
+
+
+def _wpl(path) -> None:
+    (lat0, lon0), (lat1, lon1), (lat2, lon2) = latlon(0, 0), latlon(6, 0), latlon(6, 6)
+    path.write_text(WPL.format(lat0=lat0, lon0=lon0, lat1=lat1, lon1=lon1, lat2=lat2,
+                               lon2=lon2))
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py not installed")
+def test_mavproxy_wp_load_and_list(tmp_path):
+    wpl = tmp_path / "mission.txt"
+    _wpl(wpl)
+    port = free_udp_port()
+    with launch_vehicle(*REALTIME, gcs_target=port) as v:
+        proc = subprocess.Popen(
+            [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
+             "--cmd=set param_ftp 0", "--streamrate=-1"],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            stdin=subprocess.PIPE, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+        reader.start()
+
+        def wait(pattern: str, timeout_s: float = 30.0) -> bool:
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end and proc.poll() is None:
+                if re.search(pattern, "".join(lines)):
+                    return True
+                time.sleep(0.1)
+            return False
+
+        try:
+            assert wait(r"Detected vehicle 1:1"), "".join(lines)
+            proc.stdin.write(f"wp load {wpl}\n")
+            proc.stdin.flush()
+            assert wait(r"Sent all 5 waypoints|Loaded 5 waypoints in"), "".join(lines)
+            proc.stdin.write("wp list\n")
+            proc.stdin.flush()
+            assert wait(r"Saved 5 waypoints to"), "".join(lines)
+        finally:
+            stop_process(proc)
+            reader.join(10)
+        stats = v.stop()
+    text = "".join(lines)
+    assert "fence breach" not in text.lower(), text
+    # MAVProxy prints the listed items: the takeoff, the waypoint, the speed change...
+    listed = re.findall(r"^(\d) \d (\d+) (\d+) ", text, re.M)
+    assert [(s, c) for s, _, c in listed][-5:] == [("0", "22"), ("1", "16"), ("2", "178"),
+                                                   ("3", "19"), ("4", "20")], text
+    assert stats["counters"]["mission_accepted"] == 1
+
+
+# ---------------------------------------------------------------------- raw pymavlink
+def _item(seq: int, north: float, east: float, alt: float = 5.0, cmd: int = 16):
+    lat, lon = _lat_lon(HOME, north, east)
+    return mavlink.MAVLink_mission_item_int_message(
+        1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1, 0, 0, 0, math.nan,
+        lat, lon, alt, 0)
+
+
+def _upload(v, gcs, items, between=None):
+    """Answer the vehicle's requests; returns the MISSION_ACK (or None)."""
+    gcs.send_to(v.gcs_addr, mavlink.MAVLink_mission_count_message(1, 1, len(items), 0))
+    for _ in range(len(items) + 5):
+        m = gcs.recv(("MISSION_REQUEST_INT", "MISSION_ACK"), 3.0)
+        if m is None or m.get_type() == "MISSION_ACK":
+            return m
+        if between is not None and m.seq == len(items) // 2:
+            between()
+        gcs.send_to(v.gcs_addr, items[m.seq])
+    return None
+
+
+def _download(v, gcs) -> list:
+    gcs.send_to(v.gcs_addr, mavlink.MAVLink_mission_request_list_message(1, 1, 0))
+    c = gcs.recv("MISSION_COUNT", 3.0)
+    got = []
+    for seq in range(c.count):
+        gcs.send_to(v.gcs_addr, mavlink.MAVLink_mission_request_int_message(1, 1, seq, 0))
+        got.append(gcs.recv("MISSION_ITEM_INT", 3.0, cond=lambda m, s=seq: m.seq == s))
+    gcs.send_to(v.gcs_addr, mavlink.MAVLink_mission_ack_message(1, 1, 0, 0))
+    return got
+
+
+def test_bad_uploads_bounded_and_nothing_half_applied():
+    with Peer() as gcs:
+        with launch_vehicle(*REALTIME, gcs_target=gcs.port) as v:
+            good = [_item(i, 5.0 * i, 0.0) for i in range(4)]
+            assert _upload(v, gcs, good).type == mavlink.MAV_MISSION_ACCEPTED
+            gcs.send_to(v.gcs_addr, mavlink.MAVLink_mission_count_message(1, 1, 10_000, 0))
+            ack = gcs.recv("MISSION_ACK", 3.0)
+            assert ack.type == mavlink.MAV_MISSION_NO_SPACE
+            far = [_item(0, 1, 1), _item(1, 50_000.0, 0.0), _item(2, 1, 1)]
+            assert _upload(v, gcs, far).type == mavlink.MAV_MISSION_INVALID_PARAM5_X
+            low = [_item(0, 1, 1, alt=-3.0)]
+            assert _upload(v, gcs, low).type == mavlink.MAV_MISSION_INVALID_PARAM7
+            got = _download(v, gcs)
+            assert [(m.x, m.y, m.z) for m in got] == [(g.x, g.y, g.z) for g in good]
+            txt = gcs.recv("STATUSTEXT", 3.0, cond=lambda m: "Mission" in m.text)
+            assert txt is not None
+            # the per-link MISSION_CURRENT stream says 4 items
+            cur = gcs.recv("MISSION_CURRENT", 3.0)
+            assert cur.total == 4 and cur.seq == 0
+            stats = v.stop()
+    c = stats["counters"]
+    assert c["mission_no_space"] == 1 and c["mission_rejected"] == 2
+    assert stats.get("mission", {}).get("items", 4) == 4
