@@ -225,6 +225,11 @@ class OffboardCore:
         climb = -self.land_speed_mps if self.end == "land" else 0.0
         self.ctrl.set_trajectory(Trajectory.hold((float(r[3]), float(r[4]), float(r[5])), climb))
 
+    def set_trajectory(self, trajectory) -> None:
+        """Fly `trajectory` (same clock: t = 0 at the start sample) from the next sample on."""
+        self.trajectory = trajectory
+        self.ctrl.set_trajectory(trajectory)
+
     # -- outputs ----------------------------------------------------------------------------
     @property
     def position_estimate(self) -> np.ndarray:
