@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from vehicle.mission import RETRY_S, TIMEOUT_S, MissionProtocol, MissionStore  # noqa: E402
 from vehicle.mission_items import MissionLimits  # noqa: E402
-from vehicle.telemetry import Home, _lat_lon, ned_from_lat_lon  # noqa: E402
+from vehicle.telemetry import Home, _lat_lon, ned_from_global  # noqa: E402
 
 HOME = Home()
 M = mavlink
@@ -69,7 +69,8 @@ def setup():
 
 def test_projection_round_trip():
     lat, lon = _lat_lon(HOME, 123.4, -56.7)
-    n, e = ned_from_lat_lon(HOME, lat / 1e7, lon / 1e7)
+    n, e, d = ned_from_global(HOME, lat / 1e7, lon / 1e7, HOME.alt_m - 2.0)
+    assert d == pytest.approx(2.0)
     assert n == pytest.approx(123.4, abs=0.01) and e == pytest.approx(-56.7, abs=0.01)
 
 
@@ -173,6 +174,8 @@ def test_supported_items_parse():
     assert ab.ned(HOME)[2] == pytest.approx(-3.0)
     moved = Home(HOME.lat_deg, HOME.lon_deg, HOME.alt_m + 1.0)
     assert ab.ned(moved)[2] == pytest.approx(-2.0) and lo.ned(moved)[2] == -4.0
+    assert lo.ned(HOME, home_down_m=-1.5)[2] == -5.5  # relative: above a moved home point
+    assert ab.ned(HOME, home_down_m=-1.5)[2] == pytest.approx(-3.0)  # AMSL: not moved
 
 
 def test_ten_thousand_items_no_space_bounded(setup):

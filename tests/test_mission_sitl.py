@@ -131,8 +131,8 @@ def test_mavproxy_wp_load_and_list(tmp_path):
     port = free_udp_port()
     with launch_vehicle(*REALTIME, gcs_target=port) as v:
         proc = subprocess.Popen(
-            [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
-             "--cmd=set param_ftp 0", "--streamrate=-1"],
+            [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--cmd=set param_ftp 0",
+             "--streamrate=-1"],  # interactive: commands come on stdin
             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             stdin=subprocess.PIPE, text=True)
         lines: list[str] = []
@@ -161,10 +161,16 @@ def test_mavproxy_wp_load_and_list(tmp_path):
         stats = v.stop()
     text = "".join(lines)
     assert "fence breach" not in text.lower(), text
-    # MAVProxy prints the listed items: the takeoff, the waypoint, the speed change...
-    listed = re.findall(r"^(\d) \d (\d+) (\d+) ", text, re.M)
-    assert [(s, c) for s, _, c in listed][-5:] == [("0", "22"), ("1", "16"), ("2", "178"),
-                                                   ("3", "19"), ("4", "20")], text
+    # `wp list` printed the five items (command, frame) and saved them: equal to the file
+    listed = re.findall(r"^(\d+) (\d+) -?[\d.]+ -?[\d.]+ -?[\d.]+ p1=", text, re.M)
+    assert listed[-5:] == [("22", "3"), ("16", "3"), ("178", "3"), ("19", "3"), ("20", "3")], text
+    sent = [ln.split("\t") for ln in wpl.read_text().splitlines()[1:]]
+    saved = [ln.split("\t") for ln in (tmp_path / "way.txt").read_text().splitlines()[1:]]
+    assert len(saved) == 5
+    for a, b in zip(sent, saved):
+        assert [int(x) for x in a[2:4]] == [int(x) for x in b[2:4]]  # frame, command
+        assert [float(x) for x in a[4:11]] == pytest.approx([float(x) for x in b[4:11]],
+                                                            abs=1e-6, nan_ok=True)
     assert stats["counters"]["mission_accepted"] == 1
 
 
@@ -214,12 +220,26 @@ def test_bad_uploads_bounded_and_nothing_half_applied():
             assert _upload(v, gcs, low).type == mavlink.MAV_MISSION_INVALID_PARAM7
             got = _download(v, gcs)
             assert [(m.x, m.y, m.z) for m in got] == [(g.x, g.y, g.z) for g in good]
-            txt = gcs.recv("STATUSTEXT", 3.0, cond=lambda m: "Mission" in m.text)
-            assert txt is not None
-            # the per-link MISSION_CURRENT stream says 4 items
+            # a mode change in the middle of an upload: both take effect, neither half
+            hold = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3)  # AUTO.LOITER (Hold)
+            six = [_item(i, 0.0, 3.0 * i) for i in range(6)]
+            ack = _upload(v, gcs, six, between=lambda: gcs.send_to(v.gcs_addr, mavlink.
+                          MAVLink_command_long_message(1, 1, 176, 0, *hold, 0, 0, 0, 0)))
+            assert ack.type == mavlink.MAV_MISSION_ACCEPTED
+            mode_ack = gcs.seen_or_recv("COMMAND_ACK", 3.0, cond=lambda m: m.command == 176)
+            assert mode_ack.result == mavlink.MAV_RESULT_ACCEPTED
+            hb = gcs.recv("HEARTBEAT", 3.0, cond=lambda m: m.custom_mode == (4 << 16 | 3 << 24))
+            assert hb is not None
+            assert [(m.x, m.y) for m in _download(v, gcs)] == [(g.x, g.y) for g in six]
+            texts = [m.text for m in gcs.received if m.get_type() == "STATUSTEXT"]
+            assert any("Mission upload refused: 10000 items" in t for t in texts), texts
+            assert any("Mission rejected: item 1: 50000 m north" in t for t in texts), texts
+            assert any("Mission rejected: item 0: altitude -3" in t for t in texts), texts
+            # the per-link MISSION_CURRENT stream says 6 items
             cur = gcs.recv("MISSION_CURRENT", 3.0)
-            assert cur.total == 4 and cur.seq == 0
+            assert cur.total == 6 and cur.seq == 0
+            assert cur.mission_state == mavlink.MISSION_STATE_NOT_STARTED
             stats = v.stop()
     c = stats["counters"]
     assert c["mission_no_space"] == 1 and c["mission_rejected"] == 2
-    assert stats.get("mission", {}).get("items", 4) == 4
+    assert c["mission_accepted"] == 2 and stats["mission"]["items"] == 6

@@ -70,6 +70,7 @@ class Vehicle(Protocol):
     streams: dict[str, StreamScheduler]
     commands: dict[int, Any]   # command id -> CommandHandler (merged tables)
     onboard: Any               # vehicle.autopilot.Onboard: flight modes + autopilot
+    mission: Any               # vehicle.mission_handlers.MissionService
 
     def announce(self, key: str, text: str) -> list: ...
 
@@ -215,7 +216,14 @@ def _param_read(v: Vehicle, link: Link, msg) -> Result:
     if msg.param_index < 0 and name in t:
         return Result([_param(v, t.index(name))])
     v.counters.note("param_unknown", f"read {name!r} / index {msg.param_index}")
-    return NOTHING()
+    return _unknown_param(v, name)
+
+
+def _unknown_param(v: Vehicle, name: str) -> Result:
+    """PX4's answer to a read or set of a parameter it does not have: no PARAM_VALUE, a
+    STATUSTEXT "[pm] unknown param: NAME" (here at most one a second: reads may come
+    unsigned, and a flood must not become one)."""
+    return NOTHING().say(v.announce("param_unknown", f"[pm] unknown param: {name[:16]}"))
 
 
 def _param_set(v: Vehicle, link: Link, msg) -> Result:
@@ -223,7 +231,7 @@ def _param_set(v: Vehicle, link: Link, msg) -> Result:
     name = _param_name(msg.param_id)
     if name not in t:
         v.counters.note("param_unknown", f"set {name!r}")
-        return NOTHING()
+        return _unknown_param(v, name)
     out = Result()
     reason = t.set(name, float(msg.param_value))
     if reason is not None:

@@ -18,7 +18,7 @@ Supported commands (PX4's multicopter meaning):
 Position items take MAV_FRAME_GLOBAL (0), GLOBAL_RELATIVE_ALT (3), GLOBAL_INT (5) or
 GLOBAL_RELATIVE_ALT_INT (6); other frames get MAV_MISSION_UNSUPPORTED_FRAME. Latitude/longitude
 travel as degrees * 1e7 integers. Positions become local NED with the vehicle's flat-earth
-projection around home (``vehicle.telemetry.ned_from_lat_lon``, the inverse of what
+projection around home (``vehicle.telemetry.ned_from_global``, the inverse of what
 GLOBAL_POSITION_INT sends), evaluated when flown (``MissionItem.ned(home)``), so a moved home
 moves the mission as PX4's global items do.
 """
@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from .telemetry import Home, mavlink, ned_from_lat_lon
+from .telemetry import Home, mavlink, ned_from_global
 
 NAV_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT
 NAV_LOITER_TIME = mavlink.MAV_CMD_NAV_LOITER_TIME
@@ -120,17 +120,21 @@ class MissionItem:
     def has_position(self) -> bool:
         return math.isfinite(self.lat_deg) and math.isfinite(self.lon_deg)
 
-    def ned(self, home: Home) -> tuple[float, float, float]:
-        """Target (north, east, down) in m from home; NaN where the item gives none (a takeoff
-        or land 'here' has NaN north/east; a land's down is 0, the ground)."""
+    def ned(self, home: Home, home_down_m: float = 0.0) -> tuple[float, float, float]:
+        """Target (north, east, down) in m in the local frame whose origin is ``home`` (the
+        flat-earth origin); NaN where the item gives none (a takeoff or land 'here' has NaN
+        north/east; a land's down is 0, the ground). Relative altitudes are above the home
+        point, which DO_SET_HOME may have put at ``home_down_m`` in that frame."""
         n = e = math.nan
         if self.has_position:
-            n, e = ned_from_lat_lon(home, self.lat_deg, self.lon_deg)
+            n, e, _ = ned_from_global(home, self.lat_deg, self.lon_deg, home.alt_m)
         if self.command == NAV_LAND:
             return n, e, 0.0
         if not math.isfinite(self.alt_m):
             return n, e, math.nan
-        return n, e, -(self.alt_m if self.alt_relative else self.alt_m - home.alt_m)
+        if self.alt_relative:
+            return n, e, home_down_m - self.alt_m
+        return n, e, home.alt_m - self.alt_m
 
 
 def raw_from_message(msg) -> RawItem:
@@ -212,7 +216,7 @@ def parse_item(seq: int, raw: RawItem, home: Home, limits: MissionLimits
             return INVALID_X, f"item {seq}: latitude {lat:g}"
         if not -180.0 <= lon <= 180.0:
             return INVALID_Y, f"item {seq}: longitude {lon:g}"
-        north, east = ned_from_lat_lon(home, lat, lon)
+        north, east, _ = ned_from_global(home, lat, lon, home.alt_m)
         if abs(north) > limits.max_distance_m:
             return INVALID_X, (f"item {seq}: {north:.0f} m north of home (max "
                                f"{limits.max_distance_m:g})")

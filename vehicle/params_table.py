@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 from quadsto_sitl.params import Airframe
 
-from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, EXTENDED_SYS_STATE,
-                      GLOBAL_POSITION_INT, HOME_POSITION, LOCAL_POSITION_NED, SYS_STATUS)
+from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, BATTERY_STATUS,
+                      EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, GPS_RAW_INT, HOME_POSITION,
+                      LOCAL_POSITION_NED, SYS_STATUS, VFR_HUD)
 
 
 @dataclass(frozen=True)
@@ -37,10 +38,14 @@ STREAM_PARAMS = {
     "QS_SR_EXT": EXTENDED_SYS_STATE,
     "QS_SR_HOME": HOME_POSITION,
     "QS_SR_ACT": ACTUATOR_CONTROL_TARGET,
+    "QS_SR_GPS": GPS_RAW_INT,
+    "QS_SR_VFR": VFR_HUD,
+    "QS_SR_BAT": BATTERY_STATUS,
 }
 DEFAULT_GCS_RATES_HZ = {"QS_SR_ATT": 50.0, "QS_SR_LPOS": 30.0, "QS_SR_ATTQ": 10.0,
                         "QS_SR_GPOS": 5.0, "QS_SR_SYS": 1.0, "QS_SR_EXT": 1.0,
-                        "QS_SR_HOME": 0.5, "QS_SR_ACT": 10.0}
+                        "QS_SR_HOME": 0.5, "QS_SR_ACT": 10.0, "QS_SR_GPS": 1.0,
+                        "QS_SR_VFR": 4.0, "QS_SR_BAT": 0.5}
 
 # COM_OBL_RC_ACT values (PX4's enum). Without RC, position/altitude/manual mean hold.
 FS_POSITION, FS_ALTITUDE, FS_MANUAL, FS_RETURN, FS_LAND, FS_HOLD, FS_TERMINATE, FS_DISARM = \

@@ -25,15 +25,19 @@ from .clock import LockstepClock, RealtimeClock
 from .config import VehicleConfig
 from .core import VehicleCore
 from .counters import Counters
-from . import commands, handlers
+from quadsto_sitl.battery import Battery
+
+from . import commands, handlers, mission_handlers
 from .autopilot import Onboard
 from .handlers import Dispatcher, Result, merge
 from .modes import GoTo
 from .link import Link
 from .params_table import DEFAULT_GCS_RATES_HZ, FS_BY_NAME, STREAM_PARAMS, ParamTable, default_specs
-from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, AUTOPILOT_VERSION,
-                      EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, HEARTBEAT, HOME_POSITION,
-                      LOCAL_POSITION_NED, SYS_STATUS, StreamScheduler)
+from .mission_handlers import MissionService
+from .streams import (ACTUATOR_CONTROL_TARGET, API_RATES_HZ, ATTITUDE, ATTITUDE_QUATERNION,
+                      AUTOPILOT_VERSION, BATTERY_STATUS, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT,
+                      GPS_RAW_INT, HEARTBEAT, HOME_POSITION, LOCAL_POSITION_NED, MISSION_CURRENT,
+                      SYS_STATUS, VFR_HUD, StreamScheduler)
 from .tlog import TlogWriter
 
 MAX_POLL_S = 0.05
@@ -65,11 +69,12 @@ class VehicleProcess:
                              cfg.signing_key, 1)
         self.links = (self.gcs, self.offboard)
         now = self.now()
-        gcs_rates = {HEARTBEAT: 1.0}
+        gcs_rates = {HEARTBEAT: 1.0, MISSION_CURRENT: 1.0}
         gcs_rates.update({STREAM_PARAMS[n]: r for n, r in DEFAULT_GCS_RATES_HZ.items()})
         self.streams = {"gcs": StreamScheduler(gcs_rates, now),
-                        "offboard": StreamScheduler({HEARTBEAT: 1.0, EXTENDED_SYS_STATE: 1.0,
-                                                     SYS_STATUS: 1.0}, now)}
+                        "offboard": StreamScheduler(API_RATES_HZ, now)}
+        self.battery = Battery()
+        self.mission = MissionService([link.name for link in self.links], cfg.home)
         self.lockstep = LockstepClock(cfg.resend_s) if cfg.clock == "lockstep" else None
         self.realtime = None if self.lockstep else RealtimeClock(cfg.core.control_ms / 1000.0,
                                                                  cfg.speed_factor)
@@ -77,7 +82,8 @@ class VehicleProcess:
         self.onboard = Onboard(airframe, self.core)
         # Handler tables: add a module's TABLE (message type -> handler) / COMMANDS (command
         # id -> handler) here; a type or command claimed twice is refused at start.
-        self.dispatch = Dispatcher(handlers.TABLE, commands.TABLE)
+        self.dispatch = Dispatcher(handlers.TABLE, commands.TABLE, mission_handlers.TABLE)
+        self.capabilities = tm.capabilities(self.dispatch.table)
         self.commands = merge(handlers.COMMANDS, commands.COMMANDS)
         self._announced: dict[str, float] = {}
         self._waiting_said_s = now
@@ -107,7 +113,9 @@ class VehicleProcess:
         for m in (tm.heartbeat(scratch), tm.attitude(scratch), tm.local_position_ned(scratch),
                   tm.attitude_quaternion(scratch), tm.global_position_int(scratch, cfg.home),
                   tm.home_position(scratch, cfg.home), tm.sys_status(scratch, 0),
-                  tm.extended_sys_state(scratch), tm.actuator_control_target(scratch)):
+                  tm.extended_sys_state(scratch), tm.actuator_control_target(scratch),
+                  tm.gps_raw_int(scratch, cfg.home), tm.vfr_hud(scratch, cfg.home),
+                  tm.battery_status(Battery()), tm.sys_status(scratch, 0, Battery())):
             m.pack(mav)
 
     # ---------------------------------------------------------------- helpers
@@ -123,7 +131,7 @@ class VehicleProcess:
         core, home = self.core, self.cfg.home
         builders = {
             HEARTBEAT: lambda: tm.heartbeat(core, self.onboard.custom_mode),
-            SYS_STATUS: lambda: tm.sys_status(core, self.errors_comm()),
+            SYS_STATUS: lambda: tm.sys_status(core, self.errors_comm(), self.battery),
             ATTITUDE: lambda: tm.attitude(core),
             ATTITUDE_QUATERNION: lambda: tm.attitude_quaternion(core),
             LOCAL_POSITION_NED: lambda: tm.local_position_ned(core),
@@ -131,10 +139,19 @@ class VehicleProcess:
             ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(core),
             HOME_POSITION: lambda: tm.home_position(core, home),
             EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core),
-            AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid),
+            AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),
+            GPS_RAW_INT: lambda: tm.gps_raw_int(core, home),
+            VFR_HUD: lambda: tm.vfr_hud(core, home),
+            BATTERY_STATUS: lambda: tm.battery_status(self.battery),
+            MISSION_CURRENT: self.mission.store.mission_current,
         }
         b = builders.get(msgid)
         return None if b is None else b()
+
+    def rotor_thrust_n(self):
+        """The rotor forces of the step just flown (the lagged state if the motors lag)."""
+        plant = self.core.plant
+        return plant.x[13:17] if self.airframe.motor_time_constant_s > 0 else plant.rotor_cmd_n
 
     def errors_comm(self) -> int:
         return sum(self.counters.counts.get(n, 0) for n in REJECT_COUNTERS)
@@ -176,6 +193,7 @@ class VehicleProcess:
             table = self.channel.table
         self.onboard.before_step()
         events += self.core.step(table)
+        self.battery.step(self.rotor_thrust_n(), self.cfg.core.control_ms / 1000.0)
         events += self.onboard.after_step()
         if events:
             self.statustext(events)
@@ -230,6 +248,10 @@ class VehicleProcess:
             d["realtime"] = self.realtime.jitter_stats()
         if self.channel is not None:
             d["zenoh"] = dict(self.channel.stats)
+        d["mission"] = self.mission.stats()
+        b = self.battery
+        d["battery"] = {"remaining_pct": b.remaining_pct, "voltage_v": round(b.voltage_v, 4),
+                        "consumed_mah": round(b.consumed_mah, 4)}
         return d
 
     def write_stats_file(self) -> None:
@@ -298,6 +320,7 @@ class VehicleProcess:
                     except Exception as exc:  # a stream must never stop the vehicle
                         self.counters.note("telemetry_error", f"message {mid}: {exc}")
                 deadline = min(deadline, sched.next_deadline())
+            self._mission_poll(now)
             if now - self._last_stats_s >= 1.0:
                 self._last_stats_s = now
                 self.announce_security()
@@ -329,6 +352,14 @@ class VehicleProcess:
             self._waiting_said_s = now
             self.statustext([("INFO", f"Lockstep: waiting for SET_ACTUATOR_CONTROL_TARGET "
                               f"time_usec {self.core.time_us} on the offboard link")])
+
+    def _mission_poll(self, now: float) -> None:
+        """Retries/timeouts of each link's mission transfer; the mission's broadcasts."""
+        per_link, broadcasts = self.mission.poll(self.counters, now)
+        for link in self.links:
+            self.apply(link, per_link[link.name])
+            for m in broadcasts:
+                link.send(m)
 
     def apply(self, link: Link, result: Result) -> None:
         """Carry out a handler's Result: statustexts (every link), replies, then the step."""

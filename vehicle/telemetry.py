@@ -91,14 +91,6 @@ def _lat_lon(home: Home, north_m: float, east_m: float) -> tuple[int, int]:
     return _i32(lat * 1e7), _i32(lon * 1e7)
 
 
-def ned_from_lat_lon(home: Home, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-    """(north, east) in m of a latitude/longitude: the inverse of the projection
-    GLOBAL_POSITION_INT uses (flat earth around home)."""
-    north_m = math.radians(lat_deg - home.lat_deg) * EARTH_RADIUS_M
-    east_radius_m = EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
-    return north_m, math.radians(lon_deg - home.lon_deg) * east_radius_m
-
-
 def ned_from_global(home: Home, lat_deg: float, lon_deg: float, alt_amsl_m: float
                     ) -> tuple[float, float, float]:
     """Local NED (m) of a global point: the inverse of the flat-earth projection above."""
