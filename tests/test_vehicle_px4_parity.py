@@ -1,0 +1,165 @@
+"""Telemetry and identity as PX4 gives them, to real clients: MAVSDK on the API link 14540+i,
+QGroundControl's connect sequence (gcs_tools.qgc_connect), unknown parameters, --bind-all."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+from collections import Counter
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from gcs_tools.qgc_connect import replay  # noqa: E402
+from vehicle.launch import Peer, VehicleHandle, free_udp_port, launch_vehicle  # noqa: E402
+
+pytestmark = [pytest.mark.sitl]
+REALTIME = ("--clock", "realtime")
+
+
+async def _mavsdk_api_link(port: int) -> dict:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    out: dict = {}
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=15)
+        tel = TelemetryAsync(system)
+        for name, sub in (("battery", tel.subscribe_battery), ("gps", tel.subscribe_gps_info),
+                          ("position", tel.subscribe_position), ("home", tel.subscribe_home),
+                          ("health", tel.subscribe_health)):
+            async for value in sub():
+                out[name] = value
+                break
+        await ActionAsync(system).set_takeoff_altitude(4.0)
+        out["takeoff_alt"] = await ParamAsync(system).get_param_float("MIS_TAKEOFF_ALT")
+        try:
+            await ParamAsync(system).set_param_float("NO_SUCH_PARAM", 1.0)
+            out["unknown"] = "accepted"
+        except Exception as exc:  # ParamError: the vehicle has no such parameter
+            out["unknown"] = str(exc)
+    return out
+
+
+@pytest.mark.slow
+def test_mavsdk_telemetry_on_the_api_link():
+    pytest.importorskip("mavsdk.asyncio")
+    port = free_udp_port()  # MAVSDK on the offboard/API link, as on PX4 SITL's 14540
+    with Peer() as gcs:
+        with launch_vehicle(*REALTIME, "--initial-altitude-m", "0", gcs_target=gcs.port,
+                            offboard_target=port) as v:
+            out = asyncio.run(asyncio.wait_for(_mavsdk_api_link(port), 90))
+            stats = v.stop()
+    b = out["battery"]
+    assert 16.0 < b.voltage_v < 16.8 and b.remaining_percent == pytest.approx(100, abs=1)
+    assert out["gps"].fix_type.name == "FIX_3D" and out["gps"].num_satellites == 10
+    assert out["position"].latitude_deg == pytest.approx(47.397742, abs=1e-6)
+    assert out["position"].relative_altitude_m == pytest.approx(0.0, abs=0.05)
+    assert out["home"].latitude_deg == pytest.approx(47.397742, abs=1e-6)
+    assert out["health"].is_global_position_ok and out["health"].is_home_position_ok
+    assert out["takeoff_alt"] == pytest.approx(4.0)
+    assert out["unknown"] != "accepted"
+    c = stats["counters"]
+    assert c["param_unknown"] >= 1 and c["offboard.rx_messages"] > 0
+    assert stats["battery"]["consumed_mah"] > 0  # avionics draw, disarmed on the ground
+
+
+def test_api_link_streams_px4_onboard_rates_and_lockstep_steps_unchanged():
+    """Lockstep, no controller: the offboard link carries PX4's onboard-mode streams by wall
+    clock, while ATTITUDE/LOCAL_POSITION_NED stay the per-step messages (re-sent at step 0)."""
+    with Peer() as gcs, Peer() as ctl:
+        with launch_vehicle(gcs_target=gcs.port, offboard_target=ctl.port) as v:
+            ctl.drain()
+            msgs = ctl.collect(3.0)
+            stats = v.stop()
+    n = Counter(m.get_type() for m in msgs)
+    expect = {"GLOBAL_POSITION_INT": (90, 170), "ATTITUDE_QUATERNION": (90, 170),
+              "GPS_RAW_INT": (18, 35), "VFR_HUD": (18, 35), "SYS_STATUS": (9, 17),
+              "EXTENDED_SYS_STATE": (9, 17), "HEARTBEAT": (2, 4), "MISSION_CURRENT": (2, 4),
+              "BATTERY_STATUS": (1, 3), "HOME_POSITION": (1, 3)}
+    for t, (lo, hi) in expect.items():
+        assert lo <= n[t] <= hi, (t, n[t])
+    att = [m for m in msgs if m.get_type() == "ATTITUDE"]
+    assert 8 <= len(att) <= 16 and all(m.time_boot_ms == 0 for m in att)  # re-sent, 4 Hz
+    assert stats["steps"] == 0
+
+
+def test_qgc_connect_sequence_gets_px4_answers():
+    port = free_udp_port()
+    with launch_vehicle(*REALTIME, gcs_target=port) as v:
+        steps = replay(f"udpin:127.0.0.1:{port}", ["HOLD"], timeout_s=5.0)
+        stats = v.stop()
+    by = {s["step"]: s for s in steps if s["step"] != "set_mode"}
+    assert all(s["ok"] for s in steps), steps
+    assert by["autopilot_version"]["version"] == "1.14.0"
+    caps = by["autopilot_version"]["capabilities"]
+    assert caps & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    assert not caps & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE  # empty lists, not storage
+    assert by["download_fence"]["count"] == 0 and by["download_rally"]["count"] == 0
+    assert by["parameters"]["count"] == by["parameters"]["received"]
+    assert stats["counters"].get("param_list_throttled", 0) == 0
+
+
+def test_unknown_parameter_gets_px4_statustext_rate_limited():
+    with Peer() as gcs:
+        with launch_vehicle(*REALTIME, gcs_target=gcs.port) as v:
+            for i in range(50):  # a flood of unknown reads: one answer a second, all counted
+                gcs.send_to(v.gcs_addr, mavlink.MAVLink_param_request_read_message(
+                    1, 1, f"NOPE{i}".encode(), -1))
+            txt = gcs.recv("STATUSTEXT", 3.0, cond=lambda m: "unknown param" in m.text)
+            gcs.send_to(v.gcs_addr, mavlink.MAVLink_param_set_message(
+                1, 1, b"MIS_TAKEOFF_ALT", 5.0, mavlink.MAV_PARAM_TYPE_REAL32))
+            ok = gcs.recv("PARAM_VALUE", 3.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+            more = gcs.collect(1.5, "STATUSTEXT")
+            stats = v.stop()
+    assert txt.text == "[pm] unknown param: NOPE0"
+    assert ok.param_value == 5.0
+    assert sum("unknown param" in m.text for m in more) <= 1
+    assert stats["counters"]["param_unknown"] == 50
+
+
+def _free_instance() -> int:
+    """An instance whose default local ports (18570+i, 14580+i) are free on all interfaces."""
+    import socket
+    for i in range(200, 255):
+        try:
+            for port in (18570 + i, 14580 + i):
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                    s.bind(("0.0.0.0", port))
+            return i
+        except OSError:
+            continue
+    pytest.skip("no free instance ports")
+
+
+def test_bind_all_binds_every_interface_and_answers_a_new_peer():
+    i = _free_instance()
+    with Peer() as gcs, Peer() as ctl, Peer(sysid=250) as remote:
+        cmd = [sys.executable, "-m", "vehicle.cli", "--bind-all", "--instance", str(i),
+               "--no-zenoh", "--clock", "realtime", "--gcs-target", f"127.0.0.1:{gcs.port}",
+               "--offboard-target", f"127.0.0.1:{ctl.port}"]
+        err = open(os.devnull, "w")
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True,
+                                stdin=subprocess.DEVNULL, env={**os.environ, "MAVLINK20": "1"})
+        v = VehicleHandle(proc, os.devnull)
+        try:
+            ready = v.wait_ready(60)
+            assert ready["gcs"]["bind"] == ["0.0.0.0", 18570 + i]
+            assert ready["offboard"]["bind"] == ["0.0.0.0", 14580 + i]
+            # a ground station that is not the configured target talks first: it is answered
+            remote.send_to(("127.0.0.1", 18570 + i), mavlink.MAVLink_param_request_read_message(
+                1 + i, 1, b"MAV_SYS_ID", -1))
+            m = remote.recv("PARAM_VALUE", 5.0)
+            assert m is not None and m.param_value == 1 + i
+        finally:
+            stats = v.stop()
+            err.close()
+    assert json.dumps(stats)  # exited with its stats line
