@@ -20,6 +20,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavsdk_support import autopilot  # noqa: E402
 from quadsto_sitl.procs import stop_process  # noqa: E402
 from vehicle.launch import Peer, free_udp_port, launch_vehicle  # noqa: E402
 from vehicle.telemetry import Home, _lat_lon  # noqa: E402
@@ -37,16 +38,12 @@ def latlon(north_m: float, east_m: float) -> tuple[float, float]:
 
 # ---------------------------------------------------------------------- MAVSDK
 async def _mavsdk_mission(port: int) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
     from mavsdk.plugins.mission import MissionError, MissionItem, MissionPlan
     from mavsdk.plugins.mission_raw import MissionItem as RawItem
     out: dict = {}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=15)
+    async with autopilot(port) as system:
         items = []
         for i, (n, e, alt) in enumerate([(0, 0, 4), (8, 0, 5), (8, 8, 5), (0, 8, 4)]):
             lat, lon = latlon(n, e)

@@ -16,6 +16,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from gcs_tools.qgc_connect import replay  # noqa: E402
+from mavsdk_support import autopilot  # noqa: E402
 from vehicle.launch import Peer, VehicleHandle, free_udp_port, launch_vehicle  # noqa: E402
 
 pytestmark = [pytest.mark.sitl]
@@ -23,15 +24,11 @@ REALTIME = ("--clock", "realtime")
 
 
 async def _mavsdk_api_link(port: int) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     out: dict = {}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=15)
+    async with autopilot(port) as system:
         tel = TelemetryAsync(system)
         for name, sub in (("battery", tel.subscribe_battery), ("gps", tel.subscribe_gps_info),
                           ("position", tel.subscribe_position), ("home", tel.subscribe_home),
