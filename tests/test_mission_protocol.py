@@ -15,7 +15,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from vehicle.mission import RETRY_S, TIMEOUT_S, MissionProtocol, MissionStore  # noqa: E402
-from vehicle.mission_items import MissionLimits  # noqa: E402
+from vehicle.mission_items import MissionLimits, parse_item  # noqa: E402
 from vehicle.telemetry import Home, _lat_lon, ned_from_global  # noqa: E402
 
 HOME = Home()
@@ -301,3 +301,86 @@ def test_limits_validated():
         MissionLimits(max_items=0)
     with pytest.raises(ValueError):
         MissionLimits(max_speed_mps=math.nan)
+
+
+# ---------------------------------------------------------------------- property: hostile input
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32),
+                    st.sampled_from([0.0, -1.0, -2.0, 1.0, 5.0, 360.0]))
+_ints = st.integers(-2**31, 2**31 - 1)
+_lat = st.one_of(_ints, st.just(_lat_lon(HOME, 3, 4)[0]))
+_lon = st.one_of(_ints, st.just(_lat_lon(HOME, 3, 4)[1]))
+_seq = st.integers(0, 12)
+_type = st.sampled_from([0, 0, 0, 1, 2, 255, 7])
+_cmd = st.sampled_from([16, 19, 20, 21, 22, 178, 17, 183, 0, 65535])
+_frame = st.sampled_from([0, 2, 3, 5, 6, 1, 10, 255])
+
+
+def _messages():
+    count = st.builds(M.MAVLink_mission_count_message, st.just(1), st.just(1),
+                      st.integers(0, 12) | st.integers(0, 65535), _type)
+    item = st.builds(M.MAVLink_mission_item_int_message, st.just(1), st.just(1), _seq, _frame,
+                     _cmd, st.integers(0, 1), st.integers(0, 1), _floats, _floats, _floats,
+                     _floats, _lat, _lon, _floats, _type)
+    legacy = st.builds(M.MAVLink_mission_item_message, st.just(1), st.just(1), _seq, _frame,
+                       _cmd, st.integers(0, 1), st.integers(0, 1), _floats, _floats, _floats,
+                       _floats, _floats, _floats, _floats, _type)
+    req = st.builds(M.MAVLink_mission_request_int_message, st.just(1), st.just(1), _seq, _type)
+    req_legacy = st.builds(M.MAVLink_mission_request_message, st.just(1), st.just(1), _seq,
+                           _type)
+    lst = st.builds(M.MAVLink_mission_request_list_message, st.just(1), st.just(1), _type)
+    ack = st.builds(M.MAVLink_mission_ack_message, st.just(1), st.just(1),
+                    st.sampled_from([0, 1, 15, 13]), _type)
+    clear = st.builds(M.MAVLink_mission_clear_all_message, st.just(1), st.just(1), _type)
+    cur = st.builds(M.MAVLink_mission_set_current_message, st.just(1), st.just(1), _seq)
+    # whole uploads (COUNT then items 0..n-1), some with a hostile item in place of one
+    upload = st.builds(lambda n, bad, k: [M.MAVLink_mission_count_message(1, 1, n, 0)]
+                       + [bad if bad is not None and i == k else it
+                          for i, it in enumerate(mission4()[:n])],
+                       st.integers(1, 4), st.none() | item, st.integers(0, 3))
+    single = st.one_of(count, item, item, legacy, req, req_legacy, lst, ack, clear, cur)
+    return st.one_of(single.map(lambda m: [m]), upload)
+
+
+STORED: list = []  # sizes of the missions stored during the property test (for its check)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(_messages(), st.booleans(), st.floats(0.0, 6.0)), max_size=60))
+def test_hostile_message_sequences_never_raise_nor_half_store(events):
+    """Any sequence of MISSION_* messages from two peers, at any times: no exception, replies
+    well-formed, and the stored mission is always one complete upload (or empty)."""
+    store = MissionStore(MissionLimits(max_items=8))
+    proto = MissionProtocol(store, lambda: HOME)
+    peers = (Gcs(), Gcs(sysid=254))
+    now = 0.0
+    packer = M.MAVLink(None, 1, 1)
+    flat = [(m, second, dt / len(msgs)) for msgs, second, dt in events for m in msgs]
+    for msg, second, dt in flat:
+        now += dt
+        try:
+            framed = peers[second](msg)
+        except Exception:  # pymavlink cannot pack it (e.g. an int field out of range): skip
+            continue
+        before = store.version
+        for r in (proto.handle(framed, now), proto.poll(now)):
+            for m in r.messages:
+                m.pack(packer)  # every reply packs
+        if store.version != before:
+            STORED.append(len(store.items))
+            assert len(store.items) == len(store.raw) <= 8
+            assert [it.seq for it in store.items] == list(range(len(store.items)))
+            for it, raw in zip(store.items, store.raw):  # each stored item re-validates
+                assert parse_item(it.seq, raw, HOME, store.limits) == it
+        assert 0 <= store.current <= max(len(store.items) - 1, 0)
+        for m in store.take_broadcasts():
+            m.pack(packer)
+
+
+def test_hostile_sequences_did_store_missions():
+    """The property above really exercised completed uploads, not only rejections."""
+    if not STORED:
+        pytest.skip("run together with the property test")
+    assert any(n > 0 for n in STORED)
