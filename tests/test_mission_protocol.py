@@ -304,7 +304,7 @@ def test_limits_validated():
 
 
 # ---------------------------------------------------------------------- property: hostile input
-from hypothesis import given, settings  # noqa: E402
+from hypothesis import example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 _floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32),
@@ -344,11 +344,11 @@ def _messages():
     return st.one_of(single.map(lambda m: [m]), upload)
 
 
-STORED: list = []  # sizes of the missions stored during the property test (for its check)
-
-
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.tuples(_messages(), st.booleans(), st.floats(0.0, 6.0)), max_size=60))
+@example([([M.MAVLink_mission_count_message(1, 1, 4, 0)] + mission4(), False, 1.0),
+          ([M.MAVLink_mission_count_message(1, 1, 2, 0), wp(0), wp(1, alt=-5)], False, 1.0),
+          ([M.MAVLink_mission_count_message(1, 1, 3, 0), wp(0)], True, 9.0)])
 def test_hostile_message_sequences_never_raise_nor_half_store(events):
     """Any sequence of MISSION_* messages from two peers, at any times: no exception, replies
     well-formed, and the stored mission is always one complete upload (or empty)."""
@@ -369,7 +369,6 @@ def test_hostile_message_sequences_never_raise_nor_half_store(events):
             for m in r.messages:
                 m.pack(packer)  # every reply packs
         if store.version != before:
-            STORED.append(len(store.items))
             assert len(store.items) == len(store.raw) <= 8
             assert [it.seq for it in store.items] == list(range(len(store.items)))
             for it, raw in zip(store.items, store.raw):  # each stored item re-validates
@@ -378,9 +377,3 @@ def test_hostile_message_sequences_never_raise_nor_half_store(events):
         for m in store.take_broadcasts():
             m.pack(packer)
 
-
-def test_hostile_sequences_did_store_missions():
-    """The property above really exercised completed uploads, not only rejections."""
-    if not STORED:
-        pytest.skip("run together with the property test")
-    assert any(n > 0 for n in STORED)
