@@ -120,3 +120,17 @@ def test_autopilot_version_px4_1_14_and_honest_capabilities():
     more = capabilities({"SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"})
     assert more & M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     assert not more & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+
+
+def test_landed_state_follows_the_flight_phase():
+    from vehicle.telemetry import landed_state
+    c = make()
+    assert landed_state(c, "TAKEOFF") == M.MAV_LANDED_STATE_ON_GROUND
+    c = climbing_core()  # armed, off the ground
+    assert landed_state(c, "TAKEOFF") == M.MAV_LANDED_STATE_TAKEOFF
+    assert landed_state(c, "HOLD") == M.MAV_LANDED_STATE_IN_AIR
+    assert landed_state(c, "LAND", "descend") == M.MAV_LANDED_STATE_LANDING
+    assert landed_state(c, "RTL", "return") == M.MAV_LANDED_STATE_IN_AIR
+    assert landed_state(c, "RTL", "land") == M.MAV_LANDED_STATE_LANDING
+    c.failsafe = "land"
+    assert landed_state(c, "OFFBOARD") == M.MAV_LANDED_STATE_LANDING

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import subprocess
 import sys
+import time
 from collections import Counter
 
 import pytest
@@ -160,3 +162,43 @@ def test_bind_all_binds_every_interface_and_answers_a_new_peer():
             stats = v.stop()
             err.close()
     assert json.dumps(stats)  # exited with its stats line
+
+
+@pytest.mark.slow
+def test_landed_state_transitions_through_takeoff_and_landing():
+    """EXTENDED_SYS_STATE over a real-time takeoff to 1.5 m and an AUTO.LAND: ON_GROUND ->
+    TAKEOFF -> IN_AIR (Hold at altitude) -> LANDING -> ON_GROUND, in that order."""
+    def cmd(c, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        return mavlink.MAVLink_command_long_message(1, 1, c, 0, *p)
+
+    with Peer() as gcs:
+        with launch_vehicle(*REALTIME, gcs_target=gcs.port) as v:
+            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 245, 50_000))
+            gcs.send_to(v.gcs_addr, mavlink.MAVLink_param_set_message(
+                1, 1, b"MIS_TAKEOFF_ALT", 1.5, mavlink.MAV_PARAM_TYPE_REAL32))
+            assert gcs.recv("PARAM_VALUE", 3.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7))
+            seen = []
+
+            def watch(until_state, timeout_s):
+                end = time.monotonic() + timeout_s
+                while time.monotonic() < end:
+                    m = gcs.recv("EXTENDED_SYS_STATE", 1.0)
+                    if m is None:
+                        continue
+                    if not seen or seen[-1] != m.landed_state:
+                        seen.append(m.landed_state)
+                    if m.landed_state == until_state and len(seen) > 1:
+                        return True
+                return False
+
+            assert watch(mavlink.MAV_LANDED_STATE_IN_AIR, 30), seen
+            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_NAV_LAND, *[math.nan] * 7))
+            assert watch(mavlink.MAV_LANDED_STATE_ON_GROUND, 30), seen
+            v.stop()
+    S = mavlink
+    assert seen == [S.MAV_LANDED_STATE_ON_GROUND, S.MAV_LANDED_STATE_TAKEOFF,
+                    S.MAV_LANDED_STATE_IN_AIR, S.MAV_LANDED_STATE_LANDING,
+                    S.MAV_LANDED_STATE_ON_GROUND], seen

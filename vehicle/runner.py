@@ -138,7 +138,8 @@ class VehicleProcess:
             GLOBAL_POSITION_INT: lambda: tm.global_position_int(core, home),
             ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(core),
             HOME_POSITION: lambda: tm.home_position(core, home),
-            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core),
+            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core, tm.landed_state(
+                core, self.onboard.modes.mode.name, self.onboard.modes.phase)),
             AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),
             GPS_RAW_INT: lambda: tm.gps_raw_int(core, home),
             VFR_HUD: lambda: tm.vfr_hud(core, home),

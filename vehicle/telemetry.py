@@ -203,9 +203,25 @@ def vfr_hud(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
     return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle, home.alt_m - z, climb)
 
 
-def extended_sys_state(core: VehicleCore) -> mavlink.MAVLink_message:
-    return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
-                                                      core.landed_state)
+def landed_state(core: VehicleCore, mode: str = "", phase: str = "") -> int:
+    """MAV_LANDED_STATE as PX4's land detector and navigator report it: ON_GROUND while on
+    the ground, TAKEOFF while AUTO.TAKEOFF climbs, LANDING while AUTO.LAND (or RTL's final
+    phase, or the failsafe lander) descends, IN_AIR otherwise. ``mode``/``phase``: the flight
+    mode's name and phase (vehicle.modes: "TAKEOFF", "LAND", "RTL" with phase "land")."""
+    if core.plant.on_ground:
+        return mavlink.MAV_LANDED_STATE_ON_GROUND
+    if not core.armed:
+        return core.landed_state
+    if core.failsafe == "land" or mode == "LAND" or (mode == "RTL" and phase == "land"):
+        return mavlink.MAV_LANDED_STATE_LANDING
+    if mode == "TAKEOFF":
+        return mavlink.MAV_LANDED_STATE_TAKEOFF
+    return mavlink.MAV_LANDED_STATE_IN_AIR
+
+
+def extended_sys_state(core: VehicleCore, landed: int | None = None) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_extended_sys_state_message(
+        mavlink.MAV_VTOL_STATE_UNDEFINED, core.landed_state if landed is None else landed)
 
 
 def actuator_control_target(core: VehicleCore) -> mavlink.MAVLink_message:
