@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -16,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
     "qgc-check": ("gcs_tools.qgc_connect", "replay QGroundControl's connect sequence, check "
                   "PX4's answers"),
+    "export": ("gcs_tools.export", "convert a .tlog to MCAP (Foxglove, PlotJuggler) or CSV"),
 }
 
 
@@ -36,8 +38,12 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries JSON output
+        from vehicle.zenoh_channel import route_zenoh_log_to_stderr
+        route_zenoh_log_to_stderr()
     first = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(first if first in COMMANDS else None).parse_args(argv)
+    # No (or an unknown) command: stubs only, so `quadsto-gcs --help` imports no tool.
+    args = build_parser(first if first in COMMANDS else "").parse_args(argv)
     try:
         return int(args._run(args))
     except KeyboardInterrupt:

@@ -69,11 +69,15 @@ class DisturbClient:
         self._sub = None
 
     def open(self) -> DisturbClient:
-        from vehicle.zenoh_channel import ChannelError
+        from vehicle.zenoh_channel import ChannelError, endpoints_of, zenoh_error_text
         try:
             self._session = zenoh.open(self._config)
         except Exception as exc:
-            raise ChannelError(f"cannot open the Zenoh session: {exc}") from None
+            where = ", ".join(endpoints_of(self._config)) or "the configured endpoints"
+            raise ChannelError(
+                f"cannot connect to {where} ({zenoh_error_text(exc)}): nothing listens there, "
+                f"or it refused this session (user/password or TLS certificate in "
+                f"--zenoh-config)") from None
         self._sub = self._session.declare_subscriber(self.keys["events"], self._on_event)
         return self
 
@@ -246,6 +250,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         w.add_argument("--print", action="store_true", help="print the document sent")
         w.add_argument("--wait-applied", action="store_true")
 
+    sc = sub.add_parser("schema", help="print the document's JSON Schema (draft 2020-12); "
+                                       "no network")
+    sc.add_argument("--disturbance-bounds", default=None, metavar="TOML",
+                    help="the bounds the vehicle was started with (default: the built-in ones)")
+    sc.add_argument("--out", default=None, metavar="FILE", help="write it here, not to stdout")
     sub.add_parser("clear", parents=[common], help="remove every active disturbance")
     sub.add_parser("show", parents=[common], help="print the active set and simulated time")
     wt = sub.add_parser("watch", parents=[common], help="print the vehicle's events (JSON lines)")
@@ -280,8 +289,31 @@ def _payload_for(args) -> tuple[bytes, str | None]:
     return text.encode(), corr
 
 
+def _schema(args) -> int:
+    from quadsto_sitl.disturbance_schema import document_schema
+    from quadsto_sitl.disturbances import DisturbanceError, load_bounds
+    from quadsto_sitl.params import ConfigError
+    try:
+        bounds = load_bounds(args.disturbance_bounds)
+    except (ConfigError, DisturbanceError) as exc:
+        print(f"quadsto-gcs disturb schema: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    text = json.dumps(document_schema(bounds), indent=2) + "\n"
+    if args.out is None:
+        sys.stdout.write(text)
+        return EXIT_OK
+    try:
+        Path(args.out).write_text(text)
+    except OSError as exc:
+        print(f"quadsto-gcs disturb schema: {args.out}: {exc.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+    return EXIT_OK
+
+
 def run(args) -> int:
     """Execute `quadsto-gcs disturb ACTION`; returns the exit status."""
+    if args.action == "schema":
+        return _schema(args)
     connect = args.connect or (None if args.zenoh_config else DEFAULT_CONNECT)
     timeout_s = args.timeout_s if args.timeout_s is not None else (
         None if args.action == "watch" else 5.0)
@@ -320,8 +352,8 @@ def run(args) -> int:
 
 def _report(ev: dict | None, timeout_s: float) -> int:
     if ev is None:
-        print(f"quadsto-gcs disturb: no answer from the vehicle within {timeout_s:g} s",
-              file=sys.stderr)
+        print(f"quadsto-gcs disturb: no answer from the vehicle within {timeout_s:g} s (with "
+              f"access control, this user may not be allowed to put)", file=sys.stderr)
         return EXIT_NO_ANSWER
     if ev["event"] == "rejected":
         print(f"rejected: {ev.get('reason')}", file=sys.stderr)

@@ -19,9 +19,14 @@ One control step, compiled (`cascade_step`), from the six measured channels
 6. The STO is fed the command as applied: thrust and torques rounded as the caller sends them
    (`round_float32`), and the physical thrust direction (model.thrust_direction) for ux, uy.
 
+With `compensation` sto or eso (compensation.py) both loops subtract the bounded disturbance
+estimate from their desired accelerations (steps 2 and 5); the ESO runs beside the STO and its
+rates replace the STO's once it has converged. "none" leaves every operation as above.
+
 Tracking metrics (ISE, IAE, sum of squares per state, and the 3-D position error over
 t >= `late_start_s`) are accumulated in the same kernel from the measurements the controller saw.
 The roll and pitch errors are measured against the filtered phi_d, theta_d actually tracked.
+(About 460 lines: one compiled step, its packed layouts and the configuration they come from.)
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .compensation import ESO, KP, NONE, STO as COMP_STO, CompensationConfig, \
+    config_of as compensation_config_of, \
+    compensated_counted, eso_step, lowpass_step
 from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gains_table, \
     paper_inputs, stc_accel
 from .kernel_util import clamp, packed_layout, sign
@@ -48,7 +56,7 @@ ESTIMATORS = ("sto", "measured")
 CP = packed_layout("CP", (
     "controller", "use_observer", "observer_kind", "differentiator", "max_tilt", "min_az",
     "thrust_max", ("torque_max", 3), "filter_omega", "filter_zeta", "std_lipschitz",
-    "late_start", "round32", "boundary_layer"))
+    "late_start", "round32", "boundary_layer", ("comp", KP.size)))
 
 # Packed controller state (cascade_step's `st`): controller state first, then the metrics, so
 # that a resynchronisation (`st[:ST.ise] = 0`) forgets the one and keeps the other.
@@ -57,8 +65,12 @@ ST = packed_layout("ST", (
     ("u", 6),                    # applied input [u1..u4, ux, uy]
     ("w", 6),                    # STC integral states
     ("filt", 6),                 # phi_d, theta_d command filters: (x, dx, ddx) each
+    ("z3h", 6),                  # ESO disturbance states
+    ("dhat", 6),                 # disturbance estimate used by the compensation
+    ("comp_on", 6),              # 1 while a channel's compensation is on
     ("ise", 6), ("iae", 6), ("sse", 6),   # metrics per state
-    "late_sse", "late_n", "n"))  # 3-D position sum of squares over t >= late_start, counts
+    "late_sse", "late_n", "n",   # 3-D position sum of squares over t >= late_start, counts
+    "comp_events"))              # compensation switched off (observer diverged), all segments
 
 # Levant's 2nd-order differentiator coefficients (Levant 2003, n = 2).
 _STD_L0, _STD_L1, _STD_L2 = 3.0, 1.5, 1.1
@@ -92,6 +104,14 @@ class CascadeConfig:
     position_boundary_layer_mps: float = 0.05
     late_start_s: float = 5.0
     round_float32: bool = True
+    # Active disturbance compensation (compensation.py), position and attitude loops.
+    compensation: str = "none"
+    compensation_bound: float | tuple = (20.0, 20.0, 20.0, 5.0, 5.0, 5.0)
+    compensation_divergence: float = 100.0
+    compensation_filter_s: float = 0.005
+    eso_lipschitz: float = 30.0
+    compensation_gate: float = 1e-3
+    compensation_gate_s: float = 0.2
 
     def __post_init__(self) -> None:
         for name, options in (("controller", CONTROLLERS), ("estimator", ESTIMATORS),
@@ -111,6 +131,10 @@ class CascadeConfig:
                 raise ConfigError(f"cascade.{name} must be a finite number > 0, got {v!r}")
         if not self.max_tilt_rad < math.pi / 2:
             raise ConfigError("cascade.max_tilt_rad must be < pi/2")
+        self.compensation_config()
+
+    def compensation_config(self) -> CompensationConfig:
+        return compensation_config_of(self, "cascade")
 
     def gains_array(self) -> np.ndarray:
         """(6, 3) gains per channel [phi theta psi x y z] (controllers.gains_table)."""
@@ -136,6 +160,7 @@ class CascadeConfig:
         cp[CP.late_start] = self.late_start_s
         cp[CP.round32] = 1.0 if self.round_float32 else 0.0
         cp[CP.boundary_layer] = self.position_boundary_layer_mps
+        cp[CP.comp:CP.comp + KP.size] = self.compensation_config().packed()
         return cp
 
 
@@ -224,16 +249,27 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     use_obs = cp[CP.use_observer] > 0.5
     implicit = int(cp[CP.observer_kind]) == IMPLICIT
     rnd = cp[CP.round32] > 0.5
+    kp = cp[CP.comp:CP.comp + KP.size]
+    comp = int(kp[KP.kind])
+    run_obs = use_obs or comp != NONE
+    eso = comp == ESO
+    z3h = st[ST.z3h:ST.z3h + 6]
+    dh = st[ST.dhat:ST.dhat + 6]
+    on = st[ST.comp_on:ST.comp_on + 6]
     f = np.empty(6)
+    inj = np.empty(6)
     if first:
         st[:ST.ise] = 0.0  # controller state only; metrics survive a resynchronisation
         for i in range(6):
             z1h[i] = y[i]
             z2h[i] = 0.0
+            on[i] = 1.0
         u[0] = ap[P_M] * ap[P_G]
-    elif use_obs and implicit:
+    elif run_obs and implicit and not eso:
         known_accel(y, z2h, u, ap, f)
-        sto_implicit_step(z1h, z2h, y, f, lam, alpha, h)
+        sto_implicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+        if comp == COMP_STO:
+            lowpass_step(dh, inj, kp[KP.filter_s], h)
     for i in range(6):
         vhat[i] = z2h[i] if use_obs else vmeas[i]
     dr = np.empty(6)
@@ -249,6 +285,8 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
             acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
         else:
             acc[i] = _bsmc_layer(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], cp[CP.boundary_layer])
+        if comp != NONE:
+            acc[i] = compensated_counted(acc[i], i, dh, kp, on, st, ST.comp_events)
     g = ap[P_G]
     phi_d, theta_d, az = _desired_tilt(acc[3], acc[4], acc[5], y[2], g, cp[CP.max_tilt], cp[CP.min_az])
     acc[5] = az - g
@@ -266,6 +304,8 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
             acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
         else:
             acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+        if comp != NONE:
+            acc[i] = compensated_counted(acc[i], i, dh, kp, on, st, ST.comp_events)
     paper_inputs(y, vhat, acc, ap, u)
     # Limits, then the command exactly as it will be applied (float32 on the wire).
     tmax = cp[CP.thrust_max]
@@ -278,9 +318,15 @@ def cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, 
     u[5] = uy
     for j in range(4):
         wrench[j] = u[j]
-    if use_obs and not implicit:
+    if eso:
         known_accel(y, z2h, u, ap, f)
-        sto_explicit_step(z1h, z2h, y, f, lam, alpha, h)
+        eso_step(z1h, z2h, z3h, y, f, kp[KP.eso_lipschitz], h)
+        dh[:] = z3h
+    elif run_obs and not implicit:
+        known_accel(y, z2h, u, ap, f)
+        sto_explicit_step(z1h, z2h, y, f, lam, alpha, h, inj)
+        if comp == COMP_STO:
+            lowpass_step(dh, inj, kp[KP.filter_s], h)
     # Metrics from what the controller saw.
     for i in range(6):
         e = r[i] - y[i]
@@ -329,8 +375,8 @@ class CascadeController:
         self.started = False
 
     def set_trajectory(self, trajectory) -> None:
-        """Track `trajectory` (a Trajectory or reference.Segment) from the next step on; the
-        observer, filters and metrics keep their state."""
+        """Track `trajectory` (a Trajectory or reference.Segment) from the next step on, on the
+        caller's clock `t_s`; the observer, filters and metrics keep their state."""
         self.trajectory = trajectory
         self.traj_kind = int(trajectory.code)
         self.traj_p = trajectory.as_array()
@@ -339,6 +385,11 @@ class CascadeController:
     def position_estimate(self) -> np.ndarray:
         """STO estimates of [phi theta psi x y z] (a view into the state)."""
         return self.state[ST.z1h:ST.z1h + 6]
+
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """The estimate d_hat the compensation uses (zeros when it is off)."""
+        return self.state[ST.dhat:ST.dhat + 6]
 
     def reset(self, metrics: bool = True) -> None:
         """Forget the observer and filters (the next step restarts them); optionally the metrics."""
@@ -366,6 +417,8 @@ class CascadeController:
         ln = st[ST.late_n]
         out["position_rms_m"] = float(math.sqrt(st[ST.late_sse] / ln)) if ln > 0 else float("nan")
         out["steps"] = int(st[ST.n])
+        out["compensation"] = self.config.compensation
+        out["compensation_off_events"] = int(st[ST.comp_events])
         return out
 
 
@@ -396,6 +449,8 @@ def config_from_mapping(data: dict, where: str = "cascade", **overrides) -> Casc
             v = from_mapping(_GAIN_FIELDS[k], v, f"{where}.{k}")
         elif k in ("sto_lambda", "sto_alpha"):
             v = tuple(v) if isinstance(v, list) else (v,) * 6
+        elif k == "compensation_bound" and isinstance(v, list):
+            v = tuple(v)
         elif isinstance(v, int) and not isinstance(v, bool) and k not in ("controller",):
             v = float(v)
         kw[k] = v

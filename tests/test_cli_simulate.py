@@ -22,7 +22,7 @@ def test_simulate_json_has_config_metrics_and_timing(capsys):
     assert doc["scenario"]["sim"]["duration_s"] == 2.0
     assert doc["scenario"]["observer"]["lam"] == [16, 16, 16, 12, 12, 12]
     assert set(doc["metrics"]) == {"phi", "theta", "psi", "x", "y", "z"}
-    assert set(doc["metrics"]["x"]) == {"ise", "iae", "rms"}
+    assert set(doc["metrics"]["x"]) == {"ise", "iae", "rms", "rms_settled"}
     assert doc["steps"] == 20000 and doc["loop_wall_s"] > 0
 
 
@@ -75,3 +75,22 @@ def test_paper_json():
     doc = json.loads(p.stdout)
     assert set(doc["tables"]) == {"case1", "case2", "case3"}
     assert doc["tables"]["case1"][4]["state"] == "y"
+    # Table 4b: passive vs each compensator on case 3 and the strong suite
+    rows = {(r["disturbance"], r["compensation"]): r for r in doc["compensation"]}
+    assert {c for _, c in rows} == {"none", "sto", "eso"} and ("case3", "none") in rows
+    assert min(rows[("strong_sinusoid", "eso")]["rms_settled_gain"].values()) >= 10.0
+    assert all(v == 1.0 for v in rows[("gust", "none")]["rms_settled_gain"].values())
+
+
+def test_paper_set_applies_to_every_case_and_compensation_off_keeps_table2():
+    from quadsto_sitl import paper
+
+    base = paper.run_all(("case1", "case3"))
+    off = paper.run_all(("case1", "case3"), ["controller.compensation=none"])
+    on = paper.run_all(("case1", "case3"), ["controller.compensation=sto"])
+    for c in ("case1", "case3"):
+        assert paper.comparison_rows(c, off[c][1]) == paper.comparison_rows(c, base[c][1])
+        assert on[c][0].controller.compensation == "sto"
+    assert on["case3"][1].iae.tolist() != base["case3"][1].iae.tolist()
+    bad = run_cli("paper", "--set", "controller.compensation=magic")
+    assert bad.returncode == 2 and "none, sto, eso" in bad.stderr

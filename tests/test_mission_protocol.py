@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from vehicle.mission import RETRY_S, TIMEOUT_S, MissionProtocol, MissionStore  # noqa: E402
 from vehicle.mission_items import MissionLimits, parse_item  # noqa: E402
-from vehicle.telemetry import Home, _lat_lon, ned_from_global  # noqa: E402
+from vehicle.telemetry import Home, _lat_lon, ned_from_lat_lon  # noqa: E402
 
 HOME = Home()
 M = mavlink
@@ -69,8 +69,7 @@ def setup():
 
 def test_projection_round_trip():
     lat, lon = _lat_lon(HOME, 123.4, -56.7)
-    n, e, d = ned_from_global(HOME, lat / 1e7, lon / 1e7, HOME.alt_m - 2.0)
-    assert d == pytest.approx(2.0)
+    n, e = ned_from_lat_lon(HOME, lat / 1e7, lon / 1e7)
     assert n == pytest.approx(123.4, abs=0.01) and e == pytest.approx(-56.7, abs=0.01)
 
 

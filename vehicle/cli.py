@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import traceback
 
-from quadsto_sitl.params import ConfigError, load_airframe
+from quadsto_sitl.errors import ConfigError
 
-from .config import VehicleConfig, parse_address
-from .core import CoreConfig
-from .link import parse_key
-from .telemetry import Home
+# The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
+# so that ``quadsto-vehicle --help`` is quick.
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,7 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
+def config_from_args(ns: argparse.Namespace):
+    """The VehicleConfig the options describe (ConfigError if they are wrong)."""
+    from .config import VehicleConfig, parse_address
+    from .core import CoreConfig
+    from .link import parse_key
+    from .telemetry import Home
+
     core = CoreConfig(control_ms=ns.control_ms, physics_hz=ns.physics_hz, sensors=ns.sensors,
                       noise_seed=ns.seed, noise_attitude_rad=ns.noise_attitude_rad,
                       noise_rate_radps=ns.noise_rate_radps, noise_position_m=ns.noise_position_m,
@@ -104,15 +109,20 @@ def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries the JSON lines
+        from .zenoh_channel import route_zenoh_log_to_stderr
+        route_zenoh_log_to_stderr()
     ns = build_parser().parse_args(argv)
     try:
+        from quadsto_sitl.params import load_airframe
+
         cfg = config_from_args(ns)
         airframe = load_airframe(cfg.airframe_path)
         if cfg.disturbance_bounds_path is not None:
             from quadsto_sitl.disturbances import load_bounds
             load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
         from .runner import VehicleProcess  # after validation: imports numba kernels
-        proc = VehicleProcess(cfg, airframe)
+        proc = VehicleProcess(cfg, airframe, out=sys.stdout)
     except ConfigError as exc:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2

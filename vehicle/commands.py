@@ -23,7 +23,7 @@ from .core import SetpointStatus
 from .handlers import ACCEPTED, DENIED, Handler, Result, Vehicle
 from .link import Link
 from .modes import FORCE_DISARM, GoTo, Mode, Velocity
-from .telemetry import command_ack, mavlink, ned_from_global
+from .telemetry import command_ack, mavlink, ned_from_lat_lon
 
 GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: False,
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True,
@@ -47,7 +47,8 @@ def _global_params(msg) -> tuple[float, float, float, bool]:
 
 def _ned(v: Vehicle, lat: float, lon: float, alt: float, relative: bool) -> tuple:
     home = v.cfg.home
-    n, e, d = ned_from_global(home, lat, lon, home.alt_m + alt if relative else alt)
+    n, e = ned_from_lat_lon(home, lat, lon)
+    d = -alt if relative else home.alt_m - alt
     return (n if math.isfinite(lat) else math.nan, e if math.isfinite(lon) else math.nan,
             d if math.isfinite(alt) else math.nan)
 
