@@ -240,3 +240,88 @@ def test_bad_uploads_bounded_and_nothing_half_applied():
     c = stats["counters"]
     assert c["mission_no_space"] == 1 and c["mission_rejected"] == 2
     assert c["mission_accepted"] == 2 and stats["mission"]["items"] == 6
+
+
+# ---------------------------------------------------------------------- a mission flown
+async def _until(agen, cond, timeout_s: float):
+    async def scan():
+        async for item in agen:
+            if cond(item):
+                return item
+    return await asyncio.wait_for(scan(), timeout_s)
+
+
+async def _mavsdk_mission_flight(port: int) -> dict:
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    out: dict = {"modes": []}
+    async with autopilot(port) as system:
+        tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        param = ParamAsync(system)
+
+        async def watch_modes():
+            async for m in tel.subscribe_flight_mode():
+                if not out["modes"] or out["modes"][-1] != m:
+                    out["modes"].append(m)
+
+        watcher = asyncio.ensure_future(watch_modes())
+        await action.set_takeoff_altitude(3.0)
+        await param.set_param_float("RTL_RETURN_ALT", 3.0)
+        await param.set_param_float("COM_DISARM_LAND", 1.0)
+        items = []
+        for n, e in [(6, 0), (6, 6), (0, 6), (0, 0)]:
+            lat, lon = latlon(n, e)
+            items.append(MissionItem(lat, lon, 3.0, 3.0, False, math.nan, math.nan,
+                                     MissionItem.CameraAction.NONE, math.nan, math.nan, 0.4,
+                                     math.nan, math.nan, MissionItem.VehicleAction.NONE))
+        await mission.upload_mission(MissionPlan(items))
+        out["downloaded"] = len((await mission.download_mission()).mission_items)
+        await action.arm()
+        await action.takeoff()
+        await _until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 2.8, 30)
+        await mission.start_mission()
+        progress = await _until(mission.subscribe_mission_progress(),
+                                lambda p: p.total == 4 and p.current == 4, 90)
+        out["progress"] = (progress.current, progress.total)
+        out["finished"] = await mission.is_mission_finished()
+        await action.return_to_launch()
+        await _until(tel.subscribe_armed(), lambda a: not a, 60)
+        out["landed"] = await _until(tel.subscribe_position_velocity_ned(), lambda _: True, 5)
+        watcher.cancel()
+    return out
+
+
+def test_mavsdk_mission_flown_every_item_reached_then_rtl():
+    pytest.importorskip("mavsdk.asyncio")
+    from mavsdk.plugins.telemetry import FlightMode
+    port = free_udp_port()
+    reached: list[int] = []
+    done = threading.Event()
+
+    def listen(peer: Peer) -> None:  # keep reading: the per-step stream would fill the buffer
+        while not done.is_set():
+            reached.extend(m.seq for m in peer.collect(0.2, "MISSION_ITEM_REACHED"))
+
+    with Peer() as api:  # the other link: it gets the mission broadcasts too
+        th = threading.Thread(target=listen, args=(api,), daemon=True)
+        th.start()
+        try:
+            with launch_vehicle(*REALTIME, gcs_target=port, offboard_target=api.port) as v:
+                out = asyncio.run(asyncio.wait_for(_mavsdk_mission_flight(port), 240))
+                stats = v.stop()
+        finally:
+            done.set()
+            th.join(5)
+    assert out["downloaded"] == 4 and out["progress"] == (4, 4) and out["finished"]
+    # MAVSDK sends each waypoint with a speed as NAV_WAYPOINT + DO_CHANGE_SPEED: 8 items
+    assert reached == list(range(8)), str(reached)
+    assert FlightMode.MISSION in out["modes"] and FlightMode.RETURN_TO_LAUNCH in out["modes"]
+    assert out["modes"].index(FlightMode.MISSION) < out["modes"].index(
+        FlightMode.RETURN_TO_LAUNCH)
+    landed = out["landed"].position
+    assert math.hypot(landed.north_m, landed.east_m) < 0.3 and abs(landed.down_m) < 0.05
+    assert not stats["armed"] and stats["failsafe"] is None
+    assert stats["counters"].get("handler_error", 0) == 0

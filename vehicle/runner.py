@@ -74,12 +74,14 @@ class VehicleProcess:
         self.streams = {"gcs": StreamScheduler(gcs_rates, now),
                         "offboard": StreamScheduler(API_RATES_HZ, now)}
         self.battery = Battery()
-        self.mission = MissionService([link.name for link in self.links], cfg.home)
+
         self.lockstep = LockstepClock(cfg.resend_s) if cfg.clock == "lockstep" else None
         self.realtime = None if self.lockstep else RealtimeClock(cfg.core.control_ms / 1000.0,
                                                                  cfg.speed_factor)
         self.channel = None
         self.onboard = Onboard(airframe, self.core)
+        self.mission = MissionService([link.name for link in self.links], cfg.home)
+        self.onboard.attach_mission(self.mission.store, cfg.home)
         # Handler tables: add a module's TABLE (message type -> handler) / COMMANDS (command
         # id -> handler) here; a type or command claimed twice is refused at start.
         self.dispatch = Dispatcher(handlers.TABLE, commands.TABLE, mission_handlers.TABLE)
