@@ -236,6 +236,14 @@ def test_bad_uploads_bounded_and_nothing_half_applied():
             cur = gcs.recv("MISSION_CURRENT", 3.0)
             assert cur.total == 6 and cur.seq == 0
             assert cur.mission_state == mavlink.MISSION_STATE_NOT_STARTED
+            # DO_SET_MISSION_CURRENT (MAVProxy's `wp set`): in range ACCEPTED, else DENIED
+            for seq, result in ((3, 0), (6, mavlink.MAV_RESULT_DENIED), (-1, 0)):
+                gcs.send_to(v.gcs_addr, mavlink.MAVLink_command_long_message(
+                    1, 1, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 0, seq, 0, 0, 0, 0, 0, 0))
+                ack = gcs.recv("COMMAND_ACK", 3.0, cond=lambda m: m.command == 224)
+                assert ack.result == result, (seq, ack.result)
+            cur = gcs.recv("MISSION_CURRENT", 3.0)
+            assert cur.seq == 3
             stats = v.stop()
     c = stats["counters"]
     assert c["mission_no_space"] == 1 and c["mission_rejected"] == 2

@@ -8,13 +8,14 @@ MISSION_CURRENT changes), which go out on every link.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from .handlers import Handler, Result, Vehicle
 from .link import Link
 from .mission import MissionProtocol, MissionStore, Reply
 from .mission_items import MissionLimits
-from .telemetry import Home
+from .telemetry import Home, command_ack, mavlink
 
 # Counters that mean "a client's request was refused": logged (rate-limited), not just counted.
 _NOTED = frozenset({"mission_rejected", "mission_no_space", "mission_busy",
@@ -58,5 +59,23 @@ def _mission(v: Vehicle, link: Link, msg) -> Result:
     return v.mission.handle(v.counters, link.name, msg, v.now())
 
 
+def _set_mission_current(v: Vehicle, link: Link, msg, p: tuple) -> Result:
+    """MAV_CMD_DO_SET_MISSION_CURRENT: param1 the item (-1: keep), param2 = 1 resets the
+    mission's progress to NOT_STARTED. ACCEPTED, or DENIED for an item not in the mission."""
+    store = v.mission.store
+    seq = p[0]
+    ok = math.isfinite(seq) and (seq == -1 or 0 <= seq < len(store))
+    if ok and seq != -1:
+        store.set_current(int(seq))
+    if ok and p[1] == 1:
+        store.set_progress(mavlink.MISSION_STATE_NOT_STARTED, store.in_mission_mode)
+    if not ok:
+        v.counters.note("mission_set_current_invalid", f"DO_SET_MISSION_CURRENT {seq}")
+    return Result([command_ack(msg.command, mavlink.MAV_RESULT_ACCEPTED if ok
+                               else mavlink.MAV_RESULT_DENIED, msg)])
+
+
 TABLE: dict[str, Handler] = {name: _mission for name in MissionProtocol.MESSAGES}
 """MISSION_* message type -> handler (the runner's Dispatcher merges it)."""
+COMMANDS = {mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current}
+"""Mission command id -> CommandHandler (merged into the runner's command table)."""

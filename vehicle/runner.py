@@ -86,7 +86,7 @@ class VehicleProcess:
         # id -> handler) here; a type or command claimed twice is refused at start.
         self.dispatch = Dispatcher(handlers.TABLE, commands.TABLE, mission_handlers.TABLE)
         self.capabilities = tm.capabilities(self.dispatch.table)
-        self.commands = merge(handlers.COMMANDS, commands.COMMANDS)
+        self.commands = merge(handlers.COMMANDS, commands.COMMANDS, mission_handlers.COMMANDS)
         self._announced: dict[str, float] = {}
         self._waiting_said_s = now
         self._last_step_s = now
