@@ -13,3 +13,14 @@ async def autopilot(port: int, timeout_s: float = 15.0):
     async with Mavsdk(cfg) as sdk:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         yield await sdk.first_autopilot(timeout_s=timeout_s)
+
+
+async def until(agen, cond, timeout_s: float):
+    """The first item of the async generator that satisfies cond, within timeout_s."""
+    import asyncio
+
+    async def scan():
+        async for item in agen:
+            if cond(item):
+                return item
+    return await asyncio.wait_for(scan(), timeout_s)

@@ -20,7 +20,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mavsdk_support import autopilot  # noqa: E402
+from mavsdk_support import autopilot, until  # noqa: E402
 from quadsto_sitl.procs import stop_process  # noqa: E402
 from vehicle.launch import Peer, free_udp_port, launch_vehicle  # noqa: E402
 from vehicle.telemetry import Home, _lat_lon  # noqa: E402
@@ -251,14 +251,6 @@ def test_bad_uploads_bounded_and_nothing_half_applied():
 
 
 # ---------------------------------------------------------------------- a mission flown
-async def _until(agen, cond, timeout_s: float):
-    async def scan():
-        async for item in agen:
-            if cond(item):
-                return item
-    return await asyncio.wait_for(scan(), timeout_s)
-
-
 async def _mavsdk_mission_flight(port: int) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
@@ -289,15 +281,15 @@ async def _mavsdk_mission_flight(port: int) -> dict:
         out["downloaded"] = len((await mission.download_mission()).mission_items)
         await action.arm()
         await action.takeoff()
-        await _until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 2.8, 30)
+        await until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 2.8, 30)
         await mission.start_mission()
-        progress = await _until(mission.subscribe_mission_progress(),
+        progress = await until(mission.subscribe_mission_progress(),
                                 lambda p: p.total == 4 and p.current == 4, 90)
         out["progress"] = (progress.current, progress.total)
         out["finished"] = await mission.is_mission_finished()
         await action.return_to_launch()
-        await _until(tel.subscribe_armed(), lambda a: not a, 60)
-        out["landed"] = await _until(tel.subscribe_position_velocity_ned(), lambda _: True, 5)
+        await until(tel.subscribe_armed(), lambda a: not a, 60)
+        out["landed"] = await until(tel.subscribe_position_velocity_ned(), lambda _: True, 5)
         watcher.cancel()
     return out
 
