@@ -1,5 +1,7 @@
 """The `quadsto-sitl` command: offline simulation, the paper reproduction, the offboard
-daemon and the demo. Errors in what the user gave print one line and exit 2, no traceback.
+daemon, the demo, robustness sweeps and fleets.
+
+Errors in what the user gave print one line and exit 2, no traceback.
 
 Only the chosen sub-command's module is imported (``--help`` loads no numerics)."""
 
@@ -12,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from .cli_vocab import NoAbbrevParser
 from .errors import ConfigError, DisturbanceError
 
 EXIT_USAGE = 2
@@ -27,6 +30,11 @@ def _add_simulate(sub) -> None:
                    help="rms_settled covers t >= this (default 5 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write run.json, the logged trajectories and figures")
+    p.add_argument("--engine", choices=("paper", "cascade"), default="paper",
+                   help="with --sweep-metrics: the sweep engine to run (default paper)")
+    p.add_argument("--sweep-metrics", metavar="DIVERGE_ABS_ERROR", type=float,
+                   help="also run the sweep kernel and print its metric row (what `sweep` "
+                        "records; a run stops as diverged when an |error| exceeds this)")
     p.set_defaults(func=cmd_simulate)
 
 
@@ -44,6 +52,20 @@ def cmd_simulate(args) -> int:
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
+    if args.sweep_metrics is not None and args.disturbance:
+        raise ConfigError("--sweep-metrics takes the disturbance from the scenario, not --disturbance")
+    if args.engine != "paper" and args.sweep_metrics is None:
+        raise ConfigError(f"--engine {args.engine} needs --sweep-metrics (it runs without logs)")
+    sweep_row = None
+    if args.sweep_metrics is not None:
+        from .sweep.batch import run_one
+        sweep_row, _ = run_one(args.scenario, args.overrides, args.engine, args.settle_s,
+                               args.sweep_metrics)
+    if args.engine != "paper":
+        doc = {"scenario": sc.resolved(), "engine": args.engine, "settle_s": args.settle_s,
+               "sweep_metrics": sweep_row}
+        print(json.dumps(doc) if args.json else json.dumps(sweep_row, indent=2))
+        return 0
     res = run_scenario(sc, args.settle_s)
     metrics = metrics_from_sums(res.ise, res.iae, res.rms)
     for name, v in zip(metrics, res.rms_settled()):
@@ -52,6 +74,8 @@ def cmd_simulate(args) -> int:
            "compensation_off_events": res.compensation_off_events,
            "steps": res.steps, "loop_wall_s": res.loop_wall_s,
            "steps_per_s": res.steps / res.loop_wall_s if res.loop_wall_s > 0 else None}
+    if sweep_row is not None:
+        doc["sweep_metrics"] = sweep_row
     if args.out:
         doc["out"] = str(_write_run(Path(args.out), sc, res, doc))
     if args.json:
@@ -188,6 +212,8 @@ EXTERNAL: dict[str, tuple[str, str, str]] = {
     "demo": ("quadsto_sitl.demo", "add_demo_parser",
              "fly the helix with vehicle, daemon and Zenoh disturbances as real processes; "
              "write a run folder"),
+    "sweep": ("quadsto_sitl.sweep.cli", "add_sweep_parser",
+              "Monte-Carlo / grid robustness sweep on all local cores or a Dask cluster"),
     "fleet": ("quadsto_sitl.fleet", "add_fleet_parser",
               "fly N vehicles + N offboard daemons (PX4 multi-instance ports), one GCS sees "
               "them all"),
@@ -196,8 +222,9 @@ EXTERNAL: dict[str, tuple[str, str, str]] = {
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; of EXTERNAL, only `selected`'s module is imported (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="quadsto-sitl", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = NoAbbrevParser(prog="quadsto-sitl",
+                            description=" ".join(__doc__.split("\n\n")[0].split()))
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=NoAbbrevParser)
     _add_simulate(sub)
     _add_paper(sub)
     for name, (module, fn, help_text) in EXTERNAL.items():
