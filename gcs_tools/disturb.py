@@ -190,6 +190,15 @@ WAVEFORMS = {
 }
 
 
+FIELD_HELP = {
+    "amplitude": "peak value (noise: RMS): rad/s^2 or m/s^2 (--channel), N (--force), "
+                 "N m (--torque)",
+    "frequency_hz": "sinusoid frequency (Hz)", "phase_rad": "phase (rad, default 0)",
+    "bias": "constant added (default 0)", "length_s": "gust length (s): 1 - cos over it",
+    "cutoff_hz": "noise band limit (Hz)", "seed": "noise seed (integer >= 0, default 0)",
+}
+
+
 def build_entry(kind: str, *, channel: str | None = None, force: str | None = None,
                 torque: str | None = None, start_s: float | None = None,
                 duration_s: float | None = None, **values) -> dict:
@@ -256,13 +265,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          help="body torque in N m about AXIS (body FLU)")
         for name, required in fields:
             w.add_argument("--" + name.replace("_", "-"), dest=name, required=required,
-                           type=int if name == "seed" else float)
+                           type=int if name == "seed" else float, help=FIELD_HELP[name])
         w.add_argument("--start-s", type=float, default=None,
                        help="simulated start time (default: the vehicle's next step)")
-        w.add_argument("--duration-s", type=float, default=None)
+        w.add_argument("--duration-s", type=float, default=None,
+                       help="acts on [start, start + duration) (default: forever)")
         w.add_argument("--id", default=None, help="document id (default: a fresh one)")
         w.add_argument("--print", action="store_true", help="print the document sent")
-        w.add_argument("--wait-applied", action="store_true")
+        w.add_argument("--wait-applied", action="store_true",
+                       help="wait until the vehicle applies it (not only accepts it)")
 
     sc = sub.add_parser("schema", allow_abbrev=False, help="print the document's JSON Schema (draft 2020-12); "
                                        "no network")

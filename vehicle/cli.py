@@ -14,6 +14,7 @@ import os
 import sys
 import traceback
 
+from quadsto_sitl.cli_vocab import NoAbbrevParser
 from quadsto_sitl.errors import ConfigError
 
 # The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
@@ -21,8 +22,16 @@ from quadsto_sitl.errors import ConfigError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="quadsto-vehicle", description=__doc__.split("\n\n")[0])
+    p = NoAbbrevParser(prog="quadsto-vehicle", description=__doc__.split("\n\n")[0],
+                       epilog="Every option can be given in a --config TOML file (keys as the "
+                              "option names with underscores, e.g. control_ms = 1, grouped or "
+                              "not in tables [clock] [vehicle] [sensors] [links] [failsafe] "
+                              "[zenoh] [logs]); flags given as well override the file. "
+                              "--dump-config prints the options in force as such a file.")
     a = p.add_argument
+    a("--config", metavar="TOML", help="read options from this file (flags override it)")
+    a("--dump-config", action="store_true",
+      help="print the options in force (file + flags) as a --config file and exit")
     a("--instance", type=int, default=0, help="instance i: sysid 1+i, PX4 SITL ports (+i)")
     a("--clock", choices=("lockstep", "realtime"), default="realtime",
       help="realtime (default): steps paced by the wall clock, as PX4 SITL appears to a ground "
@@ -35,10 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     a("--sensors", choices=("full", "partial"), default="full",
       help="partial: velocity and rate fields are NaN (position and attitude only)")
     a("--seed", type=int, default=0, help="sensor-noise seed")
-    a("--noise-attitude-rad", type=float, default=0.0)
-    a("--noise-rate-radps", type=float, default=0.0)
-    a("--noise-position-m", type=float, default=0.0)
-    a("--noise-velocity-mps", type=float, default=0.0)
+    a("--noise-attitude-rad", type=float, default=0.0, help="attitude noise, 1-sigma (rad), repeatable by --seed")
+    a("--noise-rate-radps", type=float, default=0.0, help="body-rate noise, 1-sigma (rad/s), repeatable by --seed")
+    a("--noise-position-m", type=float, default=0.0, help="position noise, 1-sigma (m), repeatable by --seed")
+    a("--noise-velocity-mps", type=float, default=0.0, help="velocity noise, 1-sigma (m/s), repeatable by --seed")
     a("--initial-altitude-m", type=float, default=0.0, help="start this high above the ground")
     a("--initial-yaw-deg", type=float, default=0.0, help="initial heading (NED, clockwise)")
     a("--gcs-bind", metavar="HOST:PORT", help="GCS link local address (default 127.0.0.1:18570+i)")
@@ -53,6 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
     a("--failsafe", choices=("hold", "land", "return", "disarm"), default="hold",
       help="action on offboard setpoint loss (COM_OBL_RC_ACT; default hold, as PX4 without RC)")
     a("--tlog", metavar="PATH", help="write a telemetry log of both directions")
+    a("--tlog-max-mb", type=float, default=None, metavar="MB",
+      help="rotate the tlog at this size: PATH becomes PATH.1.tlog (older ones shift), a new "
+      "PATH starts; every rotated or deleted byte is counted in the stats (default: no cap)")
+    a("--tlog-keep", type=int, default=3, metavar="N",
+      help="rotated tlogs kept with --tlog-max-mb (default 3; older are deleted, counted)")
     a("--signing-key", metavar="HEX|FILE", help="MAVLink 2 signing key (64 hex digits or file)")
     a("--stats-file", metavar="PATH", help="JSON counters, rewritten every second and at exit")
     a("--zenoh-config", metavar="JSON5", help="Zenoh config file for the disturbance channel")
@@ -66,6 +80,23 @@ def build_parser() -> argparse.ArgumentParser:
     a("--max-steps", type=int, help="exit after this many control steps")
     a("--max-wall-s", type=float, help="exit after this many wall-clock seconds")
     return p
+
+
+def parse_with_config(parser: argparse.ArgumentParser, argv: list[str] | None):
+    """Parse argv over the --config file's values (flags override the file)."""
+    pre = NoAbbrevParser(add_help=False)
+    pre.add_argument("--config")
+    known, _ = pre.parse_known_args(argv)
+    if known.config:
+        from .config_file import config_defaults
+        parser.set_defaults(**config_defaults(parser, known.config))
+    return parser.parse_args(argv)
+
+
+def config_file_text(parser: argparse.ArgumentParser, ns: argparse.Namespace) -> str:
+    """The options in `ns` as a --config file."""
+    from .config_file import dump_config
+    return dump_config(parser, ns)
 
 
 def config_from_args(ns: argparse.Namespace):
@@ -101,7 +132,7 @@ def config_from_args(ns: argparse.Namespace):
         instance=ns.instance, clock=ns.clock, speed_factor=ns.speed_factor, core=core,
         airframe_path=ns.airframe, gcs_bind=addr(ns.gcs_bind), gcs_target=addr(ns.gcs_target),
         offboard_bind=addr(ns.offboard_bind), offboard_target=addr(ns.offboard_target),
-        tlog_path=ns.tlog, signing_key=key, stats_file=ns.stats_file, zenoh=not ns.no_zenoh,
+        tlog_path=ns.tlog, tlog_max_mb=ns.tlog_max_mb, tlog_keep=ns.tlog_keep, signing_key=key, stats_file=ns.stats_file, zenoh=not ns.no_zenoh,
         zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
         vehicle_name=ns.vehicle_name, disturbance_bounds_path=ns.disturbance_bounds, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
         failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
@@ -112,7 +143,15 @@ def main(argv: list[str] | None = None) -> int:
     if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries the JSON lines
         from .zenoh_channel import route_zenoh_log_to_stderr
         route_zenoh_log_to_stderr()
-    ns = build_parser().parse_args(argv)
+    parser = build_parser()
+    try:
+        ns = parse_with_config(parser, argv)
+    except ConfigError as exc:
+        print(f"quadsto-vehicle: {exc}", file=sys.stderr)
+        return 2
+    if ns.dump_config:
+        sys.stdout.write(config_file_text(parser, ns))
+        return 0
     try:
         from quadsto_sitl.params import load_airframe
 

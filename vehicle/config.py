@@ -47,6 +47,8 @@ class VehicleConfig:
     offboard_bind: Address | None = None
     offboard_target: Address | None = None
     tlog_path: str | None = None
+    tlog_max_mb: float | None = None  # rotate at this size (None: no cap)
+    tlog_keep: int = 3                # rotated tlogs kept
     signing_key: bytes | None = None
     stats_file: str | None = None
     zenoh: bool = True
@@ -74,6 +76,13 @@ class VehicleConfig:
                               f"{self.failsafe_action!r}")
         if not (math.isfinite(self.setpoint_timeout_s) and self.setpoint_timeout_s > 0):
             raise ConfigError("setpoint timeout must be > 0 s")
+        if self.tlog_max_mb is not None:
+            if not (math.isfinite(self.tlog_max_mb) and self.tlog_max_mb >= 0.001):
+                raise ConfigError(f"--tlog-max-mb must be >= 0.001 MB, got {self.tlog_max_mb}")
+            if self.tlog_path is None:
+                raise ConfigError("--tlog-max-mb needs --tlog PATH")
+        if self.tlog_keep < 0:
+            raise ConfigError(f"--tlog-keep must be >= 0, got {self.tlog_keep}")
 
     @property
     def sysid(self) -> int:

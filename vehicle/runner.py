@@ -18,6 +18,7 @@ import sys
 import time
 from typing import TextIO
 
+from quadsto_sitl.mavwire.rotating_tlog import RotatingTlogWriter
 from quadsto_sitl.params import Airframe
 
 from . import telemetry as tm
@@ -34,7 +35,6 @@ from .params_table import DEFAULT_GCS_RATES_HZ, FS_BY_NAME, STREAM_PARAMS, Param
 from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, AUTOPILOT_VERSION,
                       EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, HEARTBEAT, HOME_POSITION,
                       LOCAL_POSITION_NED, SYS_STATUS, StreamScheduler)
-from .tlog import TlogWriter
 
 MAX_POLL_S = 0.05
 REJECT_COUNTERS = ("malformed", "mavlink1", "other_target", "bad_signature",
@@ -58,7 +58,9 @@ class VehicleProcess:
                                                cfg.core.physics_hz, cfg.setpoint_timeout_s,
                                                action))
         self.core = VehicleCore(airframe, cfg.core, self.params)
-        self.tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
+        self.tlog = RotatingTlogWriter(
+            cfg.tlog_path, None if cfg.tlog_max_mb is None else int(cfg.tlog_max_mb * 1e6),
+            cfg.tlog_keep) if cfg.tlog_path else None
         gb, gt, ob, ot = cfg.resolved()
         self.gcs = Link("gcs", gb, gt, cfg.sysid, 1, self.counters, self.tlog, cfg.signing_key, 0)
         self.offboard = Link("offboard", ob, ot, cfg.sysid, 1, self.counters, self.tlog,
@@ -230,6 +232,8 @@ class VehicleProcess:
             d["realtime"] = self.realtime.jitter_stats()
         if self.channel is not None:
             d["zenoh"] = dict(self.channel.stats)
+        if self.tlog is not None:
+            d["tlog"] = dict(self.tlog.stats)
         return d
 
     def write_stats_file(self) -> None:
@@ -252,6 +256,8 @@ class VehicleProcess:
         return 0
 
     def close(self) -> None:
+        if self.tlog is not None:
+            self.tlog.flush()  # so the stats count the tlog's last bytes
         try:
             print(json.dumps(self.stats()), file=self.out, flush=True)
         except (OSError, ValueError):
