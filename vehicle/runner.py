@@ -18,6 +18,7 @@ import sys
 import time
 from typing import TextIO
 
+from quadsto_sitl.mavwire.rotating_tlog import RotatingTlogWriter
 from quadsto_sitl.params import Airframe
 
 from . import telemetry as tm
@@ -38,7 +39,6 @@ from .streams import (ACTUATOR_CONTROL_TARGET, API_RATES_HZ, ATTITUDE, ATTITUDE_
                       AUTOPILOT_VERSION, BATTERY_STATUS, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT,
                       GPS_RAW_INT, HEARTBEAT, HOME_POSITION, LOCAL_POSITION_NED, MISSION_CURRENT,
                       SYS_STATUS, VFR_HUD, StreamScheduler)
-from .tlog import TlogWriter
 
 MAX_POLL_S = 0.05
 REJECT_COUNTERS = ("malformed", "mavlink1", "other_target", "bad_signature",
@@ -62,7 +62,9 @@ class VehicleProcess:
                                                cfg.core.physics_hz, cfg.setpoint_timeout_s,
                                                action))
         self.core = VehicleCore(airframe, cfg.core, self.params)
-        self.tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
+        self.tlog = RotatingTlogWriter(
+            cfg.tlog_path, None if cfg.tlog_max_mb is None else int(cfg.tlog_max_mb * 1e6),
+            cfg.tlog_keep) if cfg.tlog_path else None
         gb, gt, ob, ot = cfg.resolved()
         self.gcs = Link("gcs", gb, gt, cfg.sysid, 1, self.counters, self.tlog, cfg.signing_key, 0)
         self.offboard = Link("offboard", ob, ot, cfg.sysid, 1, self.counters, self.tlog,
@@ -255,6 +257,8 @@ class VehicleProcess:
         b = self.battery
         d["battery"] = {"remaining_pct": b.remaining_pct, "voltage_v": round(b.voltage_v, 4),
                         "consumed_mah": round(b.consumed_mah, 4)}
+        if self.tlog is not None:
+            d["tlog"] = dict(self.tlog.stats)
         return d
 
     def write_stats_file(self) -> None:
@@ -277,6 +281,8 @@ class VehicleProcess:
         return 0
 
     def close(self) -> None:
+        if self.tlog is not None:
+            self.tlog.flush()  # so the stats count the tlog's last bytes
         try:
             print(json.dumps(self.stats()), file=self.out, flush=True)
         except (OSError, ValueError):
