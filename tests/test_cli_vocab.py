@@ -155,3 +155,15 @@ def test_quadsto_sitl_help_is_whole_and_set_suggests(capsys):
     r = subprocess.run([sys.executable, "-m", "quadsto_sitl.cli", "simulate", "--dur", "1"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unrecognized arguments: --dur" in r.stderr
+
+
+def test_a_port_in_use_names_the_link_and_the_address():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "vehicle.cli", "--no-zenoh", "--gcs-bind",
+                            "127.0.0.1:0", "--offboard-bind", f"127.0.0.1:{port}"],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert f"offboard link: cannot bind 127.0.0.1:{port} (Address already in use" in r.stderr
+    assert "--offboard-bind" in r.stderr and "Errno" not in r.stderr

@@ -166,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"quadsto-vehicle: cannot open a socket or file: {exc}", file=sys.stderr)
+        what = exc.strerror if exc.filename is None else f"{exc.filename}: {exc.strerror}"
+        print(f"quadsto-vehicle: {what or exc}", file=sys.stderr)
         return 2
     try:
         return proc.run()

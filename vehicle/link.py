@@ -97,7 +97,15 @@ class Link:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         except OSError:
             pass
-        self.sock.bind((bind[0], int(bind[1])))
+        try:
+            self.sock.bind((bind[0], int(bind[1])))
+        except OSError as exc:
+            self.sock.close()
+            opt = "--gcs-bind" if name == "gcs" else "--offboard-bind" if name == "offboard" \
+                else "bind"
+            raise OSError(exc.errno, f"{name} link: cannot bind {bind[0]}:{bind[1]} "
+                          f"({exc.strerror}; another vehicle instance or program holds it: "
+                          f"give {opt} HOST:PORT, --instance N or port 0)") from None
         self.sock.setblocking(False)
         self.mav = VerifyingMAVLink(None, sysid, compid)
         self.mav.robust_parsing = True
