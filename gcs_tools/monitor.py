@@ -30,7 +30,7 @@ from rich.panel import Panel  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from quadsto_sitl.cli_vocab import (add_alias, check_instance, check_mavlink_connect,  # noqa: E402
-                                    check_zenoh_endpoint)
+                                    check_zenoh_endpoint, open_error)
 
 from .monitor_state import MonitorState  # noqa: E402
 from .tlog import TlogError, iter_tlog  # noqa: E402
@@ -256,13 +256,8 @@ def run(args) -> int:
         return EXIT_OK if st.heartbeat is not None else EXIT_NOTHING_HEARD
     try:
         conn = mavutil.mavlink_connection(args.connect, dialect="common", autoreconnect=True)
-    except OSError as exc:
-        print(f"quadsto-gcs monitor: cannot open {args.connect}: {exc.strerror or exc}"
-              + (" (another ground station may hold it: give --connect udpin:0.0.0.0:PORT)"
-                 if exc.errno == 98 else ""), file=sys.stderr)
-        return EXIT_USAGE
     except Exception as exc:
-        print(f"quadsto-gcs monitor: cannot open {args.connect}: {exc}", file=sys.stderr)
+        print(f"quadsto-gcs monitor: {open_error(args.connect, exc)}", file=sys.stderr)
         return EXIT_USAGE
     if args.connect.startswith("udpin:"):  # say where we listen (port 0 = the kernel's pick)
         host, port = conn.port.getsockname()[:2]

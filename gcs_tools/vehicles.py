@@ -17,7 +17,7 @@ import sys
 import time
 
 from quadsto_sitl.cli_vocab import (check_instance, check_mavlink_connect, check_zenoh_endpoint,
-                                    zenoh_endpoint_for)
+                                    open_error, zenoh_endpoint_for)
 
 CLI_DESCRIPTION = __doc__.rsplit(" `disturb` and", 1)[0]
 
@@ -70,12 +70,8 @@ def mavlink_heartbeats(connect: str, listen_s: float) -> tuple[dict, str | None]
     from pymavlink import mavutil
     try:
         conn = mavutil.mavlink_connection(connect, dialect="common")
-    except OSError as exc:
-        return {}, f"cannot listen on {connect}: {exc.strerror or exc}" + (
-            " (another ground station may hold it; give --connect udpin:0.0.0.0:PORT)"
-            if getattr(exc, "errno", None) == 98 else "")
     except Exception as exc:
-        return {}, f"cannot open {connect}: {exc}"
+        return {}, open_error(connect, exc)
     seen: dict[int, dict] = {}
     deadline = time.monotonic() + listen_s
     try:

@@ -23,7 +23,7 @@ import re
 import sys
 
 __all__ = ["new_parser", "NoAbbrevParser", "add_alias", "did_you_mean", "zenoh_endpoint_for", "vehicle_name_for",
-           "check_zenoh_endpoint", "check_instance", "check_mavlink_connect", "ZENOH_BASE_PORT", "ZENOH_PROTOCOLS"]
+           "check_zenoh_endpoint", "check_instance", "check_mavlink_connect", "open_error", "ZENOH_BASE_PORT", "ZENOH_PROTOCOLS"]
 
 ZENOH_BASE_PORT = 7447
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
@@ -132,3 +132,12 @@ def check_mavlink_connect(text: str, what: str = "--connect") -> str:
     if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"{what} {text!r}: expected {scheme}:HOST:PORT with a port in 0..65535")
     return text
+
+
+def open_error(connect: str, exc: BaseException) -> str:
+    """'cannot open ADDR: reason' for a MAVLink connection that failed, with the way out when
+    another program holds the port."""
+    reason = getattr(exc, "strerror", None) or str(exc)
+    busy = getattr(exc, "errno", None) == 98
+    return f"cannot open {connect}: {reason}" + (
+        " (another ground station may hold it: give --connect udpin:0.0.0.0:PORT)" if busy else "")

@@ -121,7 +121,7 @@ def test_vehicles_lists_zenoh_and_mavlink(tmp_path):
             r = gcs("vehicles", "--zenoh-endpoint", eps[0], "--connect", addr, "--json")
             doc = json.loads(r.stdout)
             assert r.returncode == 0 and [v["name"] for v in doc["vehicles"]] == ["quad3"]
-            assert doc["mavlink_error"].startswith(f"cannot listen on {addr}")
+            assert doc["mavlink_error"].startswith(f"cannot open {addr}: Address already in use")
             r = gcs("monitor", "--connect", addr, "--duration-s", "1")
             assert r.returncode == 2 and addr in r.stderr and "in use" in r.stderr
     finally:

@@ -104,28 +104,23 @@ def _certificates(tmp: Path) -> dict[str, str]:
         return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
     now = datetime.datetime.now(datetime.timezone.utc)
-    ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca = (x509.CertificateBuilder().subject_name(name("quadsto test CA"))
-          .issuer_name(name("quadsto test CA")).public_key(ca_key.public_key())
-          .serial_number(x509.random_serial_number()).not_valid_before(now)
-          .not_valid_after(now + datetime.timedelta(days=1))
-          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-          .sign(ca_key, hashes.SHA256()))
-    key = ec.generate_private_key(ec.SECP256R1())
-    cert = (x509.CertificateBuilder().subject_name(name("localhost")).issuer_name(ca.subject)
-            .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=1))
-            .add_extension(x509.SubjectAlternativeName(
-                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
-                critical=False)
-            .sign(ca_key, hashes.SHA256()))
-    other_key = ec.generate_private_key(ec.SECP256R1())
-    other_ca = (x509.CertificateBuilder().subject_name(name("someone else"))
-                .issuer_name(name("someone else")).public_key(other_key.public_key())
-                .serial_number(x509.random_serial_number()).not_valid_before(now)
-                .not_valid_after(now + datetime.timedelta(days=1))
-                .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-                .sign(other_key, hashes.SHA256()))
+
+    def certificate(subject, issuer, public_key, signing_key, *extensions):
+        b = (x509.CertificateBuilder().subject_name(name(subject)).issuer_name(name(issuer))
+             .public_key(public_key).serial_number(x509.random_serial_number())
+             .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=1)))
+        for ext, critical in extensions:
+            b = b.add_extension(ext, critical=critical)
+        return b.sign(signing_key, hashes.SHA256())
+
+    ca_ext = (x509.BasicConstraints(ca=True, path_length=None), True)
+    ca_key, other_key, key = (ec.generate_private_key(ec.SECP256R1()) for _ in range(3))
+    ca = certificate("quadsto test CA", "quadsto test CA", ca_key.public_key(), ca_key, ca_ext)
+    other_ca = certificate("someone else", "someone else", other_key.public_key(), other_key,
+                           ca_ext)
+    san = x509.SubjectAlternativeName([x509.DNSName("localhost"),
+                                       x509.IPAddress(ipaddress.ip_address("127.0.0.1"))])
+    cert = certificate("localhost", "quadsto test CA", key.public_key(), ca_key, (san, False))
     pem = serialization.Encoding.PEM
     files = {"ca.pem": ca.public_bytes(pem), "vehicle.pem": cert.public_bytes(pem),
              "other-ca.pem": other_ca.public_bytes(pem),
