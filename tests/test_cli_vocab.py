@@ -121,7 +121,7 @@ def test_vehicles_lists_zenoh_and_mavlink(tmp_path):
             r = gcs("vehicles", "--zenoh-endpoint", eps[0], "--connect", addr, "--json")
             doc = json.loads(r.stdout)
             assert r.returncode == 0 and [v["name"] for v in doc["vehicles"]] == ["quad3"]
-            assert doc["mavlink_error"].startswith(f"cannot listen on {addr}")
+            assert doc["mavlink_error"].startswith(f"cannot open {addr}: Address already in use")
             r = gcs("monitor", "--connect", addr, "--duration-s", "1")
             assert r.returncode == 2 and addr in r.stderr and "in use" in r.stderr
     finally:
@@ -155,3 +155,15 @@ def test_quadsto_sitl_help_is_whole_and_set_suggests(capsys):
     r = subprocess.run([sys.executable, "-m", "quadsto_sitl.cli", "simulate", "--dur", "1"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unrecognized arguments: --dur" in r.stderr
+
+
+def test_a_port_in_use_names_the_link_and_the_address():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "vehicle.cli", "--no-zenoh", "--gcs-bind",
+                            "127.0.0.1:0", "--offboard-bind", f"127.0.0.1:{port}"],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert f"offboard link: cannot bind 127.0.0.1:{port} (Address already in use" in r.stderr
+    assert "--offboard-bind" in r.stderr and "Errno" not in r.stderr
