@@ -113,8 +113,12 @@ def _fig_distributions(path: Path, table) -> Path:
 
 def _fig_success_vs(path: Path, spec, table) -> Path:
     ok = _col(table, "success").astype(float)
-    fig, axes = plt.subplots(1, len(spec.vary), figsize=(4 * len(spec.vary), 3.5), squeeze=False)
-    for ax, v in zip(axes[0], spec.vary):
+    ncol = min(3, len(spec.vary))
+    nrow = math.ceil(len(spec.vary) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.5 * ncol, 3.5 * nrow), squeeze=False)
+    for ax in axes.ravel()[len(spec.vary):]:
+        ax.axis("off")
+    for ax, v in zip(axes.ravel(), spec.vary):
         x = table.column(v.key).to_pylist()
         if v.is_grid:
             labels = [str(g) for g in dict.fromkeys(x)]
