@@ -301,15 +301,15 @@ def test_mavsdk_mission_flown_every_item_reached_then_rtl():
     reached: list[int] = []
     done = threading.Event()
 
-    def listen(peer: Peer) -> None:  # keep reading: the per-step stream would fill the buffer
+    def listen(peer: Peer) -> None:  # keep reading, so the socket buffer never overflows
         while not done.is_set():
             reached.extend(m.seq for m in peer.collect(0.2, "MISSION_ITEM_REACHED"))
 
-    with Peer() as api:  # the other link: it gets the mission broadcasts too
-        th = threading.Thread(target=listen, args=(api,), daemon=True)
+    with Peer() as gcs:  # MAVSDK on the API link (14540+i); the GCS link gets broadcasts too
+        th = threading.Thread(target=listen, args=(gcs,), daemon=True)
         th.start()
         try:
-            with launch_vehicle(*REALTIME, gcs_target=port, offboard_target=api.port) as v:
+            with launch_vehicle(*REALTIME, gcs_target=gcs.port, offboard_target=port) as v:
                 out = asyncio.run(asyncio.wait_for(_mavsdk_mission_flight(port), 240))
                 stats = v.stop()
         finally:
