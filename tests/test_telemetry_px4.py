@@ -132,5 +132,9 @@ def test_landed_state_follows_the_flight_phase():
     assert landed_state(c, "LAND", "descend") == M.MAV_LANDED_STATE_LANDING
     assert landed_state(c, "RTL", "return") == M.MAV_LANDED_STATE_IN_AIR
     assert landed_state(c, "RTL", "land") == M.MAV_LANDED_STATE_LANDING
+    assert landed_state(c, "MISSION", "go", M.MAV_CMD_NAV_TAKEOFF) == M.MAV_LANDED_STATE_TAKEOFF
+    assert landed_state(c, "MISSION", "go", M.MAV_CMD_NAV_WAYPOINT) == M.MAV_LANDED_STATE_IN_AIR
+    assert landed_state(c, "MISSION", "descend", M.MAV_CMD_NAV_LAND) == \
+        M.MAV_LANDED_STATE_LANDING
     c.failsafe = "land"
     assert landed_state(c, "OFFBOARD") == M.MAV_LANDED_STATE_LANDING

@@ -167,7 +167,8 @@ def test_bind_all_binds_every_interface_and_answers_a_new_peer():
 @pytest.mark.slow
 def test_landed_state_transitions_through_takeoff_and_landing():
     """EXTENDED_SYS_STATE over a real-time takeoff to 1.5 m and an AUTO.LAND: ON_GROUND ->
-    TAKEOFF -> IN_AIR (Hold at altitude) -> LANDING -> ON_GROUND, in that order."""
+    TAKEOFF -> IN_AIR (Hold at altitude) -> LANDING -> ON_GROUND, in that order; then the
+    same phases from a mission (NAV_TAKEOFF, NAV_LAND) started with MISSION_START."""
     def cmd(c, *p):
         p = list(p) + [0.0] * (7 - len(p))
         return mavlink.MAVLink_command_long_message(1, 1, c, 0, *p)
@@ -197,8 +198,29 @@ def test_landed_state_transitions_through_takeoff_and_landing():
             assert watch(mavlink.MAV_LANDED_STATE_IN_AIR, 30), seen
             gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_NAV_LAND, *[math.nan] * 7))
             assert watch(mavlink.MAV_LANDED_STATE_ON_GROUND, 30), seen
+            by_commands, seen = seen, []
+            # the same phases from a mission: NAV_TAKEOFF here to 1.5 m, NAV_LAND here
+            rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            items = [mavlink.MAVLink_mission_item_int_message(1, 1, i, rel, c, 0, 1, 0, 0, 0,
+                                                              math.nan, 0, 0, 1.5, 0)
+                     for i, c in enumerate((mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND))]
+            gcs.send_to(v.gcs_addr, mavlink.MAVLink_mission_count_message(1, 1, 2, 0))
+            for _ in range(2):
+                req = gcs.recv("MISSION_REQUEST_INT", 3.0)
+                gcs.send_to(v.gcs_addr, items[req.seq])
+            assert gcs.recv("MISSION_ACK", 3.0).type == mavlink.MAV_MISSION_ACCEPTED
+            gcs.recv("HEARTBEAT", 5.0, cond=lambda m: not m.base_mode & 128)  # auto-disarmed
+            gcs.drain()
+            seen.append(gcs.recv("EXTENDED_SYS_STATE", 2.0).landed_state)
+            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_MISSION_START, 0, 1))
+            assert watch(mavlink.MAV_LANDED_STATE_ON_GROUND, 40), seen
             v.stop()
     S = mavlink
-    assert seen == [S.MAV_LANDED_STATE_ON_GROUND, S.MAV_LANDED_STATE_TAKEOFF,
-                    S.MAV_LANDED_STATE_IN_AIR, S.MAV_LANDED_STATE_LANDING,
-                    S.MAV_LANDED_STATE_ON_GROUND], seen
+    assert by_commands == [S.MAV_LANDED_STATE_ON_GROUND, S.MAV_LANDED_STATE_TAKEOFF,
+                           S.MAV_LANDED_STATE_IN_AIR, S.MAV_LANDED_STATE_LANDING,
+                           S.MAV_LANDED_STATE_ON_GROUND], by_commands
+    # from the mission, between its takeoff and its landing at most a moment IN_AIR
+    assert seen[:2] == [S.MAV_LANDED_STATE_ON_GROUND, S.MAV_LANDED_STATE_TAKEOFF], seen
+    assert seen[-2:] == [S.MAV_LANDED_STATE_LANDING, S.MAV_LANDED_STATE_ON_GROUND], seen
+    assert set(seen[2:-2]) <= {S.MAV_LANDED_STATE_IN_AIR}, seen

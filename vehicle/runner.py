@@ -142,8 +142,7 @@ class VehicleProcess:
             GLOBAL_POSITION_INT: lambda: tm.global_position_int(core, home),
             ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(core),
             HOME_POSITION: lambda: tm.home_position(core, home),
-            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core, tm.landed_state(
-                core, self.onboard.modes.mode.name, self.onboard.modes.phase)),
+            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core, self.landed_state()),
             AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),
             GPS_RAW_INT: lambda: tm.gps_raw_int(core, home),
             VFR_HUD: lambda: tm.vfr_hud(core, home),
@@ -152,6 +151,16 @@ class VehicleProcess:
         }
         b = builders.get(msgid)
         return None if b is None else b()
+
+    def landed_state(self) -> int:
+        """EXTENDED_SYS_STATE's landed state from the flight mode (and mission) phase."""
+        modes = self.onboard.modes
+        if modes.mode.name != "MISSION" or modes.mission is None:
+            return tm.landed_state(self.core, modes.mode.name, modes.phase)
+        ex = modes.mission
+        items = ex.store.items
+        cmd = items[ex.seq].command if 0 <= ex.seq < len(items) else None
+        return tm.landed_state(self.core, "MISSION", ex.phase, cmd)
 
     def rotor_thrust_n(self):
         """The rotor forces of the step just flown (the lagged state if the motors lag)."""

@@ -202,18 +202,23 @@ def vfr_hud(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
     return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle, home.alt_m - z, climb)
 
 
-def landed_state(core: VehicleCore, mode: str = "", phase: str = "") -> int:
+def landed_state(core: VehicleCore, mode: str = "", phase: str = "",
+                 mission_item: int | None = None) -> int:
     """MAV_LANDED_STATE as PX4's land detector and navigator report it: ON_GROUND while on
-    the ground, TAKEOFF while AUTO.TAKEOFF climbs, LANDING while AUTO.LAND (or RTL's final
-    phase, or the failsafe lander) descends, IN_AIR otherwise. ``mode``/``phase``: the flight
-    mode's name and phase (vehicle.modes: "TAKEOFF", "LAND", "RTL" with phase "land")."""
+    the ground, TAKEOFF while AUTO.TAKEOFF (or a mission's NAV_TAKEOFF) climbs, LANDING while
+    AUTO.LAND, RTL's final phase, a mission's NAV_LAND descent or the failsafe lander descends,
+    IN_AIR otherwise. ``mode``/``phase``: the flight mode's name and phase (vehicle.modes:
+    "TAKEOFF", "LAND", "RTL" with phase "land"); in "MISSION", the executor's phase and the
+    command of the item it flies (``mission_item``)."""
     if core.plant.on_ground:
         return mavlink.MAV_LANDED_STATE_ON_GROUND
     if not core.armed:
         return core.landed_state
-    if core.failsafe == "land" or mode == "LAND" or (mode == "RTL" and phase == "land"):
+    if core.failsafe == "land" or mode == "LAND" or (mode == "RTL" and phase == "land") or \
+            (mode == "MISSION" and phase == "descend"):
         return mavlink.MAV_LANDED_STATE_LANDING
-    if mode == "TAKEOFF":
+    if mode == "TAKEOFF" or (mode == "MISSION" and phase == "go"
+                             and mission_item == mavlink.MAV_CMD_NAV_TAKEOFF):
         return mavlink.MAV_LANDED_STATE_TAKEOFF
     return mavlink.MAV_LANDED_STATE_IN_AIR
 
