@@ -179,6 +179,8 @@ class FlightModes:
         """Arming idles the rotors (as PX4 on the ground; a vehicle started in the air falls
         until a takeoff, a mode or setpoints); in OFFBOARD the setpoints keep ruling."""
         d = Decision(ACCEPTED, arm=True)
+        if s.armed and not s.failsafe:  # already armed (e.g. a controller taking over): no-op
+            return Decision(ACCEPTED)
         if self.mode is Mode.OFFBOARD:
             d.goal = self.goal
             return d
