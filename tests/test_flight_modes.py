@@ -49,6 +49,15 @@ def test_disarm_in_air_denied_unless_forced():
     assert m.disarm(GROUND, force=False).arm is False
 
 
+def test_arming_an_armed_flying_vehicle_changes_nothing():
+    m = FlightModes(_params())
+    m.takeoff(AIR, math.nan)
+    d = m.arm(AIR)
+    assert d.result == ACCEPTED and d.goal is None and d.arm is None and m.mode is Mode.TAKEOFF
+    d = m.arm(Sample(5.0, armed=True, on_ground=False, failsafe=True))  # re-arm ends a failsafe
+    assert d.arm is True and m.mode is Mode.HOLD and isinstance(d.goal, Idle)
+
+
 def test_takeoff_needs_arming_and_uses_mis_takeoff_alt():
     m = FlightModes(_params(MIS_TAKEOFF_ALT=4.0))
     assert m.takeoff(Sample(0.0, armed=False, on_ground=True), math.nan).result == DENIED
