@@ -13,6 +13,7 @@ import math
 
 import pytest
 
+from mavsdk_support import autopilot, until
 from vehicle.launch import free_udp_port, launch_vehicle
 
 pytest.importorskip("mavsdk.asyncio", reason="mavsdk not installed")
@@ -21,17 +22,7 @@ EARTH_RADIUS_M = 6378137.0
 HOME = (47.397742, 8.545594, 488.0)
 
 
-async def _until(agen, cond, timeout_s: float):
-    """The first item of the async generator that satisfies cond, within timeout_s."""
-    async def scan():
-        async for item in agen:
-            if cond(item):
-                return item
-    return await asyncio.wait_for(scan(), timeout_s)
-
-
 async def _flight(port: int) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
@@ -40,19 +31,16 @@ async def _flight(port: int) -> dict:
     from mavsdk.plugins.telemetry import FlightMode
 
     out: dict = {"modes": []}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=20)
+    async with autopilot(port, 20) as system:
         tel, action = TelemetryAsync(system), ActionAsync(system)
         offboard, param = OffboardAsync(system), ParamAsync(system)
 
         async def mode_is(mode, timeout_s=10.0):
-            m = await _until(tel.subscribe_flight_mode(), lambda m: m == mode, timeout_s)
+            m = await until(tel.subscribe_flight_mode(), lambda m: m == mode, timeout_s)
             out["modes"].append(m)
 
         async def ned():
-            return (await _until(tel.subscribe_position_velocity_ned(), lambda _: True, 5.0))
+            return (await until(tel.subscribe_position_velocity_ned(), lambda _: True, 5.0))
 
         await mode_is(FlightMode.HOLD)
         await action.set_takeoff_altitude(4.0)
@@ -69,12 +57,12 @@ async def _flight(port: int) -> dict:
             out["air_disarm"] = "ACCEPTED"
         except Exception as exc:  # ActionError
             out["air_disarm"] = str(exc)
-        out["armed_after_denial"] = await _until(tel.subscribe_armed(), lambda _: True, 5.0)
+        out["armed_after_denial"] = await until(tel.subscribe_armed(), lambda _: True, 5.0)
         # goto_location: 8 m north, 3 m east, 5 m above home (AMSL altitude).
         lat = HOME[0] + math.degrees(8.0 / EARTH_RADIUS_M)
         lon = HOME[1] + math.degrees(3.0 / (EARTH_RADIUS_M * math.cos(math.radians(HOME[0]))))
         await action.goto_location(lat, lon, HOME[2] + 5.0, 0.0)
-        pv = await _until(tel.subscribe_position_velocity_ned(),
+        pv = await until(tel.subscribe_position_velocity_ned(),
                           lambda p: math.dist((p.position.north_m, p.position.east_m,
                                                p.position.down_m), (8.0, 3.0, -5.0)) < 0.3
                           and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.05, 30.0)
@@ -85,13 +73,13 @@ async def _flight(port: int) -> dict:
         await offboard.start()
         await mode_is(FlightMode.OFFBOARD)
         await offboard.set_position_ned(PositionNedYaw(4.0, 6.0, -4.0, 0.0))
-        pv = await _until(tel.subscribe_position_velocity_ned(),
+        pv = await until(tel.subscribe_position_velocity_ned(),
                           lambda p: math.dist((p.position.north_m, p.position.east_m,
                                                p.position.down_m), (4.0, 6.0, -4.0)) < 0.3
                           and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.05, 30.0)
         out["offboard_position"] = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
         await offboard.set_velocity_ned(VelocityNedYaw(-1.0, 0.5, 0.0, 0.0))
-        pv = await _until(tel.subscribe_position_velocity_ned(),
+        pv = await until(tel.subscribe_position_velocity_ned(),
                           lambda p: math.dist((p.velocity.north_m_s, p.velocity.east_m_s,
                                                p.velocity.down_m_s), (-1.0, 0.5, 0.0)) < 0.1,
                           15.0)
@@ -100,9 +88,9 @@ async def _flight(port: int) -> dict:
         await mode_is(FlightMode.HOLD)
         await action.return_to_launch()
         await mode_is(FlightMode.RETURN_TO_LAUNCH)
-        await _until(tel.subscribe_armed(), lambda a: not a, 60.0)
+        await until(tel.subscribe_armed(), lambda a: not a, 60.0)
         out["landed"] = (await ned()).position
-        out["final_mode"] = await _until(tel.subscribe_flight_mode(), lambda _: True, 5.0)
+        out["final_mode"] = await until(tel.subscribe_flight_mode(), lambda _: True, 5.0)
     return out
 
 
@@ -128,7 +116,6 @@ def test_mavsdk_takeoff_goto_offboard_rtl_land_disarm():
 
 
 async def _attitude_flight(port: int, hover: float) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -136,32 +123,29 @@ async def _attitude_flight(port: int, hover: float) -> dict:
     from mavsdk.plugins.telemetry import FlightMode
 
     out: dict = {}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=20)
+    async with autopilot(port, 20) as system:
         tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         await action.set_takeoff_altitude(3.0)
         await action.arm()
         await action.takeoff()
-        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 10)
-        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20)
+        await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 10)
+        await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20)
         thrust = hover / math.cos(math.radians(8.0))
         await offboard.set_attitude(Attitude(8.0, 0.0, 0.0, thrust))
         await asyncio.sleep(0.3)
         await offboard.start()
-        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10)
-        att = await _until(tel.subscribe_attitude_euler(),
+        await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10)
+        att = await until(tel.subscribe_attitude_euler(),
                            lambda a: abs(a.roll_deg - 8.0) < 0.5 and abs(a.pitch_deg) < 0.5, 10)
         out["attitude"] = (att.roll_deg, att.pitch_deg)
         await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 20.0, hover))
-        rate = await _until(tel.subscribe_attitude_angular_velocity_body(),
+        rate = await until(tel.subscribe_attitude_angular_velocity_body(),
                             lambda r: abs(math.degrees(r.yaw_rad_s) - 20.0) < 1.0, 10)
         out["yaw_rate_deg_s"] = math.degrees(rate.yaw_rad_s)
         await offboard.stop()
-        await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10)
+        await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10)
         await action.land()
-        await _until(tel.subscribe_armed(), lambda a: not a, 40)
+        await until(tel.subscribe_armed(), lambda a: not a, 40)
     return out
 
 
