@@ -6,7 +6,8 @@ NumPy, measured in this run on fewer steps), and the wall time of all of `quadst
 including process start. Start-up, split: importing the library (numpy + numba + our
 modules), the first call (numba loads its target and the cached kernels: the one-off cost of
 a process), the warm loop; and whole processes (`quadsto-sitl --help`, `simulate --scenario
-case2 --json`) against a bare `python -c pass` in the same run. Medians over repeats.
+case2 --json`) against a bare `python -c pass` in the same run, and `quadsto-vehicle`'s start
+-> ready line with and without Zenoh. Medians over repeats.
 
     python benchmarks/bench_engine.py [--repeats 5]
 """
@@ -20,6 +21,9 @@ import statistics
 import subprocess
 import sys
 import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from quadsto_sitl.procs import stop_process  # noqa: E402
 
 CHILD = r"""
 import time
@@ -61,6 +65,23 @@ def _wall(cmd: list[str]) -> float:
     return time.perf_counter() - t0
 
 
+def vehicle_ready_s(zenoh: bool) -> float:
+    """Seconds from starting `quadsto-vehicle` (free ports) to its JSON ready line."""
+    cmd = [sys.executable, "-m", "vehicle.cli", "--gcs-bind", "127.0.0.1:0", "--offboard-bind",
+           "127.0.0.1:0", "--gcs-target", "127.0.0.1:9", "--offboard-target", "127.0.0.1:9"]
+    cmd += ["--zenoh-endpoint", "tcp/127.0.0.1:0"] if zenoh else ["--no-zenoh"]
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = p.stdout.readline()
+        dt = time.perf_counter() - t0
+        if '"ready"' not in line:
+            raise RuntimeError(f"no ready line: {line!r}")
+        return dt
+    finally:
+        stop_process(p, 10.0)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
@@ -92,6 +113,11 @@ def main() -> None:
           f"{first * 1e3:.0f} ms = kernel load {(first - jit_med) * 1e3:.0f} ms (numba's target, "
           f"scipy as numba's BLAS check imports it, the cached kernels) + the loop "
           f"{jit_med * 1e3:.0f} ms (warm)")
+    for zenoh in (False, True):
+        r = [vehicle_ready_s(zenoh) for _ in range(args.repeats)]
+        print(f"quadsto-vehicle start -> ready line ({'with' if zenoh else 'without'} Zenoh), "
+              f"median of {len(r)}: {statistics.median(r):.2f} s (runs: "
+              f"{', '.join(f'{v:.2f}' for v in r)})")
     base = statistics.median(procs[PROCESSES[0][0]])
     print(f"whole processes, median of {args.repeats} (load average {os.getloadavg()[0]:.2f}):")
     for name, w in procs.items():
