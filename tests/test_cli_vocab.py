@@ -167,3 +167,20 @@ def test_a_port_in_use_names_the_link_and_the_address():
     assert r.returncode == 2
     assert f"offboard link: cannot bind 127.0.0.1:{port} (Address already in use" in r.stderr
     assert "--offboard-bind" in r.stderr and "Errno" not in r.stderr
+
+
+def test_vehicle_zenoh_errors_are_one_line():
+    base = [sys.executable, "-m", "vehicle.cli", "--gcs-bind", "127.0.0.1:0", "--offboard-bind",
+            "127.0.0.1:0"]
+    r = subprocess.run(base + ["--zenoh-endpoint", "udp:127.0.0.1:7447"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "not a Zenoh endpoint" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        ep = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
+        r = subprocess.run(base + ["--zenoh-endpoint", ep], capture_output=True, text=True,
+                           timeout=60)
+    assert r.returncode == 2 and f"listening on {ep}" in r.stderr and "in use" in r.stderr
+    assert "Traceback" not in r.stderr and ".rs:" not in r.stderr

@@ -14,7 +14,7 @@ import os
 import sys
 import traceback
 
-from quadsto_sitl.cli_vocab import NoAbbrevParser
+from quadsto_sitl.cli_vocab import NoAbbrevParser, check_zenoh_endpoint
 from quadsto_sitl.errors import ConfigError
 
 # The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
@@ -127,6 +127,13 @@ def config_from_args(ns: argparse.Namespace):
             key = parse_key(ns.signing_key)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+    if ns.zenoh_endpoint is not None and not ns.no_zenoh:
+        try:
+            check_zenoh_endpoint(ns.zenoh_endpoint)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    if ns.zenoh_config is not None and not ns.no_zenoh and not os.path.isfile(ns.zenoh_config):
+        raise ConfigError(f"--zenoh-config {ns.zenoh_config}: no such file")
     addr = lambda v: None if v is None else parse_address(v)  # noqa: E731
     return VehicleConfig(
         instance=ns.instance, clock=ns.clock, speed_factor=ns.speed_factor, core=core,
@@ -172,6 +179,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return proc.run()
     except Exception as exc:  # zenoh ChannelError and the like: say it plainly
+        from .zenoh_channel import ChannelError
+        if isinstance(exc, ChannelError):  # the endpoint or the config: one line, no trace
+            print(f"quadsto-vehicle: {exc}", file=sys.stderr)
+            return 2
         traceback.print_exc(file=sys.stderr)
         print(f"quadsto-vehicle: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
