@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
     "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
     "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
+    "qgc-check": ("gcs_tools.qgc_connect", "replay QGroundControl's connect sequence, check "
+                  "PX4's answers"),
     "export": ("gcs_tools.export", "convert a .tlog to MCAP (Foxglove, PlotJuggler) or CSV"),
     "vehicles": ("gcs_tools.vehicles", "list the live vehicles (Zenoh liveliness, MAVLink "
                                        "heartbeats)"),

@@ -120,9 +120,11 @@ class MissionItem:
     def has_position(self) -> bool:
         return math.isfinite(self.lat_deg) and math.isfinite(self.lon_deg)
 
-    def ned(self, home: Home) -> tuple[float, float, float]:
-        """Target (north, east, down) in m from home; NaN where the item gives none (a takeoff
-        or land 'here' has NaN north/east; a land's down is 0, the ground)."""
+    def ned(self, home: Home, home_down_m: float = 0.0) -> tuple[float, float, float]:
+        """Target (north, east, down) in m in the local frame whose origin is ``home`` (the
+        flat-earth origin); NaN where the item gives none (a takeoff or land 'here' has NaN
+        north/east; a land's down is 0, the ground). Relative altitudes are above the home
+        point, which DO_SET_HOME may have put at ``home_down_m`` in that frame."""
         n = e = math.nan
         if self.has_position:
             n, e = ned_from_lat_lon(home, self.lat_deg, self.lon_deg)
@@ -130,7 +132,9 @@ class MissionItem:
             return n, e, 0.0
         if not math.isfinite(self.alt_m):
             return n, e, math.nan
-        return n, e, -(self.alt_m if self.alt_relative else self.alt_m - home.alt_m)
+        if self.alt_relative:
+            return n, e, home_down_m - self.alt_m
+        return n, e, home.alt_m - self.alt_m
 
 
 def raw_from_message(msg) -> RawItem:
