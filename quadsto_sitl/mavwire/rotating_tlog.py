@@ -59,13 +59,15 @@ class RotatingTlogWriter:
         if self._f is None:
             raise ValueError(f"tlog {self.path} is closed")
         t = time.time() if t_unix_s is None else t_unix_s
-        rec = _TS.pack(int(round(t * 1e6))) + bytes(frame)
-        if self.max_bytes is not None and self._size and self._size + len(rec) > self.max_bytes:
+        n = 8 + len(frame)
+        if self.max_bytes is not None and self._size and self._size + n > self.max_bytes:
             self._rotate()
-        self._buf += rec
-        self._lens.append(len(rec))
-        self._size += len(rec)
-        if len(self._buf) >= self.buffer_bytes:
+        buf = self._buf
+        buf += _TS.pack(int(round(t * 1e6)))
+        buf += frame
+        self._lens.append(n)
+        self._size += n
+        if len(buf) >= self.buffer_bytes:
             self._drain()
 
     write = write_frame  # the vehicle link's name for it
