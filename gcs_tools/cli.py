@@ -12,10 +12,14 @@ import importlib
 import os
 import sys
 
+from quadsto_sitl.cli_vocab import NoAbbrevParser
+
 COMMANDS: dict[str, tuple[str, str]] = {
     "disturb": ("gcs_tools.disturb", "push, clear, show and watch disturbances over Zenoh"),
     "monitor": ("gcs_tools.monitor", "live terminal view of a vehicle over MAVLink"),
     "report": ("gcs_tools.report", "tracking metrics and figures from a recorded flight (.tlog)"),
+    "qgc-check": ("gcs_tools.qgc_connect", "replay QGroundControl's connect sequence, check "
+                  "PX4's answers"),
     "export": ("gcs_tools.export", "convert a .tlog to MCAP (Foxglove, PlotJuggler) or CSV"),
     "vehicles": ("gcs_tools.vehicles", "list the live vehicles (Zenoh liveliness, MAVLink "
                                        "heartbeats)"),
@@ -24,9 +28,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; only `selected`'s module is imported (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="quadsto-gcs", description=__doc__.splitlines()[0],
-                                     allow_abbrev=False)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = NoAbbrevParser(prog="quadsto-gcs", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=NoAbbrevParser)
     for name, (module, help_text) in COMMANDS.items():
         if selected is not None and name != selected:
             sub.add_parser(name, help=help_text, allow_abbrev=False)

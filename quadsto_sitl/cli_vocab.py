@@ -22,8 +22,8 @@ import difflib
 import re
 import sys
 
-__all__ = ["new_parser", "add_alias", "did_you_mean", "zenoh_endpoint_for", "vehicle_name_for",
-           "check_zenoh_endpoint", "check_instance", "check_mavlink_connect", "ZENOH_BASE_PORT", "ZENOH_PROTOCOLS"]
+__all__ = ["new_parser", "NoAbbrevParser", "add_alias", "did_you_mean", "zenoh_endpoint_for", "vehicle_name_for",
+           "check_zenoh_endpoint", "check_instance", "check_mavlink_connect", "open_error", "ZENOH_BASE_PORT", "ZENOH_PROTOCOLS"]
 
 ZENOH_BASE_PORT = 7447
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
@@ -31,10 +31,18 @@ ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpi
 _ENDPOINT = re.compile(r"^(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^\s#?]+)(?:[?#]\S*)?$")
 
 
+class NoAbbrevParser(argparse.ArgumentParser):
+    """An ArgumentParser that never expands prefixes; give it as add_subparsers(parser_class=)
+    so every sub-command's parser is one too."""
+
+    def __init__(self, *args, **kw) -> None:
+        kw.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kw)
+
+
 def new_parser(**kw) -> argparse.ArgumentParser:
     """An ArgumentParser that never expands prefixes (allow_abbrev=False)."""
-    kw.setdefault("allow_abbrev", False)
-    return argparse.ArgumentParser(**kw)
+    return NoAbbrevParser(**kw)
 
 
 class _Deprecated(argparse.Action):
@@ -124,3 +132,12 @@ def check_mavlink_connect(text: str, what: str = "--connect") -> str:
     if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"{what} {text!r}: expected {scheme}:HOST:PORT with a port in 0..65535")
     return text
+
+
+def open_error(connect: str, exc: BaseException) -> str:
+    """'cannot open ADDR: reason' for a MAVLink connection that failed, with the way out when
+    another program holds the port."""
+    reason = getattr(exc, "strerror", None) or str(exc)
+    busy = getattr(exc, "errno", None) == 98
+    return f"cannot open {connect}: {reason}" + (
+        " (another ground station may hold it: give --connect udpin:0.0.0.0:PORT)" if busy else "")

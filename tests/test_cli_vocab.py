@@ -121,7 +121,7 @@ def test_vehicles_lists_zenoh_and_mavlink(tmp_path):
             r = gcs("vehicles", "--zenoh-endpoint", eps[0], "--connect", addr, "--json")
             doc = json.loads(r.stdout)
             assert r.returncode == 0 and [v["name"] for v in doc["vehicles"]] == ["quad3"]
-            assert doc["mavlink_error"].startswith(f"cannot listen on {addr}")
+            assert doc["mavlink_error"].startswith(f"cannot open {addr}: Address already in use")
             r = gcs("monitor", "--connect", addr, "--duration-s", "1")
             assert r.returncode == 2 and addr in r.stderr and "in use" in r.stderr
     finally:
@@ -141,3 +141,46 @@ def test_monitor_without_its_vehicle_names_who_it_heard():
 def test_nothing_alive_says_how_to_find_vehicles():
     r = gcs("vehicles", "--zenoh-endpoint", endpoint(free_port()), "--connect", "none")
     assert r.returncode == 3
+
+
+def test_quadsto_sitl_help_is_whole_and_set_suggests(capsys):
+    from quadsto_sitl.cli import main as sitl_main
+    r = subprocess.run([sys.executable, "-m", "quadsto_sitl.cli", "--help"], capture_output=True,
+                       text=True, timeout=60)
+    assert "offboard daemon, the demo, robustness sweeps and fleets." in " ".join(r.stdout.split())
+    assert sitl_main(["simulate", "--set", "sim.dtt=1e-3"]) == 2
+    err = capsys.readouterr().err
+    assert "--set 'sim.dtt=1e-3': unknown key(s) dtt in [sim] (did you mean 'dt'?)" in err
+    assert "case1.toml" not in err
+    r = subprocess.run([sys.executable, "-m", "quadsto_sitl.cli", "simulate", "--dur", "1"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unrecognized arguments: --dur" in r.stderr
+
+
+def test_a_port_in_use_names_the_link_and_the_address():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "vehicle.cli", "--no-zenoh", "--gcs-bind",
+                            "127.0.0.1:0", "--offboard-bind", f"127.0.0.1:{port}"],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert f"offboard link: cannot bind 127.0.0.1:{port} (Address already in use" in r.stderr
+    assert "--offboard-bind" in r.stderr and "Errno" not in r.stderr
+
+
+def test_vehicle_zenoh_errors_are_one_line():
+    base = [sys.executable, "-m", "vehicle.cli", "--gcs-bind", "127.0.0.1:0", "--offboard-bind",
+            "127.0.0.1:0"]
+    r = subprocess.run(base + ["--zenoh-endpoint", "udp:127.0.0.1:7447"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "not a Zenoh endpoint" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        ep = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
+        r = subprocess.run(base + ["--zenoh-endpoint", ep], capture_output=True, text=True,
+                           timeout=60)
+    assert r.returncode == 2 and f"listening on {ep}" in r.stderr and "in use" in r.stderr
+    assert "Traceback" not in r.stderr and ".rs:" not in r.stderr

@@ -89,6 +89,16 @@ class Velocity:
 
 
 @dataclass(frozen=True)
+class Attitude:
+    """SET_ATTITUDE_TARGET: attitude_ned (roll, pitch, yaw) or body_rates_frd, with a collective
+    thrust (0..1 of QS_THR_MAX_N); the built-in stabiliser flies it, not the cascade."""
+
+    thrust: float
+    attitude_ned: tuple | None = None
+    body_rates_frd: tuple | None = None
+
+
+@dataclass(frozen=True)
 class Idle:
     """Autopilot off, rotors at zero thrust (on the ground)."""
 
@@ -169,6 +179,8 @@ class FlightModes:
         """Arming idles the rotors (as PX4 on the ground; a vehicle started in the air falls
         until a takeoff, a mode or setpoints); in OFFBOARD the setpoints keep ruling."""
         d = Decision(ACCEPTED, arm=True)
+        if s.armed and not s.failsafe:  # already armed (e.g. a controller taking over): no-op
+            return Decision(ACCEPTED)
         if self.mode is Mode.OFFBOARD:
             d.goal = self.goal
             return d
