@@ -376,3 +376,22 @@ def test_hostile_message_sequences_never_raise_nor_half_store(events):
         for m in store.take_broadcasts():
             m.pack(packer)
 
+
+
+def test_service_poll_is_none_when_idle_and_carries_retries_and_broadcasts():
+    from vehicle.counters import Counters
+    from vehicle.mission_handlers import MissionService
+    svc, counters, gcs = MissionService(["gcs", "offboard"], HOME), Counters(), Gcs()
+    assert svc.poll(counters, 0.0) is None
+    r = svc.handle(counters, "gcs", gcs(M.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    assert [m.get_type() for m in r.replies] == ["MISSION_REQUEST_INT"]
+    per_link, bc = svc.poll(counters, RETRY_S + 0.01)
+    assert [m.seq for m in per_link["gcs"].replies] == [0] and per_link["offboard"].replies == []
+    assert bc == [] and counters.counts["mission_request_resent"] == 1
+    svc.handle(counters, "gcs", gcs(wp(0)), 0.3)
+    r = svc.handle(counters, "gcs", gcs(wp(1)), 0.4)
+    assert r.replies[0].type == M.MAV_MISSION_ACCEPTED and r.statustexts
+    per_link, bc = svc.poll(counters, 0.5)
+    assert [m.get_type() for m in bc] == ["MISSION_CURRENT"]  # for every link
+    assert svc.poll(counters, 0.6) is None
+    assert svc.stats() == {"items": 2, "version": 1, "current": 0, "broadcasts_dropped": 0}

@@ -113,6 +113,11 @@ class MissionStore:
         mode = 1 if self.in_mission_mode else 2
         return mavlink.MAVLink_mission_current_message(self.current, total, self.state, mode)
 
+    @property
+    def pending(self) -> bool:
+        """Broadcasts wait to be taken."""
+        return bool(self._out)
+
     def take_broadcasts(self) -> list:
         out = list(self._out)
         self._out.clear()

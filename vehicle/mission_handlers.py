@@ -34,8 +34,11 @@ class MissionService:
     def handle(self, counters, link_name: str, msg, now_s: float) -> Result:
         return _result(counters, self.protocols[link_name].handle(msg, now_s))
 
-    def poll(self, counters, now_s: float) -> tuple[dict[str, Result], list]:
-        """Per link, what its transfer needs now; and the broadcasts for every link."""
+    def poll(self, counters, now_s: float) -> tuple[dict[str, Result], list] | None:
+        """Per link, what its transfer needs now; and the broadcasts for every link. None when
+        there is nothing to do (no transfer, no broadcast): the loop calls this every pass."""
+        if not self.store.pending and not any(p.busy for p in self.protocols.values()):
+            return None
         out = {n: _result(counters, p.poll(now_s)) for n, p in self.protocols.items()}
         return out, self.store.take_broadcasts()
 

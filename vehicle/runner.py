@@ -373,7 +373,10 @@ class VehicleProcess:
 
     def _mission_poll(self, now: float) -> None:
         """Retries/timeouts of each link's mission transfer; the mission's broadcasts."""
-        per_link, broadcasts = self.mission.poll(self.counters, now)
+        polled = self.mission.poll(self.counters, now)
+        if polled is None:
+            return
+        per_link, broadcasts = polled
         for link in self.links:
             self.apply(link, per_link[link.name])
             for m in broadcasts:
