@@ -141,7 +141,7 @@ class VehicleProcess:
             LOCAL_POSITION_NED: lambda: tm.local_position_ned(core),
             GLOBAL_POSITION_INT: lambda: tm.global_position_int(core, home),
             ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(core),
-            HOME_POSITION: lambda: tm.home_position(core, home),
+            HOME_POSITION: lambda: tm.home_position(core, home, self.onboard.modes.home_ned),
             EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core, tm.landed_state(
                 core, self.onboard.modes.mode.name, self.onboard.modes.phase)),
             AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),

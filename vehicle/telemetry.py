@@ -118,10 +118,13 @@ def global_position_int(core: VehicleCore, home: Home) -> mavlink.MAVLink_messag
         _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), hdg)
 
 
-def home_position(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
-    lat, lon = _lat_lon(home, 0.0, 0.0)
+def home_position(core: VehicleCore, home: Home, offset_ned=(0.0, 0.0, 0.0)
+                  ) -> mavlink.MAVLink_message:
+    """HOME_POSITION: the local origin `home`, moved by `offset_ned` (m) after DO_SET_HOME."""
+    n, e, d = (float(v) for v in offset_ned)
+    lat, lon = _lat_lon(home, n, e)
     return mavlink.MAVLink_home_position_message(
-        lat, lon, int(round(home.alt_m * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+        lat, lon, int(round((home.alt_m - d) * 1000)), n, e, d, [1.0, 0.0, 0.0, 0.0],
         0.0, 0.0, 0.0, core.time_us)
 
 
