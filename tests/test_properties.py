@@ -11,7 +11,8 @@ because the machine is shared and a slow example is not a failure.
 - parameter table: a write succeeds exactly when writable, finite and in bounds, and a refused
   write changes nothing;
 - `--set` parser: section.key=<any TOML literal> comes back as that value; anything else is a
-  ConfigError naming the --set, never another exception.
+  ConfigError naming the --set, never another exception;
+- vehicle --config: any file gives values the parser keeps, or a ConfigError naming the file.
 """
 
 from __future__ import annotations
@@ -258,3 +259,38 @@ def test_set_parser_on_any_text_gives_a_triple_or_a_config_error(text):
         assert "--set" in str(exc)
         return
     assert section in SECTIONS and key and "." not in key
+
+
+# ------------------------------------------------------------------------ vehicle --config
+
+def _vehicle_parser():
+    from vehicle import cli
+    return cli.build_parser()
+
+
+_VALUES = st.one_of(st.integers(-5, 5000), st.floats(allow_nan=False), st.booleans(),
+                    st.text(max_size=12), st.sampled_from(["lockstep", "realtime", "partial",
+                                                           "land", "127.0.0.1:0"]))
+
+
+@BUDGET
+@given(st.dictionaries(st.one_of(st.sampled_from(
+    ["clock", "control_ms", "physics_hz", "tlog", "no_zenoh", "sensors", "failsafe",
+     "speed_factor", "seed", "tlog_max_mb", "colour"]), st.text(max_size=8)), _VALUES,
+    max_size=6), st.sampled_from([None, "clock", "logs", "sensors", "nope"]))
+def test_vehicle_config_file_gives_valid_values_or_a_config_error(tmp_path_factory, keys, table):
+    from vehicle.config_file import _toml_value, config_defaults
+    path = tmp_path_factory.mktemp("cfg") / "v.toml"
+    body = "".join(f'"{k}" = {_toml_value(v)}\n' for k, v in keys.items()
+                   if '"' not in k and "\\" not in k)
+    path.write_text((f"[{table}]\n" if table else "") + body)
+    parser = _vehicle_parser()
+    try:
+        values = config_defaults(parser, str(path))
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+        return
+    parser.set_defaults(**values)
+    ns = parser.parse_args([])
+    for k, v in values.items():
+        assert getattr(ns, k) == v
