@@ -96,6 +96,12 @@ def test_killed_sweep_resumes_to_the_same_table(reference, tmp_path):
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["runs_run_now"] == 12 - n_done
     assert same_table(table(out), table(target))
+    p = cli("sweep", spec1, "--out", target, "--resume", "--json")  # nothing left: same table
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["runs_run_now"] == 0 and s["runs_per_s"] is None and s["runs"] == 12
+    assert "nothing left to run" in (target / "report.md").read_text()
+    assert same_table(table(out), table(target))
 
 
 def test_folder_of_another_sweep_or_other_files_is_refused_untouched(reference, tmp_path, capsys):

@@ -71,9 +71,12 @@ def cmd_sweep(args) -> int:
         results = executors.run_dask(pending, client) if client else executors.run_local(pending, workers)
         prog, bar = _progress(spec.runs, n_done, quiet=not sys.stderr.isatty())
         t0 = time.perf_counter()
+        ran = ran_steps = 0
         with prog:
             for res in results:
                 st.write_chunk(res)
+                ran += len(res["columns"]["run"])
+                ran_steps += sum(res["columns"]["steps"])
                 prog.advance(bar, len(res["columns"]["run"]))
         wall = time.perf_counter() - t0
     except executors.ClusterError as exc:
@@ -84,10 +87,7 @@ def cmd_sweep(args) -> int:
             client.close()
     table = st.finish(len(tasks))
     executor = f"dask {args.dask} ({n_workers} workers)" if args.dask else f"local pool ({workers} processes)"
-    ran = sum(len(t["runs"]) for t in pending)
-    summary = report.summarize(spec, spec_hash, table, plans, wall, executor)
-    summary["runs_run_now"] = ran
-    summary["runs_per_s"] = ran / wall if wall > 0 and ran else None
+    summary = report.summarize(spec, spec_hash, table, plans, wall, executor, ran, ran_steps)
     report.write(out, spec, summary, table)
     summary["out"] = str(out)
     if args.json:

@@ -83,17 +83,19 @@ def _worst(spec, table, plans) -> list[dict]:
     return out
 
 
-def summarize(spec, spec_hash: str, table, plans, wall_s: float, executor: str) -> dict:
+def summarize(spec, spec_hash: str, table, plans, wall_s: float, executor: str,
+              ran: int, ran_steps: int) -> dict:
+    """Everything summary.json holds; speeds count only the runs (and steps) executed this time."""
     ok = _col(table, "success").astype(bool)
-    steps = int(_col(table, "steps").sum())
+    fast = wall_s > 0 and ran > 0
     return {"name": spec.name, "spec_hash": spec_hash, "base": spec.base, "engine": spec.engine,
             "runs": table.num_rows, "successes": int(ok.sum()),
             "success_rate": float(ok.mean()) if ok.size else math.nan,
             "diverged": int(_col(table, "diverged").astype(bool).sum()),
             "criteria": ["not diverged"] + [c.text() for c in spec.criteria],
             "varied": [v.key for v in spec.vary], "executor": executor,
-            "wall_s": wall_s, "runs_per_s": table.num_rows / wall_s if wall_s > 0 else None,
-            "steps": steps, "steps_per_s": steps / wall_s if wall_s > 0 else None,
+            "wall_s": wall_s, "runs_run_now": ran, "runs_per_s": ran / wall_s if fast else None,
+            "steps": int(_col(table, "steps").sum()), "steps_per_s": ran_steps / wall_s if fast else None,
             "metrics": {m: _quantiles(_col(table, m).astype(float)) for m in SUMMARY_METRICS},
             "by_grid_point": _grid_groups(spec, table), "worst": _worst(spec, table, plans)}
 
@@ -211,7 +213,8 @@ def markdown(spec, s: dict, figs) -> str:
     lines = [f"# Sweep {s['name']}", "", spec.description, "",
              f"Base `{s['base']}`, engine `{s['engine']}`, {s['runs']} runs "
              f"(spec hash `{s['spec_hash'][:12]}`), executor {s['executor']}: "
-             f"{s['wall_s']:.1f} s, {s['runs_per_s']:.1f} runs/s.", "",
+             + (f"{s['runs_run_now']} run now in {s['wall_s']:.1f} s, {s['runs_per_s']:.1f} runs/s."
+                if s.get("runs_per_s") else "nothing left to run (every chunk was done)."), "",
              f"**Success: {s['successes']} of {s['runs']} ({100 * s['success_rate']:.1f} %)**; "
              f"diverged: {s['diverged']}. A run succeeds when: {'; '.join(s['criteria'])}.", "",
              "| metric | p5 | median | p95 | max |", "|---|---|---|---|---|"]
