@@ -117,3 +117,49 @@ def test_scheduler_down_is_one_line_and_exit_3(tmp_path):
     assert len(lines) == 1 and "Traceback" not in p.stderr
     assert lines[0].startswith(f"quadsto-sitl sweep: error: cannot reach the Dask scheduler at tcp://127.0.0.1:{port}")
     assert not (tmp_path / "o").exists()
+
+
+def test_scheduler_lost_mid_sweep_then_resumed_locally(tmp_path):
+    """Its own scheduler and worker (it kills the scheduler): exit 3 in one line, the finished
+    chunks kept, and `--resume` on the local pool completes the same table."""
+    sched_file = tmp_path / "scheduler.json"
+    sched = _dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                  "--scheduler-file", str(sched_file))
+    worker = sweep = None
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        worker = _dask("worker", address, "--nworkers", "1", "--nthreads", "1", "--no-nanny",
+                       "--no-dashboard", "--host", "127.0.0.1")
+        with distributed.Client(address, timeout="30s") as c:
+            c.wait_for_workers(1, timeout=60)
+        spec = write_spec(tmp_path, runs=24, chunk=1, duration=30.0)
+        out = tmp_path / "out"
+        sweep = subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec),
+                                  "--out", str(out), "--dask", address], env=env(), cwd=REPO,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        chunks = out / "chunks"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and sweep.poll() is None and \
+                len(list(chunks.glob("*.parquet")) if chunks.exists() else []) < 2:
+            time.sleep(0.02)
+        os.kill(sched.pid, signal.SIGKILL)
+        sched.wait(10)
+        _, err = sweep.communicate(timeout=120)
+    finally:
+        for p in (sweep, worker, sched):
+            if p is not None:
+                stop_process(p)
+    assert sweep.returncode == 3, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "lost the Dask scheduler" in lines[0] and "--resume" in lines[0]
+    kept = len(list(chunks.glob("*.parquet")))
+    assert 2 <= kept < 24
+    p = cli("sweep", spec, "--out", out, "--resume", "--workers", 2, "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["runs_run_now"] == 24 - kept
+    p = cli("sweep", spec, "--out", tmp_path / "local", "--workers", 2)
+    assert p.returncode == 0, p.stderr
+    assert same_table(table(out), table(tmp_path / "local"))

@@ -84,7 +84,7 @@ def cmd_sweep(args) -> int:
         return executors.EXIT_CLUSTER
     finally:
         if client is not None:
-            client.close()
+            client.close(timeout=5)
     table = st.finish(len(tasks))
     executor = f"dask {args.dask} ({n_workers} workers)" if args.dask else f"local pool ({workers} processes)"
     summary = report.summarize(spec, spec_hash, table, plans, wall, executor, ran, ran_steps)

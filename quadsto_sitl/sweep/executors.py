@@ -7,11 +7,12 @@ finish, in any order; the caller writes each chunk once, by its index, so a task
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import uuid
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import CancelledError, ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 
 from ..params import ConfigError
@@ -59,6 +60,11 @@ def connect(address: str, timeout_s: float = 10.0):
         from distributed import Client
     except ImportError:
         raise ConfigError("--dask needs the cluster extra: pip install -e '.[cluster]'") from None
+    # The client logs every reconnection attempt with a traceback; the sweep reports a lost or
+    # unreachable scheduler itself, in one line.
+    for name in ["distributed", *logging.root.manager.loggerDict]:
+        if name.startswith("distributed"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
     try:
         return Client(check_address(address), timeout=f"{timeout_s}s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
@@ -83,7 +89,12 @@ def run_dask(tasks: list[dict], client, retries: int = 3) -> Iterator[dict]:
         for f in dask_completed(futs, loop=client.loop):
             try:
                 yield f.result()
-            except OSError as exc:
-                raise ClusterError(f"lost the Dask scheduler: {exc}") from None
+            except (OSError, CancelledError) as exc:
+                reason = str(exc).rsplit(": ", 1)[-1] or type(exc).__name__
+                raise ClusterError(f"lost the Dask scheduler ({reason}); the finished chunks are "
+                                   f"kept: run again with --resume") from None
     finally:
-        client.cancel(futs)
+        try:
+            client.cancel(futs)
+        except Exception:  # noqa: BLE001 - the scheduler may be gone; nothing left to cancel
+            pass
