@@ -13,7 +13,9 @@ GET_HOME_POSITION (410), GET_MESSAGE_INTERVAL (510), SET_MESSAGE_INTERVAL
 (511), REQUEST_MESSAGE (512; 148 AUTOPILOT_VERSION, 242 HOME_POSITION and every streamable
 message), REQUEST_AUTOPILOT_CAPABILITIES (520); anything else MAV_RESULT_UNSUPPORTED. MAVLink
 FTP gets a NAK. PARAM_REQUEST_LIST is answered at most once per PARAM_LIST_INTERVAL_S per link
-(counted ``param_list_throttled``): one request is a whole table of replies.
+(counted ``param_list_throttled``): one request is a whole table of replies. A read or set of
+an unknown parameter gets PX4's answer: STATUSTEXT "[pm] unknown param: NAME" (at most one a
+second), no PARAM_VALUE. The MISSION_* messages: vehicle.mission_handlers.
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ Contract for the code that flies missions (AUTO.MISSION, MISSION_START) and for 
   replaced only when an upload succeeds or on a clear, never half-written: a rejected, cancelled
   or timed-out upload leaves the previous mission. ``version`` grows by one at each replacement
   (an executor that sees it change restarts from ``current``, which a new mission resets to 0).
-- ``item.ned(home)`` -> (north, east, down) m from home (NaN: not given, e.g. a takeoff "here").
+- ``item.ned(origin, home_down_m=0.0)`` -> (north, east, down) m in the local frame around the
+  flat-earth origin (NaN: not given, e.g. a takeoff "here"); relative altitudes are above the
+  home point, which DO_SET_HOME may have moved to ``home_down_m``.
 - ``current`` (seq to fly next); ``set_current(seq) -> bool`` (False: out of range);
   ``item_reached(seq)`` queues MISSION_ITEM_REACHED; ``set_progress(state, in_mission_mode)``
   sets MISSION_CURRENT's mission_state (MISSION_STATE_NOT_STARTED, ACTIVE, PAUSED, COMPLETE)
