@@ -224,3 +224,27 @@ def test_landed_state_transitions_through_takeoff_and_landing():
     assert seen[:2] == [S.MAV_LANDED_STATE_ON_GROUND, S.MAV_LANDED_STATE_TAKEOFF], seen
     assert seen[-2:] == [S.MAV_LANDED_STATE_LANDING, S.MAV_LANDED_STATE_ON_GROUND], seen
     assert set(seen[2:-2]) <= {S.MAV_LANDED_STATE_IN_AIR}, seen
+
+
+def test_qgc_check_command_exit_status():
+    port = free_udp_port()
+    env = {**os.environ, "MAVLINK20": "1"}
+    bad = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "qgc-check", "--connect",
+                          f"udpin:127.0.0.1:{port}", "--modes", "HOLD,FLY"],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert bad.returncode == 2 and "unknown mode(s) ['FLY']" in bad.stderr
+    with launch_vehicle(*REALTIME, gcs_target=port) as v:
+        run = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "qgc-check", "--connect",
+                              f"udpin:127.0.0.1:{port}", "--modes", "HOLD"],
+                             capture_output=True, text=True, timeout=120, env=env)
+        v.stop()
+    steps = [json.loads(line) for line in run.stdout.splitlines()]
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert [s["step"] for s in steps][:3] == ["heartbeat", "autopilot_version",
+                                              "protocol_version"]
+    assert all(s["ok"] for s in steps) and steps[-1]["mode"] == "HOLD"
+    # no vehicle at all: exit 1 after the heartbeat wait, one line saying why
+    none = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "qgc-check", "--connect",
+                           f"udpin:127.0.0.1:{free_udp_port()}", "--timeout-s", "1"],
+                          capture_output=True, text=True, timeout=60, env=env)
+    assert none.returncode == 1 and json.loads(none.stdout)["why"] == "no HEARTBEAT"
