@@ -395,3 +395,24 @@ def test_service_poll_is_none_when_idle_and_carries_retries_and_broadcasts():
     assert [m.get_type() for m in bc] == ["MISSION_CURRENT"]  # for every link
     assert svc.poll(counters, 0.6) is None
     assert svc.stats() == {"items": 2, "version": 1, "current": 0, "broadcasts_dropped": 0}
+
+
+def test_executor_flies_relative_altitudes_above_a_moved_home():
+    """After DO_SET_HOME moved home 2 m up (down -2), a relative 5 m waypoint is 7 m above the
+    origin; an AMSL one stays where it was."""
+    from vehicle.mission_exec import MissionExecutor
+    from vehicle.modes import Sample
+    from vehicle.params_table import ParamTable, default_specs
+    from quadsto_sitl.params import Airframe
+    store = MissionStore()
+    upload(MissionProtocol(store, lambda: HOME), Gcs(),
+           [wp(0, 4, 0, 5.0), wp(1, 4, 4, HOME.alt_m + 3.0, frame=M.MAV_FRAME_GLOBAL_INT)])
+    params = ParamTable(default_specs(Airframe(), 1, 4, 1000))
+    home_down = [-2.0]
+    ex = MissionExecutor(store, params, HOME, lambda: home_down[0])
+    goal, _, _ = ex.start(Sample(0.0, True, False, (0.0, 0.0, -3.0)), None)
+    assert goal.position_ned[2] == pytest.approx(-7.0) and ex.target[2] == pytest.approx(-7.0)
+    store.set_current(1)
+    goal, _, _ = ex.start(Sample(1.0, True, False, (0.0, 0.0, -3.0)), None)
+    assert goal.position_ned[2] == pytest.approx(-3.0)  # AMSL: 3 m above the origin
+    assert MissionExecutor(store, params, HOME).home_down_fn() == 0.0

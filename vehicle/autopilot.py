@@ -116,7 +116,8 @@ class Onboard:
 
     def attach_mission(self, store, home) -> None:
         """Fly `store` (vehicle.mission.MissionStore) in AUTO.MISSION, positions from `home`."""
-        self.modes.mission = MissionExecutor(store, self.core.params, home)
+        self.modes.mission = MissionExecutor(store, self.core.params, home,
+                                             lambda: self.modes.home_ned[2])
 
     def sample(self) -> Sample:
         c = self.core

@@ -32,10 +32,13 @@ ACTIVE, PAUSED, COMPLETE = (mavlink.MISSION_STATE_ACTIVE, mavlink.MISSION_STATE_
 class MissionExecutor:
     """The flight side of a mission (see the module docstring)."""
 
-    def __init__(self, store: MissionStore, params: ParamTable, home: Home) -> None:
+    def __init__(self, store: MissionStore, params: ParamTable, home: Home,
+                 home_down_fn=None) -> None:
         self.store = store
         self.params = params
         self.home = home
+        # where DO_SET_HOME put the home point (down, m): relative altitudes are above it
+        self.home_down_fn = home_down_fn if home_down_fn is not None else (lambda: 0.0)
         self.speed_mps = math.nan
         self.seq = -1
         self.version = -1
@@ -84,7 +87,7 @@ class MissionExecutor:
             self.store.item_reached(seq)
             self.store.set_progress(COMPLETE, False)
             return None, texts + [("INFO", "Mission: return to launch")], "rtl"
-        n, e, d = it.ned(self.home)
+        n, e, d = it.ned(self.home, self.home_down_fn())
         here = s.position_ned
         n = here[0] if math.isnan(n) else n
         e = here[1] if math.isnan(e) else e
