@@ -71,9 +71,12 @@ def test_one_worker_gives_the_same_table(reference, tmp_path):
     assert same_table(table(out), table(tmp_path / "one"))
 
 
-def test_killed_sweep_resumes_to_the_same_table(reference, tmp_path):
-    spec, out, _ = reference
-    spec1 = write_spec(tmp_path, chunk=1, name="spec.toml")  # same runs, 12 chunks
+def test_killed_sweep_resumes_to_the_same_table(tmp_path):
+    # 20 s flights (40,000 steps): slow enough that the kill lands mid-sweep
+    spec1 = write_spec(tmp_path, chunk=1, duration=20.0, name="spec.toml")  # 12 chunks
+    out = tmp_path / "uninterrupted"
+    p = cli("sweep", write_spec(tmp_path, chunk=4, duration=20.0, name="whole.toml"), "--out", out)
+    assert p.returncode == 0, p.stderr
     target = tmp_path / "resumed"
     proc = subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec1),
                              "--out", str(target), "--workers", "1"], env=env(), cwd=REPO,
@@ -83,7 +86,7 @@ def test_killed_sweep_resumes_to_the_same_table(reference, tmp_path):
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and len(list((target / "chunks").glob("*.parquet"))
                                                   if (target / "chunks").exists() else []) < 3:
-            time.sleep(0.05)
+            time.sleep(0.01)
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool, mid-run
         proc.wait(10)
     finally:
