@@ -35,7 +35,7 @@ CATEGORIES = (
     ("waiting in select (the peer's turn)", ("select.select", "select.poll")),
     ("socket send/recv syscalls", ("'sendto'", "'recvfrom'", "'recv'", "'send'")),
     ("mavlink parse", ("parse_buffer", "parse_char", "decode", "__callbacks", "check_signature",
-                       "link.py", "unpack", "telemetry_wire")),
+                       "link.py", "unpack", "mavwire")),
     ("mavlink pack", ("(pack)", "(_pack)", "_encode", "sign_packet", "crc")),
     ("numerics: kernels + their wrappers", ("cascade", "rigidbody", "actuation", "offboard_core",
                                             "frames", "core.py", "disturbances", "numba")),

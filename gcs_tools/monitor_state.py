@@ -18,6 +18,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 from quadsto_sitl import frames
+from quadsto_sitl.mavwire.statustext import StatusTextAssembler
 
 from .tlog import add_statustext
 
@@ -115,7 +116,7 @@ class MonitorState:
     zenoh_active: list | None = None         # entries from the Zenoh query, when used
     zenoh_sim_time_s: float | None = None
     vehicle_heard_s: float | None = None
-    _chunks: dict = field(default_factory=dict)
+    _texts: StatusTextAssembler = field(default_factory=StatusTextAssembler)
     _raw_events: list = field(default_factory=list)
 
     def feed(self, msg, now_s: float) -> None:
@@ -171,7 +172,7 @@ class MonitorState:
     def _on_statustext(self, m, now_s) -> None:
         raw = self._raw_events
         n = len(raw)
-        add_statustext(raw, self._chunks, self.time_boot_s, m)  # joins chunks, drops copies
+        add_statustext(raw, self._texts, self.time_boot_s, m)  # joins chunks, drops copies
         if len(raw) == n:
             return
         t, sev, text = raw[-1]

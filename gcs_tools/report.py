@@ -37,8 +37,7 @@ import numpy as np
 from quadsto_sitl import figures, frames
 from quadsto_sitl.metrics import position_rms_m, tracking_metrics
 from quadsto_sitl.model import STATE_NAMES
-from quadsto_sitl.offboard import build_trajectory
-from quadsto_sitl.trajectories import KINDS, Trajectory
+from quadsto_sitl.trajectories import KINDS, Trajectory, by_name
 
 from .tlog import Flight, TlogError, load_flight
 
@@ -269,7 +268,7 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     tlog = Path(args.tlog)
     try:
-        an = analyse(load_flight(tlog, args.sysid), build_trajectory(args.trajectory), args.t0,
+        an = analyse(load_flight(tlog, args.sysid), by_name(args.trajectory), args.t0,
                      args.duration_s)
     except TlogError as exc:
         print(f"quadsto-gcs report: {exc}", file=sys.stderr)

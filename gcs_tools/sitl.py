@@ -10,6 +10,9 @@ The pieces behind the pytest plugin (gcs_tools.pytest_plugin) and `quadsto-sitl 
   vehicle's accepted / rejected / applied event.
 * `fly`: the whole flight; returns a `Flight` (daemon summary, vehicle stats, telemetry,
   tlog and its `gcs_tools.report` analysis).
+* `daemon_and_vehicle` / `fly_daemon`: the bare pair for the SITL tests (a daemon on the port
+  it chose, a vehicle sending to it, a `vehicle.launch.Peer` as the GCS; no recorder, no tlog),
+  and `wait_until` for their bounded waits.
 
 Every process is started by this module and stopped by its PID (SIGTERM, then SIGKILL); every
 port is bound as 0 and read back, except the daemon's port when a disturbance must be accepted
@@ -20,23 +23,31 @@ is bounded.
 from __future__ import annotations
 
 import json
-import os
 import socket
+import subprocess
+import sys
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
+from quadsto_sitl.mavwire.statustext import StatusTextAssembler
+from quadsto_sitl.mavwire.tlog import TlogWriter
+from quadsto_sitl.offboard_launch import OffboardHandle, launch_offboard
+from quadsto_sitl.trajectories import by_name as trajectory_by_name
+from vehicle.launch import Peer, VehicleHandle, free_udp_port, launch_vehicle
 
-from quadsto_sitl.offboard_launch import OffboardHandle, launch_offboard  # noqa: E402
-from vehicle.launch import VehicleHandle, free_udp_port, launch_vehicle  # noqa: E402
-
-from .tlog import TlogWriter  # noqa: E402
+from .disturb import DisturbClient
+from .report import analyse
+from .tlog import load_flight
 
 __all__ = ["GcsRecorder", "SitlVehicle", "Disturber", "Flight", "start_vehicle", "fly",
-           "free_tcp_port", "push_disturbance_process", "SitlError"]
+           "free_tcp_port", "push_disturbance_process", "SitlError", "VEHICLE_1KHZ",
+           "daemon_and_vehicle", "fly_daemon", "wait_until"]
+
+VEHICLE_1KHZ = ("--control-ms", "1", "--physics-hz", "4000")  # the lockstep tests' vehicle
 
 
 class SitlError(RuntimeError):
@@ -77,8 +88,7 @@ class GcsRecorder:
         self.vehicle_addr: tuple[str, int] | None = None
         self.forward_to = forward_to
         self.relayed = 0
-        self._mav = mavlink.MAVLink(None, 255, 190)
-        self._mav.robust_parsing = True
+        self._mav = new_parser(255, 190)
         self._cv = threading.Condition()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="gcs-recorder", daemon=True)
@@ -97,7 +107,7 @@ class GcsRecorder:
                     continue
                 self._relay(data, self.forward_to)
             now = time.time()
-            msgs = [m for m in (self._mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+            msgs = [m for m in parse_datagram(self._mav, data)[0] if m.get_type() != "BAD_DATA"]
             with self._cv:
                 for m in msgs:
                     if self.tlog is not None:
@@ -145,18 +155,11 @@ class GcsRecorder:
                 self._cv.wait(min(left, 0.1))
 
     def statustexts(self) -> list[str]:
-        """STATUSTEXT texts in arrival order, MAVLink 2 chunks (id != 0) joined."""
-        out, chunks = [], {}
-        for m in self.of("STATUSTEXT"):
-            text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
-            if m.id == 0:
-                out.append(text)
-                continue
-            parts = chunks.setdefault(m.id, [])
-            parts.append(text)
-            if len(text.encode()) < 50:
-                out.append("".join(chunks.pop(m.id)))
-        return out + ["".join(p) for p in chunks.values()]
+        """STATUSTEXT texts in arrival order, MAVLink 2 chunks (id != 0) joined (unfinished
+        ones last, as far as they came)."""
+        texts = StatusTextAssembler()
+        out = [t for t in map(texts.feed, self.of("STATUSTEXT")) if t is not None]
+        return out + texts.pending()
 
     def send(self, msg) -> None:
         """Send a message to the vehicle's GCS port (after its first HEARTBEAT arrived)."""
@@ -226,7 +229,6 @@ class Disturber:
     """Zenoh handle on one vehicle's disturbance keys (gcs_tools.disturb.DisturbClient)."""
 
     def __init__(self, vehicle: SitlVehicle, alive_timeout_s: float = 20.0) -> None:
-        from .disturb import DisturbClient
         if vehicle.zenoh_endpoint is None:
             raise SitlError("this vehicle runs without Zenoh: start it with zenoh=True")
         self.client = DisturbClient(vehicle.name, connect=vehicle.zenoh_endpoint).open()
@@ -263,9 +265,6 @@ def push_disturbance_process(vehicle: SitlVehicle, document: dict, path: str | P
                              timeout_s: float = 30.0) -> dict:
     """Put `document` with a `quadsto-gcs disturb file` process (a real Zenoh client); returns
     {"event": "accepted"|"rejected", "output": ...}. The process is killed by PID on timeout."""
-    import subprocess
-    import sys
-
     if vehicle.zenoh_endpoint is None:
         raise SitlError("this vehicle runs without Zenoh: start it with zenoh=True")
     Path(path).write_text(json.dumps(document, indent=2))
@@ -327,11 +326,7 @@ class Flight:
     def analysis(self):
         """gcs_tools.report.analyse of the vehicle tlog over the daemon's trajectory window."""
         if self._analysis is None:
-            from quadsto_sitl.offboard import build_trajectory
-
-            from .report import analyse
-            from .tlog import load_flight
-            self._analysis = analyse(load_flight(self.tlog), build_trajectory(self.trajectory),
+            self._analysis = analyse(load_flight(self.tlog), trajectory_by_name(self.trajectory),
                                      duration_s=self.summary.get("duration_s"))
         return self._analysis
 
@@ -404,3 +399,36 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
     finally:
         if daemon is not None:
             daemon.stop()
+
+
+@contextmanager
+def daemon_and_vehicle(vehicle_args=(), daemon_args=(), gcs: Peer | None = None):
+    """Yield (daemon, vehicle, gcs_peer): the daemon first, on a port it chose (with --json),
+    then a vehicle sending its offboard link there and its GCS link to `gcs` (default: a new
+    Peer). Both processes are stopped by PID on the way out."""
+    peer = Peer() if gcs is None else gcs
+    try:
+        with launch_offboard("--json", *daemon_args) as d:
+            with launch_vehicle(*vehicle_args, gcs_target=peer.port, offboard_target=d.port) as v:
+                yield d, v, peer
+    finally:
+        if gcs is None:
+            peer.close()
+
+
+def fly_daemon(vehicle_args=(), daemon_args=(), timeout_s: float = 180.0
+               ) -> tuple[dict, dict | None, str, int | None]:
+    """One bare flight to the daemon's exit: (summary, vehicle stats, daemon stderr, exit code)."""
+    with daemon_and_vehicle(vehicle_args, daemon_args) as (d, v, _):
+        doc = d.wait_json(timeout_s)
+        stats = v.stop()
+        return doc, stats, d.stderr(), d.returncode
+
+
+def wait_until(cond, timeout_s: float, what: str) -> None:
+    """Poll cond() every 20 ms; TimeoutError(what) after timeout_s."""
+    end = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > end:
+            raise TimeoutError(what)
+        time.sleep(0.02)

@@ -1,165 +1,21 @@
-"""Telemetry logs (.tlog): write them, read them back, and pull one vehicle's flight out of one.
+"""One vehicle's flight out of a telemetry log (.tlog).
 
-A tlog is what MAVProxy and QGroundControl record: per MAVLink frame, an 8-byte big-endian
-Unix time in microseconds followed by the frame exactly as it travelled (MAVLink 1 or 2,
-signed or not). The reader frames each record itself (header length + payload length +
-checksum + optional signature), checks the CRC through pymavlink's `ardupilotmega` dialect
-(`common` plus what ArduPilot and MAVProxy add), and on
-a bad record skips ahead byte by byte until the next record that checks, counting what it
-skipped, so a truncated or corrupted log still yields every intact frame.
-
-`load_flight` turns the frames of one system into arrays (NED/FRD as sent, simulated
+The tlog format itself (writer, framing reader) is quadsto_sitl.mavwire.tlog. `load_flight` turns the frames of one system into arrays (NED/FRD as sent, simulated
 `time_boot_ms` as the time base) for `gcs_tools.report`.
 """
 
 from __future__ import annotations
 
-import struct
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Iterator
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["TlogWriter", "TlogStats", "iter_tlog", "Flight", "load_flight", "TlogError",
-           "add_statustext"]
+from quadsto_sitl.mavwire.statustext import StatusTextAssembler
+from quadsto_sitl.mavwire.tlog import TlogError, TlogStats, iter_tlog
 
-_TS = struct.Struct(">Q")
-_V1, _V2 = 0xFE, 0xFD
-_SIGNED = 0x01
-_SIGNATURE_LEN = 13
-# A plausible record time: 2001 .. 2100 (rejects misframed junk that happens to hold a magic).
-_TS_MIN_US, _TS_MAX_US = 978_307_200 * 10**6, 4_102_444_800 * 10**6
-
-
-class TlogError(ValueError):
-    """The file is not a readable tlog (missing, empty or holding no MAVLink frame)."""
-
-
-class TlogWriter:
-    """Append MAVLink frames to a tlog, each prefixed by its receive time.
-
-    Parameters
-    ----------
-    path : path
-        File to create (truncated if it exists).
-    """
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self._f: BinaryIO | None = open(self.path, "wb")
-        self.frames = 0
-
-    def write_frame(self, frame: bytes, t_unix_s: float | None = None) -> None:
-        """Record one raw frame (as received or sent) at `t_unix_s` (default: now)."""
-        if self._f is None:
-            raise ValueError(f"tlog {self.path} is closed")
-        t = time.time() if t_unix_s is None else t_unix_s
-        self._f.write(_TS.pack(int(round(t * 1e6))) + bytes(frame))
-        self.frames += 1
-
-    def write_message(self, msg, t_unix_s: float | None = None) -> None:
-        """Record a pymavlink message (packed already, e.g. received or after `pack`)."""
-        self.write_frame(msg.get_msgbuf(), t_unix_s)
-
-    def flush(self) -> None:
-        if self._f is not None:
-            self._f.flush()
-
-    def close(self) -> None:
-        f, self._f = self._f, None
-        if f is not None:
-            f.close()
-
-    def __enter__(self) -> TlogWriter:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-@dataclass
-class TlogStats:
-    """What the reader saw: frames decoded, frames of unknown ids, bytes skipped."""
-
-    frames: int = 0
-    unknown: int = 0
-    skipped_bytes: int = 0
-    truncated_tail_bytes: int = 0
-
-
-def _frame_len(buf: memoryview, i: int) -> int:
-    """Length of the frame starting at buf[i] (its magic byte), 0 if no frame starts there."""
-    n = len(buf)
-    if i + 2 > n:
-        return 0
-    magic = buf[i]
-    if magic == _V2:
-        if i + 3 > n:
-            return 0
-        sig = _SIGNATURE_LEN if buf[i + 2] & _SIGNED else 0
-        return 10 + buf[i + 1] + 2 + sig
-    if magic == _V1:
-        return 6 + buf[i + 1] + 2
-    return 0
-
-
-def _record_at(buf: memoryview, i: int) -> bool:
-    """Whether a plausible record (time + frame header) starts at buf[i]."""
-    return (i + 16 <= len(buf) and _TS_MIN_US <= _TS.unpack_from(buf, i)[0] <= _TS_MAX_US
-            and _frame_len(buf, i + 8) > 0)
-
-
-def iter_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[tuple[float, object]]:
-    """Yield (unix_time_s, message) for every intact frame of a tlog, in file order.
-
-    Frames with an id outside the dialect are counted in `stats.unknown` and skipped;
-    bytes that do not form a checked record are counted in `stats.skipped_bytes`.
-    """
-    st = stats if stats is not None else TlogStats()
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise TlogError(f"{path}: {exc.strerror or exc}") from None
-    buf = memoryview(data)
-    mav = mavlink2.MAVLink(None)
-    mav.robust_parsing = True
-    i, n = 0, len(data)
-    while i + 8 + 8 <= n:  # timestamp + the smallest frame (v1, empty payload)
-        flen = _frame_len(buf, i + 8)
-        ts_us = _TS.unpack_from(buf, i)[0]
-        if flen == 0 or not (_TS_MIN_US <= ts_us <= _TS_MAX_US):
-            i += 1
-            st.skipped_bytes += 1
-            continue
-        if i + 8 + flen > n:
-            st.truncated_tail_bytes = n - i
-            return
-        frame = bytearray(buf[i + 8:i + 8 + flen])
-        try:
-            msg = mav.decode(frame)
-        except Exception:  # bad CRC or length: not a record boundary
-            i += 1
-            st.skipped_bytes += 1
-            continue
-        if isinstance(msg, mavlink2.MAVLink_unknown):
-            # No CRC to check for an unknown id: accept it only if a record follows it.
-            j = i + 8 + flen
-            if j != n and not _record_at(buf, j):
-                i += 1
-                st.skipped_bytes += 1
-                continue
-            st.unknown += 1
-            i = j
-            continue
-        i += 8 + flen
-        st.frames += 1
-        yield ts_us * 1e-6, msg
-    if i < n:
-        st.truncated_tail_bytes = n - i
-
+__all__ = ["Flight", "load_flight", "add_statustext"]
 
 @dataclass
 class Flight:
@@ -205,22 +61,12 @@ class Flight:
         return None
 
 
-def add_statustext(out: list, chunks: dict, t_s: float, m) -> None:
-    """Append a STATUSTEXT. MAVLink 2 chunks (id != 0) are joined by chunk_seq up to the one
-    shorter than 50 bytes; copies (the same text on the other link) are dropped."""
-    text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
-    if m.id:
-        parts, done = chunks.setdefault(m.id, ({}, set()))
-        if m.chunk_seq in done:
-            return  # the other link's copy of a text already complete
-        if done:
-            done.clear()  # the id came round again: a new text
-        parts[m.chunk_seq] = text
-        if len(text.encode()) >= 50:
-            return
-        text = "".join(parts[k] for k in sorted(parts))
-        done.update(parts)
-        parts.clear()
+def add_statustext(out: list, assembler: StatusTextAssembler, t_s: float, m) -> None:
+    """Append a STATUSTEXT once whole (see mavwire.statustext: chunks joined, copies dropped);
+    the same text seen among the last few entries (the other link's copy) is not repeated."""
+    text = assembler.feed(m)
+    if text is None:
+        return
     entry = (t_s, int(m.severity), text)
     if entry not in out[-4:]:
         out.append(entry)
@@ -245,7 +91,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
     fl = Flight(sysid, *(np.empty(0),) * 8, stats=st)
     darr: dict[str, tuple[list, list]] = {}
     last_t = 0.0
-    chunks: dict[int, tuple[dict, set]] = {}
+    texts = StatusTextAssembler()
     first_wall = last_wall = None
     for wall, m in iter_tlog(path, st):
         kind = m.get_type()
@@ -279,7 +125,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
             armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             fl.armed.append((last_t, armed, int(m.system_status)))
         elif kind == "STATUSTEXT":
-            add_statustext(fl.statustext, chunks, last_t, m)
+            add_statustext(fl.statustext, texts, last_t, m)
     fl.att_t_s, fl.att = np.array(att_t), np.array(att).reshape(-1, 6)
     fl.pos_t_s, fl.pos = np.array(pos_t), np.array(pos).reshape(-1, 6)
     fl.act_t_s, fl.act = np.array(act_t), np.array(act).reshape(-1, 4)

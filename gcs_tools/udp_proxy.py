@@ -5,7 +5,9 @@
 
 Each direction drops a datagram with probability `loss` and holds the rest for `delay_s`
 (plus uniform `jitter_s`), from a seeded generator so a run repeats. The delay line is bounded
-(`max_queue`); what does not fit is dropped and counted. Runs in a thread; stop() joins it.
+(`max_queue`); what does not fit is dropped and counted. While `cut` is set the link is cut:
+every datagram, both ways, is dropped and counted (`dropped_cut`). `peer_addr` may be changed
+while it runs (a new peer on a new port). Runs in a thread; stop() joins it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ class ProxyStats:
     forwarded: int = 0
     dropped_loss: int = 0
     dropped_queue: int = 0
+    dropped_cut: int = 0
     to_peer: int = 0
     to_vehicle: int = 0
 
@@ -47,6 +50,7 @@ class UdpProxy:
         if self.delay_s < 0 or self.jitter_s < 0:
             raise ValueError("delay_s and jitter_s must be >= 0")
         self._rng = random.Random(self.seed)
+        self.cut = threading.Event()
         self._front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # faces the vehicle
         self._front.bind((self.host, 0))
         self._back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # faces the peer
@@ -80,6 +84,9 @@ class UdpProxy:
         self.stop()
 
     def _enqueue(self, sock: socket.socket, data: bytes, addr: tuple) -> None:
+        if self.cut.is_set():
+            self.stats.dropped_cut += 1
+            return
         if self._rng.random() < self.loss:
             self.stats.dropped_loss += 1
             return

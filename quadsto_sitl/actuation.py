@@ -23,7 +23,6 @@ from .frames import body_flu_from_frd, body_frd_from_flu
 from .params import Airframe, ConfigError
 
 N_CONTROLS = 8
-GROUP_ATTITUDE = 0
 
 
 class NonFiniteSetpoint(ValueError):

@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+from .offboard import add_offboard_parser
 from .params import ConfigError
 
 EXIT_USAGE = 2
@@ -29,6 +30,28 @@ def _add_paper(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write report.md and the PNG figures 2-16")
     p.set_defaults(func=cmd_paper)
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="fly the helix with vehicle, daemon and Zenoh "
+                                    "disturbances as real processes; write a run folder")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the vehicle to the wall clock and relay it to UDP 14550 "
+                        "(QGroundControl, MAVProxy) to watch")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="run folder (default runs/demo-YYYYmmdd-HHMMSS)")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.add_argument("--duration-s", type=float, default=15.0, help="helix length (default 15 s)")
+    p.add_argument("--no-disturbance", action="store_true", help="fly case 2 conditions instead")
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args) -> int:
+    # Loaded when run: the demo pulls in the ground-station side (Zenoh, matplotlib), which
+    # the other sub-commands, the daemon above all, should not pay for at start.
+    from .demo import run_demo
+
+    return run_demo(args)
 
 
 def cmd_simulate(args) -> int:
@@ -137,14 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_paper(sub)
-    for mod_name, fn in (("offboard", "add_offboard_parser"), ("demo", "add_demo_parser")):
-        try:
-            mod = __import__(f"quadsto_sitl.{mod_name}", fromlist=[fn])
-        except ModuleNotFoundError as exc:
-            if exc.name != f"quadsto_sitl.{mod_name}":
-                raise
-            continue
-        getattr(mod, fn)(sub)
+    add_offboard_parser(sub)
+    _add_demo(sub)
     return parser
 
 

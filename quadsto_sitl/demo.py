@@ -20,22 +20,17 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from gcs_tools import report, sitl
+
+from .disturbances import case3_document
+from .params import ConfigError
+
 EXIT_OK, EXIT_FAILED = 0, 1
 GCS_WATCH_ADDR = ("127.0.0.1", 14550)
-
-
-def add_demo_parser(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="fly the helix with vehicle, daemon and Zenoh "
-                                           "disturbances as real processes; write a run folder")
-    p.add_argument("--realtime", action="store_true",
-                   help="pace the vehicle to the wall clock and relay it to UDP 14550 "
-                        "(QGroundControl, MAVProxy) to watch")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="run folder (default runs/demo-YYYYmmdd-HHMMSS)")
-    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    p.add_argument("--duration-s", type=float, default=15.0, help="helix length (default 15 s)")
-    p.add_argument("--no-disturbance", action="store_true", help="fly case 2 conditions instead")
-    p.set_defaults(func=run_demo)
 
 
 def _watch_hint(con) -> None:
@@ -47,8 +42,6 @@ def _watch_hint(con) -> None:
 
 def _progress_until_done(con, duration_s: float, quiet: bool):
     """on_running callback: a progress bar on the simulated time until the daemon exits."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     def follow(vehicle, daemon) -> None:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.completed:5.2f} / {task.total:.1f} s simulated"),
@@ -64,12 +57,7 @@ def _progress_until_done(con, duration_s: float, quiet: bool):
 
 
 def run_demo(args) -> int:
-    from rich.console import Console
-
-    from gcs_tools import report, sitl
-    from quadsto_sitl.disturbances import case3_document
-    from quadsto_sitl.params import ConfigError
-
+    """`quadsto-sitl demo` (options: quadsto_sitl.cli); returns the exit code."""
     if not (0 < args.duration_s <= 120):
         raise ConfigError("--duration-s must be in (0, 120] s")
     con = Console(stderr=args.json)
@@ -136,8 +124,6 @@ def agreement(mdoc: dict, summary: dict) -> float:
 
 
 def _print_results(con, mdoc: dict, summary: dict, out: Path) -> None:
-    from rich.table import Table
-
     t = Table(title=f"Tracking, {mdoc['duration_s']:.1f} s of helix, from the vehicle's tlog "
                     f"(the daemon's own sums differ by at most "
                     f"{agreement(mdoc, summary):.1e} relative)")

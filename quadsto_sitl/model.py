@@ -19,8 +19,6 @@ from numba import njit
 from .params import P_A1, P_A2, P_A3, P_B1, P_B2, P_B3, P_G, P_M
 
 N_STATE = 12
-POS_IDX = np.array([0, 2, 4, 6, 8, 10])  # measured Z1 = phi theta psi x y z
-VEL_IDX = np.array([1, 3, 5, 7, 9, 11])  # unmeasured Z2
 STATE_NAMES = ("phi", "theta", "psi", "x", "y", "z")
 
 

@@ -1,7 +1,7 @@
 """`quadsto-sitl offboard`: the STO + BSMC cascade flying a vehicle over MAVLink (PX4 offboard style).
 
 A thin shell around OffboardCore: a raw UDP socket, pymavlink's parser (with a fast path for
-the per-step telemetry, quadsto_sitl.telemetry_wire), a phase machine
+the per-step telemetry, quadsto_sitl.mavwire.fastpath), a phase machine
 (heartbeat -> parameters -> pre-arm setpoint stream -> arm -> trajectory -> hold/land -> exit)
 and the outputs (DEBUG_FLOAT_ARRAY "sto" estimates, a CSV run log written as it goes, a JSON
 summary). Every
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import select
 import signal
 import socket
@@ -31,21 +30,21 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+import numpy as np
 
-from .actuation import ActuationScales  # noqa: E402
-from .cascade import CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, config_from_mapping  # noqa: E402
-from .observer import KINDS as OBSERVER_KINDS  # noqa: E402
-from .offboard_core import END_MODES, OffboardCore  # noqa: E402
-from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml  # noqa: E402
-from .signing import SigningKeyError, parse_signing_key  # noqa: E402
-from .telemetry_wire import ID_ATTITUDE, ID_LPOS, decode_telemetry  # noqa: E402
-from .trajectories import KINDS as TRAJECTORY_KINDS, Trajectory, figure8, helix, hover  # noqa: E402
-from vehicle.link import VerifyingMAVLink  # noqa: E402  (forged signatures leave no state)
+from .actuation import ActuationScales
+from .cascade import CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, config_from_mapping
+from .mavwire.address import parse_address, parse_endpoint
+from .mavwire.dialect import mavlink
+from .mavwire.fastpath import ID_ATTITUDE, ID_LPOS, decode_telemetry
+from .mavwire.parser import new_parser, parse_datagram
+from .mavwire.signing import SigningKeyError, parse_signing_key
+from .observer import KINDS as OBSERVER_KINDS
+from .offboard_core import END_MODES, OffboardCore
+from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml
+from .trajectories import KINDS as TRAJECTORY_KINDS, by_name as build_trajectory
 
-EXIT_OK, EXIT_USAGE, EXIT_VEHICLE = 0, 2, 3
+EXIT_OK, EXIT_VEHICLE = 0, 3
 SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
 PERIOD_PARAM = "QS_CTRL_MS"
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -126,24 +125,6 @@ def signing_key(text: str) -> bytes:
         raise ConfigError(str(exc)) from None
 
 
-def parse_endpoint(text: str) -> tuple[str, str, int]:
-    """'udpin:HOST:PORT' / 'udpout:HOST:PORT' -> (mode, host, port)."""
-    parts = text.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
-        raise ConfigError(f"--connect must be udpin:HOST:PORT or udpout:HOST:PORT, got {text!r}")
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise ConfigError(f"--connect: port must be a number, got {parts[2]!r}") from None
-    if not 0 <= port <= 65535:
-        raise ConfigError(f"--connect: port {port} out of range")
-    return parts[0], parts[1], port
-
-
-def build_trajectory(kind: str) -> Trajectory:
-    return {"helix": helix, "hover": hover, "figure8": figure8}[kind]()
-
-
 def load_config(args) -> tuple[Airframe, object]:
     """Airframe and CascadeConfig from --config plus the command-line choices."""
     data = load_toml(args.config) if args.config else {}
@@ -196,18 +177,14 @@ class OffboardDaemon:
         self.sock.setblocking(False)
         h, p = self.sock.getsockname()[:2]
         log(f"listening on {h}:{p}")  # port 0 in --connect: the one the system chose
-        self.mav = VerifyingMAVLink(None, args.source_system, args.source_component)
-        self.mav.robust_parsing = True
+        # With a key the vehicle signs everything it sends: unsigned or forged frames (spoofed
+        # telemetry, parameters, acks) are refused and counted in bad_packets.
+        self.mav = new_parser(args.source_system, args.source_component,
+                              signing_key(args.signing_key) if args.signing_key else None)
         self._fast = not args.signing_key  # signed frames need pymavlink's verification
-        if args.signing_key:
-            self._setup_signing(signing_key(args.signing_key))
         self.est_peer = None
         if args.estimates_to:
-            h, _, p = args.estimates_to.rpartition(":")
-            try:
-                self.est_peer = (h or "127.0.0.1", int(p))
-            except ValueError:
-                raise ConfigError(f"--estimates-to must be HOST:PORT, got {args.estimates_to!r}") from None
+            self.est_peer = parse_address(args.estimates_to, what="--estimates-to")
         self.target = args.target_system
         self.armed = False
         self.vehicle_failsafe = False
@@ -237,16 +214,6 @@ class OffboardDaemon:
         self.segments: list[dict] = []
 
     # -- wire -------------------------------------------------------------------------------
-    def _setup_signing(self, key: bytes) -> None:
-        s = self.mav.signing
-        s.secret_key = key
-        s.sign_outgoing = True
-        s.link_id = 0
-        # The vehicle signs everything it sends: unsigned or forged frames (spoofed telemetry,
-        # parameters, acks) are refused and counted in bad_packets.
-        s.allow_unsigned_callback = lambda _mav, _msgid: False
-        s.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
-
     def send(self, msg, to=None) -> None:
         dest = to or self.peer
         if dest is None:
@@ -274,19 +241,14 @@ class OffboardDaemon:
                     for mid, src, _comp, ms, v in frames:
                         self._telemetry(mid, src, ms, v, addr)
                     continue
-            m = self.mav  # one datagram = whole frames: never join garbage to the next one
-            m.buf = bytearray()
-            m.buf_index = 0
-            m.expected_length = mavlink.HEADER_LEN_V1 + 2
-            m.have_prefix_error = False
             try:
-                msgs = m.parse_buffer(data)
+                msgs, left = parse_datagram(self.mav, data)
             except Exception:  # noqa: BLE001 - a packet that does not parse is counted, not fatal
                 self.stats.bad_packets += 1
                 continue
-            if m.buf_len() > 0:
+            if left > 0:
                 self.stats.bad_packets += 1  # a truncated frame
-            for msg in msgs or ():
+            for msg in msgs:
                 self._dispatch(msg, addr)
 
     def _dispatch(self, m, addr) -> None:
@@ -342,7 +304,7 @@ class OffboardDaemon:
                 del self.stats.statustext[:100]
 
     def _telemetry(self, mid: int, src: int, ms: int, v: tuple, addr) -> None:
-        """A fast-path ATTITUDE / LOCAL_POSITION_NED (see telemetry_wire)."""
+        """A fast-path ATTITUDE / LOCAL_POSITION_NED (see mavwire.fastpath)."""
         if src != self.target or self.target == 0:
             if self.target != 0:
                 self.stats.foreign_messages += 1

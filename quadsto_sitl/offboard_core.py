@@ -31,10 +31,6 @@ END_MODES = ("hold", "land")
 IDLE = np.zeros(N_CONTROLS)
 
 
-class VelocityUnavailable(RuntimeError):
-    """The measured estimator needs telemetry velocities but the vehicle sends NaN."""
-
-
 @dataclass(frozen=True)
 class TelemetryBounds:
     """Magnitudes beyond which a sample is absurd and skipped."""

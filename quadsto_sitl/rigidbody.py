@@ -48,7 +48,8 @@ P_C, P_FMAX, P_TAU_M, P_JR, P_KT = 12, 13, 14, 15, 16
 N_PARAM = 17
 
 # Rotor thrust coefficient used only by the rotor gyroscopic term (N per (rad/s)^2):
-# 3.4 N hover thrust per rotor -> ~580 rad/s. Not an Airframe field (lead-owned).
+# 3.4 N hover thrust per rotor -> ~580 rad/s. Not an Airframe field: the paper's
+# Table 1 has no rotor data, and only this term needs it.
 DEFAULT_THRUST_COEFF = 1.0e-5
 
 

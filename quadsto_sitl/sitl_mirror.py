@@ -27,6 +27,8 @@ from .model import STATE_NAMES
 from .offboard_core import OffboardCore
 from .params import Airframe, ConfigError
 from .trajectories import Trajectory
+from vehicle.core import CoreConfig, VehicleCore
+from vehicle.params_table import ParamTable, default_specs
 
 SENSORS = ("full", "partial")
 
@@ -57,9 +59,6 @@ def float32_scales(scales: ActuationScales) -> ActuationScales:
 
 def make_vehicle(airframe: Airframe, setup: MirrorSetup):
     """The vehicle's per-step core configured as `quadsto-vehicle` configures it."""
-    from vehicle.core import CoreConfig, VehicleCore
-    from vehicle.params_table import ParamTable, default_specs
-
     cfg = CoreConfig(control_ms=setup.control_ms, physics_hz=setup.physics_hz,
                      sensors=setup.sensors)
     params = ParamTable(default_specs(airframe, 1, cfg.control_ms, cfg.physics_hz))

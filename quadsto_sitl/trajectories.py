@@ -73,6 +73,11 @@ def figure8(radius_m: float = 1.0, omega_rad_s: float = 0.5, altitude_m: float =
                       (0.0, 0.0, altitude_m))
 
 
+def by_name(kind: str) -> Trajectory:
+    """The default trajectory of a kind in KINDS (what the daemon and the report fly)."""
+    return {"helix": helix, "hover": hover, "figure8": figure8}[kind]()
+
+
 @njit(cache=True)
 def _sin3(a, w, t):
     s, c = math.sin(w * t), math.cos(w * t)

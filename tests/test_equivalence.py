@@ -13,7 +13,7 @@ from quadsto_sitl.params import load_airframe
 from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import helix
 
-from offboard_sitl import fly
+from gcs_tools.sitl import fly_daemon
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
@@ -33,8 +33,8 @@ def _digits(a: float, b: float) -> str:
 ])
 def test_sitl_flight_equals_offline_mirror(control_ms, physics_hz, sensors, extra):
     duration = 15.0 if control_ms == 1 else 10.0
-    doc, _, _, code = fly(("--control-ms", str(control_ms), "--physics-hz", str(physics_hz),
-                           "--sensors", sensors), ("--duration-s", str(duration), *extra))
+    doc, _, _, code = fly_daemon(("--control-ms", str(control_ms), "--physics-hz", str(physics_hz),
+                                  "--sensors", sensors), ("--duration-s", str(duration), *extra))
     assert code == 0 and doc["start_ms"] is not None
     cfg = CascadeConfig(estimator="measured" if "measured" in extra else "sto",
                         controller="stc" if "stc" in extra else "bsmc",

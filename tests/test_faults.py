@@ -24,7 +24,7 @@ from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import helix
 from vehicle.launch import Peer, launch_vehicle
 
-from offboard_sitl import VEHICLE_1KHZ, Relay, wait_for
+from gcs_tools.sitl import VEHICLE_1KHZ, wait_until
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_loss import lossy_flight  # noqa: E402  (one implementation: the benchmark's flight)
@@ -62,12 +62,12 @@ def test_daemon_killed_vehicle_fails_safe_and_lands_then_a_new_daemon_rearms():
     """Real time, 4 ms: SIGKILL the daemon in flight; COM_OF_LOSS_T = 1 s of simulated time."""
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "60",
                                         "--trajectory", "hover") as d1:
-        with Relay(d1.port) as relay, launch_vehicle(
+        with UdpProxy(("127.0.0.1", d1.port)) as relay, launch_vehicle(
                 "--clock", "realtime", "--control-ms", "4", "--sensors", "partial",
                 "--setpoint-timeout-s", "1.0", gcs_target=gcs.port,
-                offboard_target=relay.port) as v:
+                offboard_target=relay.listen_port) as v:
             log = GcsLog(gcs)
-            wait_for(lambda: _flying(d1), 60, "daemon never armed")
+            wait_until(lambda: _flying(d1), 60, "daemon never armed")
             # Up at the hover point (1 m): LOCAL_POSITION_NED z < -0.8.
             log.next("LOCAL_POSITION_NED", lambda m: m.z < -0.8, 30, "never climbed")
             os.kill(d1.pid, signal.SIGKILL)
@@ -87,7 +87,7 @@ def test_daemon_killed_vehicle_fails_safe_and_lands_then_a_new_daemon_rearms():
                      m.get_srcComponent() == 1, 5, "not disarmed after landing")
             # A new daemon on a new port: the relay now forwards to it.
             with launch_offboard("--json", "--duration-s", "3", "--trajectory", "hover") as d2:
-                relay.daemon = ("127.0.0.1", d2.port)
+                relay.peer_addr = ("127.0.0.1", d2.port)
                 log.seen("STATUSTEXT", lambda m: m.text == "Failsafe cleared by re-arm", 60,
                          "new daemon did not re-arm")
                 log.next("LOCAL_POSITION_NED", lambda m: m.z < -0.8, 30, "did not fly again")
@@ -109,7 +109,7 @@ def test_vehicle_killed_and_restarted_daemon_notices_and_follows_the_new_stream(
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "8") as d:
         v1 = launch_vehicle(*args, gcs_target=gcs.port, offboard_target=d.port)
         try:
-            wait_for(lambda: _flying(d), 60, "daemon never armed")
+            wait_until(lambda: _flying(d), 60, "daemon never armed")
             time.sleep(0.5)
             os.kill(v1.pid, signal.SIGKILL)
             v1.proc.wait(10)
@@ -117,7 +117,7 @@ def test_vehicle_killed_and_restarted_daemon_notices_and_follows_the_new_stream(
             v1.stop()
         time.sleep(1.0)  # > the daemon's telemetry timeout (0.5 s): a gap
         with launch_vehicle(*args, gcs_target=gcs.port, offboard_target=d.port) as v2:
-            wait_for(lambda: "telemetry back after" in d.stderr(), 30, "gap never noticed")
+            wait_until(lambda: "telemetry back after" in d.stderr(), 30, "gap never noticed")
             time.sleep(1.0)
             d.signal(signal.SIGTERM)
             doc = d.wait_json(30)

@@ -21,7 +21,7 @@ from quadsto_sitl.params import load_airframe
 from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import helix
 
-from offboard_sitl import VEHICLE_1KHZ, sitl, wait_for
+from gcs_tools.sitl import VEHICLE_1KHZ, daemon_and_vehicle, wait_until
 
 pytestmark = pytest.mark.sitl
 AF = load_airframe()
@@ -35,9 +35,9 @@ def _fuzz_flight(signed: bool) -> tuple[dict, dict, dict]:
     key = ("--signing-key", KEY) if signed else ()
     # Unsigned: hostile commands go to other systems (2..201, never 1 nor broadcast 0).
     vehicle_target = 1 if signed else 2
-    with sitl((*VEHICLE_1KHZ, "--sensors", "partial", *key),
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial", *key),
               ("--duration-s", f"{DURATION_S:g}", *key)) as (d, v, _gcs):
-        wait_for(lambda: any("armed: flying" in x for x in d.err_lines), 60, "never armed")
+        wait_until(lambda: any("armed: flying" in x for x in d.err_lines), 60, "never armed")
         daemon = ("127.0.0.1", d.port)
         jobs = [(v.offboard_addr, 11, vehicle_target), (v.gcs_addr, 12, vehicle_target),
                 (daemon, 13, 1), (daemon, 14, 1)]

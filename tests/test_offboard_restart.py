@@ -20,7 +20,7 @@ from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import hover
 from vehicle.launch import Peer, launch_vehicle
 
-from offboard_sitl import VEHICLE_1KHZ
+from gcs_tools.sitl import VEHICLE_1KHZ
 
 pytestmark = pytest.mark.sitl
 ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED

@@ -14,7 +14,8 @@ from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import helix
 from vehicle.launch import Peer, setpoint_message
 
-from offboard_sitl import VEHICLE_1KHZ, Relay, fly, sitl, wait_for
+from gcs_tools.sitl import VEHICLE_1KHZ, daemon_and_vehicle, fly_daemon, wait_until
+from gcs_tools.udp_proxy import UdpProxy
 from vehicle.launch import launch_vehicle
 
 pytestmark = [pytest.mark.sitl]
@@ -28,8 +29,8 @@ def _armed(d):
 
 
 def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
-    with sitl((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
-        wait_for(lambda: _armed(d), 60, "daemon never armed")
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
+        wait_until(lambda: _armed(d), 60, "daemon never armed")
         time.sleep(0.5)
         os.kill(v.pid, signal.SIGSTOP)  # no telemetry for 1 s of wall time
         try:
@@ -49,17 +50,17 @@ def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
 def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises():
     """Real time, 4 ms: the link is cut for 1.5 s (> COM_OF_LOSS_T = 1 s) in both directions."""
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "5", "--trajectory", "hover") as d:
-        with Relay(d.port) as relay, launch_vehicle(
+        with UdpProxy(("127.0.0.1", d.port)) as relay, launch_vehicle(
                 "--clock", "realtime", "--control-ms", "4", "--sensors", "partial",
-                gcs_target=gcs.port, offboard_target=relay.port) as v:
-            wait_for(lambda: _armed(d), 60, "daemon never armed")
+                gcs_target=gcs.port, offboard_target=relay.listen_port) as v:
+            wait_until(lambda: _armed(d), 60, "daemon never armed")
             time.sleep(1.5)
             relay.cut.set()
             time.sleep(1.5)
             relay.cut.clear()
             doc = d.wait_json(60)
             stats = v.stop()
-    assert relay.dropped > 300
+    assert relay.stats.dropped_cut > 300
     assert doc["telemetry_gaps"] == 1 and doc["resyncs"] == 1
     assert 300 <= doc["telemetry_lost"] <= 420  # ~1.5 s of 4 ms samples
     assert doc["setpoints_sent"] == doc["telemetry_received"]  # nothing sent into the gap
@@ -70,8 +71,8 @@ def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises(
 
 
 def test_garbage_and_foreign_traffic_are_counted_and_harmless():
-    with sitl((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
-        wait_for(lambda: _armed(d), 60, "daemon never armed")
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
+        wait_until(lambda: _armed(d), 60, "daemon never armed")
         with Peer(sysid=7, compid=1) as intruder:
             addr = ("127.0.0.1", d.port)
             for i in range(20):
@@ -91,8 +92,8 @@ def test_garbage_and_foreign_traffic_are_counted_and_harmless():
 @pytest.mark.parametrize("sig, disarm", [(signal.SIGTERM, True), (signal.SIGINT, False)])
 def test_signals_end_cleanly(sig, disarm):
     extra = ("--disarm-at-exit",) if disarm else ()
-    with sitl((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "60", *extra)) as (d, v, _):
-        wait_for(lambda: _armed(d), 60, "daemon never armed")
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "60", *extra)) as (d, v, _):
+        wait_until(lambda: _armed(d), 60, "daemon never armed")
         time.sleep(1.0)
         d.signal(sig)
         doc = d.wait_json(30)
@@ -104,19 +105,19 @@ def test_signals_end_cleanly(sig, disarm):
 
 
 def test_signing_both_sides_flies_and_unsigned_daemon_cannot_arm():
-    doc, stats, _, code = fly((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", KEY),
+    doc, stats, _, code = fly_daemon((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", KEY),
                               ("--duration-s", "2", "--trajectory", "hover", "--signing-key", KEY))
     assert code == 0 and doc["steps"] == 2000
     assert stats["counters"]["setpoint_accepted"] >= 2000
     assert stats["counters"].get("unsigned_rejected", 0) == 0
-    doc, stats, err, code = fly((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", KEY),
+    doc, stats, err, code = fly_daemon((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", KEY),
                                 ("--duration-s", "2", "--arm-timeout-s", "1.5"), timeout_s=60)
     assert code == 3 and "arm" in doc["error"]
     assert stats["counters"]["unsigned_rejected"] > 0 and not stats["armed"]
 
 
 def test_land_at_end_lands_and_disarms():
-    doc, stats, err, code = fly((*VEHICLE_1KHZ, "--sensors", "partial"),
+    doc, stats, err, code = fly_daemon((*VEHICLE_1KHZ, "--sensors", "partial"),
                                 ("--trajectory", "hover", "--duration-s", "3", "--land-at-end"))
     assert code == 0 and "disarmed" in err
     assert not stats["armed"] and stats["failsafe"] is None

@@ -11,7 +11,7 @@ import pytest
 
 from vehicle.launch import Peer
 
-from offboard_sitl import VEHICLE_1KHZ, fly, sitl
+from gcs_tools.sitl import VEHICLE_1KHZ, daemon_and_vehicle, fly_daemon
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
@@ -39,7 +39,7 @@ def _common_checks(doc, stats):
 def sto_flight(tmp_path_factory):
     log = tmp_path_factory.mktemp("off") / "run.csv"
     with Peer() as est:
-        with sitl((*VEHICLE_1KHZ, "--sensors", "partial"),
+        with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"),
                   ("--estimator", "sto", "--log", str(log), "--estimates-to",
                    f"127.0.0.1:{est.port}")) as (d, v, _):
             doc = d.wait_json(180)
@@ -82,7 +82,7 @@ def test_estimates_published_on_mavlink_and_in_the_log(sto_flight):
 
 
 def test_measured_velocities_helix():
-    doc, stats, _, code = fly((*VEHICLE_1KHZ, "--sensors", "full"), ("--estimator", "measured"))
+    doc, stats, _, code = fly_daemon((*VEHICLE_1KHZ, "--sensors", "full"), ("--estimator", "measured"))
     _report("measured, --sensors full", doc)
     assert code == 0
     _common_checks(doc, stats)
@@ -90,7 +90,7 @@ def test_measured_velocities_helix():
 
 
 def test_stc_helix():
-    doc, stats, _, code = fly((*VEHICLE_1KHZ, "--sensors", "partial"), ("--controller", "stc"))
+    doc, stats, _, code = fly_daemon((*VEHICLE_1KHZ, "--sensors", "partial"), ("--controller", "stc"))
     _report("STC + STO, --sensors partial", doc)
     assert code == 0
     _common_checks(doc, stats)
@@ -98,7 +98,7 @@ def test_stc_helix():
 
 
 def test_measured_estimator_refuses_nan_velocities():
-    doc, stats, err, code = fly((*VEHICLE_1KHZ, "--sensors", "partial"),
+    doc, stats, err, code = fly_daemon((*VEHICLE_1KHZ, "--sensors", "partial"),
                                 ("--estimator", "measured", "--duration-s", "2"), timeout_s=60)
     assert code == 3
     assert "NaN" in doc["error"] and "--sensors partial" in doc["error"]

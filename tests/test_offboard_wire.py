@@ -8,7 +8,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from quadsto_sitl.telemetry_wire import decode_telemetry  # noqa: E402
+from quadsto_sitl.mavwire.fastpath import decode_telemetry  # noqa: E402
 
 
 def _pair(mav, ms, att, lpos):

@@ -19,8 +19,9 @@ from pymavlink.dialects.v20 import common as m2  # noqa: E402
 
 from gcs_tools import report  # noqa: E402
 from gcs_tools.cli import main as gcs_main  # noqa: E402
-from gcs_tools.tlog import TlogError, TlogStats, TlogWriter, iter_tlog, load_flight  # noqa: E402
+from gcs_tools.tlog import load_flight  # noqa: E402
 from quadsto_sitl import frames  # noqa: E402
+from quadsto_sitl.mavwire.tlog import TlogError, TlogStats, TlogWriter, iter_tlog  # noqa: E402
 from quadsto_sitl.metrics import tracking_metrics  # noqa: E402
 from quadsto_sitl.procs import stop_process  # noqa: E402
 from quadsto_sitl.trajectories import Trajectory  # noqa: E402

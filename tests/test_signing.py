@@ -29,7 +29,7 @@ from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror  # noqa: E402
 from quadsto_sitl.trajectories import helix  # noqa: E402
 from vehicle.launch import Peer, drive_lockstep, launch_vehicle, setpoint_message  # noqa: E402
 
-from offboard_sitl import VEHICLE_1KHZ, sitl, wait_for  # noqa: E402
+from gcs_tools.sitl import VEHICLE_1KHZ, daemon_and_vehicle, wait_until  # noqa: E402
 
 pytestmark = pytest.mark.sitl
 AF = load_airframe()
@@ -62,7 +62,7 @@ def test_key_is_never_logged(tmp_path):
     keyfile.write_text(KEY.hex() + "\n")
     tlog, stats_file = tmp_path / "v.tlog", tmp_path / "stats.json"
     with Peer(signing_key=WRONG) as forger:
-        with sitl((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", str(keyfile),
+        with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial", "--signing-key", str(keyfile),
                    "--tlog", str(tlog), "--stats-file", str(stats_file)),
                   ("--duration-s", "1", "--trajectory", "hover", "--signing-key", KEY.hex())
                   ) as (d, v, gcs):
@@ -243,9 +243,9 @@ def _run_attacker(gcs_port: int, victim_port: int, n_max: int, t_max_s: float,
 
 def _attacked_flight(signing: bool, mode: str = "setpoints") -> tuple[dict, dict, dict]:
     key = ("--signing-key", KEY.hex()) if signing else ()
-    with sitl((*VEHICLE_1KHZ, "--sensors", "partial", *key), ("--duration-s", "6", *key)
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial", *key), ("--duration-s", "6", *key)
               ) as (d, v, _gcs):
-        wait_for(lambda: any("armed: flying" in x for x in d.err_lines), 60, "never armed")
+        wait_until(lambda: any("armed: flying" in x for x in d.err_lines), 60, "never armed")
         victim = v.offboard_addr[1] if mode == "setpoints" else d.port
         att = _run_attacker(v.gcs_addr[1], victim, 60_000, 20.0, mode)
         try:

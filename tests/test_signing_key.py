@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from quadsto_sitl.signing import SigningKeyError, parse_signing_key
+from quadsto_sitl.mavwire.signing import SigningKeyError, parse_signing_key
 
 KEY = bytes(range(32))
 

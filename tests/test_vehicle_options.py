@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from quadsto_sitl.params import ConfigError  # noqa: E402
 from vehicle.cli import build_parser, config_from_args  # noqa: E402
-from vehicle.config import VehicleConfig, parse_address  # noqa: E402
+from quadsto_sitl.mavwire.address import parse_address  # noqa: E402
+from vehicle.config import VehicleConfig  # noqa: E402
 from vehicle.launch import Peer, drive_lockstep, launch_vehicle  # noqa: E402
 
 

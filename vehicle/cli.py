@@ -13,11 +13,12 @@ import math
 import sys
 import traceback
 
+from quadsto_sitl.mavwire.address import parse_address
+from quadsto_sitl.mavwire.signing import parse_signing_key
 from quadsto_sitl.params import ConfigError, load_airframe
 
-from .config import VehicleConfig, parse_address
+from .config import VehicleConfig
 from .core import CoreConfig
-from .link import parse_key
 from .telemetry import Home
 
 
@@ -83,7 +84,7 @@ def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
     key = None
     if ns.signing_key:
         try:
-            key = parse_key(ns.signing_key)
+            key = parse_signing_key(ns.signing_key)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
     addr = lambda v: None if v is None else parse_address(v)  # noqa: E731

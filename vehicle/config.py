@@ -18,20 +18,6 @@ from .telemetry import Home
 Address = tuple[str, int]
 
 
-def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
-    """'host:port', ':port' or 'port' -> (host, port)."""
-    host, sep, port = text.rpartition(":")
-    if not sep:
-        host, port = default_host, text
-    try:
-        p = int(port)
-    except ValueError:
-        raise ConfigError(f"address {text!r}: port must be a number") from None
-    if not 0 <= p <= 65535:
-        raise ConfigError(f"address {text!r}: port out of range")
-    return (host or default_host, p)
-
-
 @dataclass(frozen=True)
 class VehicleConfig:
     instance: int = 0

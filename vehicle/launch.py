@@ -22,10 +22,9 @@ import threading
 import time
 from collections import deque
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-
-from quadsto_sitl.procs import stop_process  # noqa: E402
+from quadsto_sitl.mavwire.dialect import mavlink
+from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
+from quadsto_sitl.procs import stop_process
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -151,12 +150,7 @@ class Peer:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         self.sock.bind(("127.0.0.1", 0))
         self.port = self.sock.getsockname()[1]
-        self.mav = mavlink.MAVLink(None, sysid, compid)
-        self.mav.robust_parsing = True
-        if signing_key is not None:
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+        self.mav = new_parser(sysid, compid, signing_key)
         self.received: deque = deque(maxlen=20000)  # recent history for seen_or_recv
 
     def send_to(self, addr, msg) -> bytes:
@@ -173,10 +167,7 @@ class Peer:
             data, _ = self.sock.recvfrom(65535)
         except (socket.timeout, BlockingIOError):
             return []
-        m = self.mav
-        m.buf, m.buf_index = bytearray(), 0
-        m.expected_length = mavlink.HEADER_LEN_V1 + 2
-        msgs = [x for x in (m.parse_buffer(data) or []) if x.get_type() != "BAD_DATA"]
+        msgs = [x for x in parse_datagram(self.mav, data)[0] if x.get_type() != "BAD_DATA"]
         self.received.extend(msgs)
         return msgs
 

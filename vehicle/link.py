@@ -13,62 +13,20 @@ The link answers its configured target and, if a peer talks to it from another a
 
 from __future__ import annotations
 
-import hashlib
 import os
 import socket
 import time
-from collections import deque
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from quadsto_sitl.mavwire.dialect import MsgId, mavlink
+from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
+from quadsto_sitl.mavwire.tlog import TlogWriter
 
-from quadsto_sitl.signing import parse_signing_key  # noqa: E402
+from .counters import Counters
 
-from .counters import Counters  # noqa: E402
-from .tlog import TlogWriter  # noqa: E402
-
-SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z
 # With a key, these may still arrive unsigned; commands, setpoints and PARAM_SET may not.
-UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PING,
-                         mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
-                         mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
-                         mavlink.MAVLINK_MSG_ID_REQUEST_DATA_STREAM,
-                         mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
-                         mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
-
-
-class VerifyingMAVLink(mavlink.MAVLink):
-    """pymavlink's parser, except that a packet failing the signature check does not move its
-    stream's timestamp (pymavlink stores it before comparing signatures, so a forged packet
-    with a future timestamp would lock the real sender out). Each failure is classified in
-    ``signature_failures`` ("replayed": the signature is right, the timestamp old;
-    "bad_signature": wrong key or tampered), in order, for the link to count (a bounded deque:
-    a user that never reads it keeps only the latest 64). The offboard daemon uses it too."""
-
-    def __init__(self, *args, **kw) -> None:
-        super().__init__(*args, **kw)
-        self.signature_failures: deque[str] = deque(maxlen=64)
-
-    def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 (pymavlink's)
-        key = (msgbuf[-13], srcSystem, srcComponent)
-        stamps = self.signing.stream_timestamps
-        before = stamps.get(key)
-        ok = super().check_signature(msgbuf, srcSystem, srcComponent)
-        if not ok:
-            if before is None:
-                stamps.pop(key, None)
-            else:
-                stamps[key] = before
-            h = hashlib.sha256(self.signing.secret_key)
-            h.update(msgbuf[:-6])
-            genuine = h.digest()[:6] == bytes(msgbuf[-6:])
-            self.signature_failures.append("replayed" if genuine else "bad_signature")
-        return ok
-
-
-def parse_key(text: str) -> bytes:
-    """The vehicle's --signing-key (see quadsto_sitl.signing)."""
-    return parse_signing_key(text)
+UNSIGNED_OK = frozenset({MsgId.HEARTBEAT, MsgId.PING, MsgId.PARAM_REQUEST_LIST,
+                         MsgId.PARAM_REQUEST_READ, MsgId.REQUEST_DATA_STREAM,
+                         MsgId.FILE_TRANSFER_PROTOCOL, MsgId.RADIO_STATUS})
 
 
 class Link:
@@ -97,16 +55,8 @@ class Link:
             pass
         self.sock.bind((bind[0], int(bind[1])))
         self.sock.setblocking(False)
-        self.mav = VerifyingMAVLink(None, sysid, compid)
-        self.mav.robust_parsing = True
+        self.mav = new_parser(sysid, compid, signing_key, link_id, UNSIGNED_OK)
         self.signed = signing_key is not None
-        if signing_key is not None:
-            s = self.mav.signing
-            s.secret_key = signing_key
-            s.sign_outgoing = True
-            s.link_id = link_id
-            s.timestamp = int((time.time() - SIGNING_EPOCH_S) * 100_000)
-            s.allow_unsigned_callback = lambda _mav, msgid: msgid in UNSIGNED_OK
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -139,7 +89,7 @@ class Link:
         if self.last_sender is not None and self.last_sender != self.target:
             self._sendto(buf, self.last_sender)
         if self.tlog is not None:
-            self.tlog.write(buf)
+            self.tlog.write_frame(buf)
         return buf
 
     def _sendto(self, buf: bytes, addr) -> None:
@@ -178,18 +128,13 @@ class Link:
 
     def _parse(self, data: bytes, addr, out: list) -> None:
         m = self.mav
-        m.buf = bytearray()  # one datagram = whole frames; never join two datagrams
-        m.buf_index = 0
-        m.expected_length = mavlink.HEADER_LEN_V1 + 2
-        m.have_prefix_error = False
-        m.signature_failures.clear()
         try:
-            msgs = m.parse_buffer(data) or []
+            msgs, left = parse_datagram(m, data)
         except Exception as exc:  # robust parsing should not raise; count it if it does
             self.counters.note("malformed", f"{self.name}: {exc}")
             return
-        if m.buf_len() > 0:
-            self.counters.note("malformed", f"{self.name}: truncated frame ({m.buf_len()} bytes)")
+        if left > 0:
+            self.counters.note("malformed", f"{self.name}: truncated frame ({left} bytes)")
         good = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
@@ -209,7 +154,7 @@ class Link:
                 self.counters.note("malformed", f"{self.name}: unknown message id")
                 continue
             if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf())
+                self.tlog.write_frame(msg.get_msgbuf())
             if msg.get_msgbuf()[0] == mavlink.PROTOCOL_MARKER_V1:
                 self.counters.note("mavlink1", f"{self.name}: {msg.get_type()} as MAVLink 1")
                 continue

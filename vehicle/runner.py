@@ -17,6 +17,7 @@ import sys
 import time
 from typing import TextIO
 
+from quadsto_sitl.mavwire.tlog import TlogWriter
 from quadsto_sitl.params import Airframe
 
 from . import telemetry as tm
@@ -29,7 +30,6 @@ from .link import Link
 from .params_table import (DEFAULT_GCS_RATES_HZ, FS_DISARM, FS_LAND, STREAM_PARAMS, ParamTable,
                            default_specs)
 from .streams import EXTENDED_SYS_STATE, HEARTBEAT, SYS_STATUS, StreamScheduler
-from .tlog import TlogWriter
 
 MAX_POLL_S = 0.05
 REJECT_COUNTERS = ("malformed", "mavlink1", "other_target", "bad_signature",

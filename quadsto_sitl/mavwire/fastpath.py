@@ -9,14 +9,12 @@ trailing-zero truncation of MAVLink 2 payloads undone the same way.
 
 from __future__ import annotations
 
-import os
 import struct
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from .dialect import MsgId, mavlink
 
-ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
-ID_LPOS = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+ID_ATTITUDE = MsgId.ATTITUDE
+ID_LPOS = MsgId.LOCAL_POSITION_NED
 _BODY = struct.Struct("<Iffffff")  # both messages: time_boot_ms + six float32
 _CRC_EXTRA = {ID_ATTITUDE: bytes([mavlink.MAVLink_attitude_message.crc_extra]),
               ID_LPOS: bytes([mavlink.MAVLink_local_position_ned_message.crc_extra])}
