@@ -1,15 +1,18 @@
 """The `quadsto-sitl` command: offline simulation, the paper reproduction, the offboard
-daemon and the demo. Errors in what the user gave print one line and exit 2, no traceback."""
+daemon and the demo. Errors in what the user gave print one line and exit 2, no traceback.
+
+Only the chosen sub-command's module is imported (``--help`` loads no numerics)."""
 
 from __future__ import annotations
 
 import argparse
+import gc
+import importlib
 import json
 import sys
 from pathlib import Path
 
-from .offboard import add_offboard_parser
-from .params import ConfigError
+from .errors import ConfigError, DisturbanceError
 
 EXIT_USAGE = 2
 
@@ -30,28 +33,6 @@ def _add_paper(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write report.md and the PNG figures 2-16")
     p.set_defaults(func=cmd_paper)
-
-
-def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="fly the helix with vehicle, daemon and Zenoh "
-                                    "disturbances as real processes; write a run folder")
-    p.add_argument("--realtime", action="store_true",
-                   help="pace the vehicle to the wall clock and relay it to UDP 14550 "
-                        "(QGroundControl, MAVProxy) to watch")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="run folder (default runs/demo-YYYYmmdd-HHMMSS)")
-    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    p.add_argument("--duration-s", type=float, default=15.0, help="helix length (default 15 s)")
-    p.add_argument("--no-disturbance", action="store_true", help="fly case 2 conditions instead")
-    p.set_defaults(func=cmd_demo)
-
-
-def cmd_demo(args) -> int:
-    # Loaded when run: the demo pulls in the ground-station side (Zenoh, matplotlib), which
-    # the other sub-commands, the daemon above all, should not pay for at start.
-    from .demo import run_demo
-
-    return run_demo(args)
 
 
 def cmd_simulate(args) -> int:
@@ -155,23 +136,47 @@ def cmd_paper(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+# Sub-commands defined in other modules: name -> (module, function adding its parser, help).
+# The module is imported only when its sub-command is the one given.
+EXTERNAL: dict[str, tuple[str, str, str]] = {
+    "offboard": ("quadsto_sitl.offboard", "add_offboard_parser",
+                 "fly a vehicle over MAVLink with the STO + BSMC cascade"),
+    "demo": ("quadsto_sitl.demo", "add_demo_parser",
+             "fly the helix with vehicle, daemon and Zenoh disturbances as real processes; "
+             "write a run folder"),
+    "fleet": ("quadsto_sitl.fleet", "add_fleet_parser",
+              "fly N vehicles + N offboard daemons (PX4 multi-instance ports), one GCS sees "
+              "them all"),
+}
+
+
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    """The parser; of EXTERNAL, only `selected`'s module is imported (all of them when None)."""
     parser = argparse.ArgumentParser(prog="quadsto-sitl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_paper(sub)
-    add_offboard_parser(sub)
-    _add_demo(sub)
+    for name, (module, fn, help_text) in EXTERNAL.items():
+        if selected is not None and name != selected:
+            sub.add_parser(name, help=help_text)
+            continue
+        getattr(importlib.import_module(module), fn)(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .disturbances import DisturbanceError
-
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    as_program = argv is None
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(first if first in EXTERNAL else "").parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        if as_program:
+            # The process ends next: without this the interpreter's last collections walk
+            # numba's and numpy's ~10^6 objects (0.1-0.3 s of `simulate`). Not done when
+            # called as a function, where later collections must still see those objects.
+            gc.freeze()
+        return code
     except (ConfigError, DisturbanceError) as exc:
         print(f"quadsto-sitl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

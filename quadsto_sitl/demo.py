@@ -33,6 +33,20 @@ EXIT_OK, EXIT_FAILED = 0, 1
 GCS_WATCH_ADDR = ("127.0.0.1", 14550)
 
 
+def add_demo_parser(subparsers) -> None:
+    p = subparsers.add_parser("demo", help="fly the helix with vehicle, daemon and Zenoh "
+                                           "disturbances as real processes; write a run folder")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the vehicle to the wall clock and relay it to UDP 14550 "
+                        "(QGroundControl, MAVProxy) to watch")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="run folder (default runs/demo-YYYYmmdd-HHMMSS)")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.add_argument("--duration-s", type=float, default=15.0, help="helix length (default 15 s)")
+    p.add_argument("--no-disturbance", action="store_true", help="fly case 2 conditions instead")
+    p.set_defaults(func=run_demo)
+
+
 def _watch_hint(con) -> None:
     con.print("[bold]Watch it live[/] (the GCS link is relayed to UDP 127.0.0.1:14550):\n"
               "  QGroundControl: start it; it listens on UDP 14550 and shows the vehicle\n"
@@ -57,7 +71,7 @@ def _progress_until_done(con, duration_s: float, quiet: bool):
 
 
 def run_demo(args) -> int:
-    """`quadsto-sitl demo` (options: quadsto_sitl.cli); returns the exit code."""
+    """`quadsto-sitl demo`; returns the exit code."""
     if not (0 < args.duration_s <= 120):
         raise ConfigError("--duration-s must be in (0, 120] s")
     con = Console(stderr=args.json)

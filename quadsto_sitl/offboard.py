@@ -118,7 +118,7 @@ def add_offboard_parser(subparsers) -> None:
 
 
 def signing_key(text: str) -> bytes:
-    """The daemon's --signing-key (see quadsto_sitl.signing), as a configuration error if bad."""
+    """The daemon's --signing-key (see quadsto_sitl.mavwire.signing), as a configuration error if bad."""
     try:
         return parse_signing_key(text)
     except SigningKeyError as exc:

@@ -39,6 +39,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from quadsto_sitl.mavwire.signing import signing_timestamp  # noqa: E402
 from vehicle.launch import Peer, launch_vehicle  # noqa: E402
 
 KEY = hashlib.sha256(b"resource bounds").digest()
@@ -124,7 +125,7 @@ def test_daemon_structures_stay_bounded_under_a_spoofed_flood(signed):
         if signed:
             spoof.signing.secret_key = KEY
             spoof.signing.sign_outgoing = True
-            spoof.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+            spoof.signing.timestamp = signing_timestamp()
         n = 5000
         frames = [mavlink.MAVLink_param_value_message(f"X{i:06d}".encode(), 1.0, 9, n, i
                                                       ).pack(spoof) for i in range(n)]
@@ -138,7 +139,7 @@ def test_daemon_structures_stay_bounded_under_a_spoofed_flood(signed):
             forger = mavlink.MAVLink(None, 0, 0)
             forger.signing.secret_key = bytes(32)
             forger.signing.sign_outgoing = True
-            forger.signing.timestamp = int((time.time() - 1420070400) * 100_000) + 10**9
+            forger.signing.timestamp = signing_timestamp() + 10**9
             forged = []
             for i in range(n):
                 forger.srcSystem, forger.srcComponent = 2 + i % 250, i // 250

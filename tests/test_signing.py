@@ -24,6 +24,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from quadsto_sitl.cascade import CascadeConfig  # noqa: E402
+from quadsto_sitl.mavwire.signing import signing_timestamp  # noqa: E402
 from quadsto_sitl.params import load_airframe  # noqa: E402
 from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror  # noqa: E402
 from quadsto_sitl.trajectories import helix  # noqa: E402
@@ -194,7 +195,7 @@ ATTACKER = textwrap.dedent("""
     forged = mavlink.MAVLink(None, *ident)
     forged.signing.secret_key = bytes(range(32))
     forged.signing.sign_outgoing = True
-    forged.signing.timestamp = int((time.time() - 1420070400) * 100_000) + 10**9
+    forged.signing.timestamp = signing_timestamp() + 10**9
     sent = {"unsigned": 0, "wrong_key": 0, "heartbeats": 0}
     latest_ms, t_end, n = 0, time.monotonic() + t_max, 0
     next_hb = 0.0

@@ -13,13 +13,10 @@ import math
 import sys
 import traceback
 
-from quadsto_sitl.mavwire.address import parse_address
-from quadsto_sitl.mavwire.signing import parse_signing_key
-from quadsto_sitl.params import ConfigError, load_airframe
+from quadsto_sitl.errors import ConfigError
 
-from .config import VehicleConfig
-from .core import CoreConfig
-from .telemetry import Home
+# The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
+# so that ``quadsto-vehicle --help`` is quick.
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--offboard-bind", metavar="HOST:PORT",
       help="offboard link local address (default 127.0.0.1:14580+i)")
     a("--offboard-target", metavar="HOST:PORT", help="controller (default 127.0.0.1:14540+i)")
+    a("--bind-all", action="store_true",
+      help="bind the default local ports on all interfaces (0.0.0.0), for a GCS on another host")
     a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL)")
     a("--setpoint-timeout-s", type=float, default=1.0, help="setpoint loss timeout (sim time)")
     a("--failsafe", choices=("land", "disarm"), default="land", help="action on setpoint loss")
@@ -65,7 +64,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
+def config_from_args(ns: argparse.Namespace):
+    """The VehicleConfig the options describe (ConfigError if they are wrong)."""
+    from quadsto_sitl.mavwire.address import parse_address
+    from quadsto_sitl.mavwire.signing import parse_signing_key
+
+    from .config import VehicleConfig
+    from .core import CoreConfig
+    from .telemetry import Home
+
     core = CoreConfig(control_ms=ns.control_ms, physics_hz=ns.physics_hz, sensors=ns.sensors,
                       noise_seed=ns.seed, noise_attitude_rad=ns.noise_attitude_rad,
                       noise_rate_radps=ns.noise_rate_radps, noise_position_m=ns.noise_position_m,
@@ -96,12 +103,14 @@ def config_from_args(ns: argparse.Namespace) -> VehicleConfig:
         zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
         vehicle_name=ns.vehicle_name, disturbance_bounds_path=ns.disturbance_bounds, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
         failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
-        max_wall_s=ns.max_wall_s)
+        max_wall_s=ns.max_wall_s, bind_host="0.0.0.0" if ns.bind_all else "127.0.0.1")
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
     try:
+        from quadsto_sitl.params import load_airframe
+
         cfg = config_from_args(ns)
         airframe = load_airframe(cfg.airframe_path)
         if cfg.disturbance_bounds_path is not None:

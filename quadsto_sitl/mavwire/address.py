@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..params import ConfigError
+from ..errors import ConfigError
 
 __all__ = ["AddressError", "parse_address", "parse_endpoint", "ENDPOINT_MODES"]
 
