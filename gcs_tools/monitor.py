@@ -29,8 +29,9 @@ from rich.live import Live  # noqa: E402
 from rich.panel import Panel  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from .monitor_state import MonitorState  # noqa: E402
 from quadsto_sitl.mavwire.tlog import TlogError, iter_tlog  # noqa: E402
+
+from .monitor_state import MonitorState  # noqa: E402
 
 __all__ = ["render", "add_arguments", "run"]
 
