@@ -41,7 +41,7 @@ CATEGORIES = (
     ("mavlink parse", ("parse_buffer", "parse_char", "decode", "__callbacks", "check_signature",
                        "link.py", "unpack", "mavwire")),
     ("mavlink pack", ("(pack)", "(_pack)", "_encode", "sign_packet", "crc")),
-    ("numerics: kernels + their wrappers", ("cascade", "rigidbody", "actuation", "offboard_core",
+    ("numerics: kernels + their wrappers", ("cascade", "rigidbody", "actuation", "offboard/core",
                                             "frames", "core.py", "disturbances", "numba")),
 )
 REST = "rest of the loop (Python glue)"

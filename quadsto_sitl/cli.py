@@ -139,7 +139,7 @@ def cmd_paper(args) -> int:
 # Sub-commands defined in other modules: name -> (module, function adding its parser, help).
 # The module is imported only when its sub-command is the one given.
 EXTERNAL: dict[str, tuple[str, str, str]] = {
-    "offboard": ("quadsto_sitl.offboard", "add_offboard_parser",
+    "offboard": ("quadsto_sitl.offboard.shell", "add_offboard_parser",
                  "fly a vehicle over MAVLink with the STO + BSMC cascade"),
     "demo": ("quadsto_sitl.demo", "add_demo_parser",
              "fly the helix with vehicle, daemon and Zenoh disturbances as real processes; "

@@ -24,7 +24,7 @@ import numpy as np
 from .actuation import ActuationScales
 from .cascade import CascadeConfig
 from .model import STATE_NAMES
-from .offboard_core import OffboardCore
+from .offboard.core import OffboardCore
 from .params import Airframe, ConfigError
 from .trajectories import Trajectory
 from vehicle.core import CoreConfig, VehicleCore

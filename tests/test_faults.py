@@ -161,27 +161,26 @@ def test_real_time_flight_degrades_with_loss_but_flies():
 
 def test_daemon_survives_estimates_beyond_float32():
     """Found by bench_loss at 50 % loss: a diverged STO estimate (finite, > 3.4e38) made the
-    DEBUG_FLOAT_ARRAY pack raise OverflowError and killed the daemon in flight."""
+    DEBUG_FLOAT_ARRAY pack raise OverflowError and killed the daemon in flight. The daemon's
+    payload goes out through its shell (udpout to a peer) and is read back."""
     import types
 
     import numpy as np
 
-    from quadsto_sitl.cli import build_parser
-    from quadsto_sitl.offboard import OffboardDaemon, load_config
+    from quadsto_sitl.offboard import events as ev
+    from quadsto_sitl.offboard.config import DaemonConfig
+    from quadsto_sitl.offboard.shell import OffboardShell
+    from quadsto_sitl.offboard.supervisor import estimates_payload
 
-    args = build_parser().parse_args(["offboard", "--connect", "udpin:127.0.0.1:0"])
-    airframe, cfg = load_config(args)
-    d = OffboardDaemon(args, airframe, cfg)
+    huge = np.full(6, 1e300)
+    core = types.SimpleNamespace(velocity_estimate=huge, position_estimate=-huge,
+                                 reference=np.zeros(6), y=np.full(6, np.nan))
     with Peer() as peer:
+        shell = OffboardShell(DaemonConfig(connect=f"udpout:127.0.0.1:{peer.port}"))
         try:
-            d.peer, d._est_every = ("127.0.0.1", peer.port), 1
-            huge = np.full(6, 1e300)
-            core = types.SimpleNamespace(counters=types.SimpleNamespace(accepted=1),
-                                         velocity_estimate=huge, position_estimate=-huge,
-                                         reference=np.zeros(6), y=np.full(6, np.nan))
-            d._publish(5, core)
+            shell.execute([ev.Estimates(5, estimates_payload(core))])
             msg = peer.recv("DEBUG_FLOAT_ARRAY", 2.0)
         finally:
-            d.close()
+            shell.close()
     assert msg is not None and msg.data[0] == math.inf and msg.data[6] == -math.inf
-    assert math.isnan(msg.data[18]) and d.stats.estimates_sent == 1
+    assert math.isnan(msg.data[18]) and msg.time_usec == 5000

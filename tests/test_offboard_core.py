@@ -7,7 +7,7 @@ import pytest
 
 from quadsto_sitl.actuation import ActuationScales
 from quadsto_sitl.cascade import CascadeConfig
-from quadsto_sitl.offboard_core import OffboardCore, TelemetryBounds
+from quadsto_sitl.offboard.core import OffboardCore, TelemetryBounds
 from quadsto_sitl.params import ConfigError, load_airframe
 from quadsto_sitl.sitl_mirror import MirrorSetup, float32_scales, make_vehicle, run_mirror
 from quadsto_sitl.trajectories import helix, hover

@@ -1,7 +1,8 @@
 """The daemon's --log CSV is written as the flight goes: one row per control step, none in memory.
 
-In-process: a real OffboardDaemon and OffboardCore fed telemetry samples through the daemon's
-own per-sample path (no vehicle process needed to count rows).
+In-process, no sockets: the daemon's OffboardSupervisor flown through its public events (the
+vehicle's heartbeat, parameters, telemetry, the arm ack) and its LogRow actions written by the
+daemon's RunLog, as the process shell does.
 """
 
 from __future__ import annotations
@@ -13,44 +14,64 @@ import tracemalloc
 
 import numpy as np
 
-from quadsto_sitl.actuation import ActuationScales
-from quadsto_sitl.cli import build_parser
-from quadsto_sitl.offboard import LOG_HEADER, OffboardDaemon, build_trajectory, load_config
-from quadsto_sitl.offboard_core import OffboardCore
+from quadsto_sitl.mavwire.dialect import mavlink
+from quadsto_sitl.offboard import events as ev
+from quadsto_sitl.offboard.config import DaemonConfig, load_config
+from quadsto_sitl.offboard.runlog import LOG_HEADER, RunLog
+from quadsto_sitl.offboard.supervisor import CMD_ARM, PERIOD_PARAM, SCALE_PARAMS, OffboardSupervisor
 
 NAN = math.nan
+PREARM = 20
+VEHICLE = ("127.0.0.1", 18570)
 
 
-def _daemon(log_path):
-    args = build_parser().parse_args(["offboard", "--connect", "udpin:127.0.0.1:0",
-                                      "--log", str(log_path), "--estimates-rate-hz", "0",
-                                      "--duration-s", "60"])
-    airframe, cfg = load_config(args)
-    d = OffboardDaemon(args, airframe, cfg)
-    d.target = 1
-    d.core = OffboardCore(airframe, build_trajectory("helix"), cfg,
-                          ActuationScales.from_airframe(airframe), 60.0, 0.001)
-    return d
+class Flight:
+    """A supervisor flown by a vehicle at rest, its LogRow actions into a RunLog."""
 
+    def __init__(self, log_path) -> None:
+        cfg = DaemonConfig(connect="udpin:127.0.0.1:0", log_path=str(log_path),
+                           estimates_rate_hz=0.0, duration_s=60.0)
+        self.sup = OffboardSupervisor(cfg, *load_config(cfg))
+        self.log = RunLog(cfg.log_path)
+        self.last = []
+        self.t = 0.0
+        self._do(self.sup.begin(0.0))
+        self._send(ev.Heartbeat(1, 1, mavlink.MAV_TYPE_QUADROTOR, 0, mavlink.MAV_STATE_ACTIVE,
+                                VEHICLE))
+        for name, value in zip(SCALE_PARAMS + (PERIOD_PARAM,), (32.0, 8.0, 8.0, 0.8, 1.0)):
+            self._send(ev.Parameter(1, name, value, VEHICLE))
 
-def _feed(d, ms_from: int, n: int) -> None:
-    """n samples of a vehicle at rest (partial sensors: NaN rates), 1 ms apart."""
-    for ms in range(ms_from, ms_from + n):
-        d._sample(ms, (0.0, 0.0, 0.0, NAN, NAN, NAN), (0.0, 0.0, 0.0, NAN, NAN, NAN))
+    def _do(self, actions) -> None:
+        self.last = actions
+        for a in actions:
+            if type(a) is ev.LogRow:
+                self.log.write(a.values)
+
+    def _send(self, event) -> None:
+        self._do(self.sup.handle(event, self.t))
+
+    def arm(self) -> None:
+        self._send(ev.Ack(1, CMD_ARM, mavlink.MAV_RESULT_ACCEPTED, VEHICLE))
+
+    def feed(self, ms_from: int, n: int) -> None:
+        """n samples of a vehicle at rest (partial sensors: NaN rates), 1 ms apart."""
+        for ms in range(ms_from, ms_from + n):
+            self.t += 0.001
+            self._send(ev.Sample(ms, (0.0, 0.0, 0.0, NAN, NAN, NAN), (0.0, 0.0, 0.0, NAN, NAN, NAN)))
 
 
 def test_log_has_one_row_per_control_step_and_memory_holds_none(tmp_path):
     path = tmp_path / "run.csv"
-    d = _daemon(path)
+    f = Flight(path)
     try:
-        _feed(d, 0, 20)               # pre-arm: no rows
-        d.core.start()
-        _feed(d, 20, 2000)            # warm up the path (allocations that stay)
+        f.feed(0, PREARM)             # pre-arm: no rows
+        f.arm()
+        f.feed(20, 2000)              # warm up the path (allocations that stay)
         gc.collect()
         tracemalloc.start()
         before = tracemalloc.get_traced_memory()[0]
         n = 20001  # not a multiple of the flush period: a tail is left for the exit
-        _feed(d, 2020, n)
+        f.feed(2020, n)
         gc.collect()
         grown = tracemalloc.get_traced_memory()[0] - before
         tracemalloc.stop()
@@ -59,11 +80,11 @@ def test_log_has_one_row_per_control_step_and_memory_holds_none(tmp_path):
         assert grown < 500_000, grown
         on_disk = path.stat().st_size
         assert on_disk > 0  # written while flying, not at exit
-        doc = d.summary()     # at exit: flushed and closed
+        doc = f.sup.summary()
     finally:
-        d.close()
+        f.log.close()         # at exit: flushed and closed
     steps = 2000 + n
-    assert doc["log"] == str(path) and doc["log_rows"] == steps == d.core.counters.accepted - 20
+    assert f.log.rows == steps == doc["telemetry_accepted"] - PREARM
     with open(path) as fh:
         header = fh.readline().rstrip("\n")
         rows = list(csv.reader(fh))
@@ -80,29 +101,31 @@ def test_log_has_one_row_per_control_step_and_memory_holds_none(tmp_path):
 def test_log_rows_match_savetxt_format(tmp_path):
     """Same CSV content as before (np.savetxt with fmt %.9g): one row checked value by value."""
     path = tmp_path / "run.csv"
-    d = _daemon(path)
+    f = Flight(path)
     try:
-        _feed(d, 0, 5)
-        d.core.start()
-        _feed(d, 5, 3)
-        core = d.core
-        expect = np.concatenate([[core.t_s, 7], core.y, core.velocity_estimate,
+        f.feed(0, PREARM)
+        f.arm()
+        f.feed(PREARM, 3)
+        core = f.sup.core
+        expect = np.concatenate([[core.t_s, PREARM + 2], core.y, core.velocity_estimate,
                                  core.position_estimate, core.reference, core.controls[0:3]])
-        d.summary()
+        setpoint = next(a for a in f.last if type(a) is ev.Setpoint)
+        assert setpoint.controls[0:3] == tuple(core.controls[0:3])  # the row has what was sent
     finally:
-        d.close()
+        f.log.close()
     ref = tmp_path / "ref.csv"
     np.savetxt(ref, expect[None, :], delimiter=",", fmt="%.9g")
     assert path.read_text().splitlines()[-1] == ref.read_text().splitlines()[0]
 
 
 def test_unwritable_log_is_reported_and_the_flight_goes_on(tmp_path, capsys):
-    d = _daemon(tmp_path / "no" / "such" / "dir.csv")
+    f = Flight(tmp_path / "no" / "such" / "dir.csv")
     try:
-        d.core.start()
-        _feed(d, 0, 50)
-        doc = d.summary()
+        f.feed(0, PREARM)
+        f.arm()
+        f.feed(PREARM, 50)
+        doc = f.sup.summary()
     finally:
-        d.close()
-    assert "run log disabled" in capsys.readouterr().err
-    assert "log" not in doc and d.stats.setpoints_sent == 50
+        f.log.close()
+    assert capsys.readouterr().err.count("run log disabled") == 1
+    assert f.log.disabled and f.log.rows == 0 and doc["setpoints_sent"] == PREARM + 50

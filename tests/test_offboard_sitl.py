@@ -74,6 +74,7 @@ def test_estimates_published_on_mavlink_and_in_the_log(sto_flight):
     with open(log) as fh:
         rows = list(csv.DictReader(fh))
     assert 15000 <= len(rows) <= 15100  # every flying step (plus the few that end it)
+    assert doc["log"] == str(log) and doc["log_rows"] == len(rows)
     t = np.array([float(r["t_s"]) for r in rows])
     assert t[0] == 0.0 and np.all(np.diff(t) > 0)
     last = rows[14999]

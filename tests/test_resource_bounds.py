@@ -91,21 +91,19 @@ def test_vehicle_counters_stay_bounded_and_kernel_drops_are_counted():
 
 
 def _daemon(signed: bool):
-    from quadsto_sitl.cli import build_parser
-    from quadsto_sitl.offboard import OffboardDaemon, load_config
-    argv = ["offboard", "--connect", "udpin:127.0.0.1:0"]
-    if signed:
-        argv += ["--signing-key", KEY.hex()]
-    args = build_parser().parse_args(argv)
-    airframe, cfg = load_config(args)
-    d = OffboardDaemon(args, airframe, cfg)
-    d.target = 1  # as after the vehicle's first HEARTBEAT
-    return d
+    """The daemon's process shell on a free port, waiting for its parameters (for minutes:
+    the flood below must all be read while it still listens)."""
+    from quadsto_sitl.offboard.config import DaemonConfig
+    from quadsto_sitl.offboard.shell import OffboardShell
+
+    return OffboardShell(DaemonConfig(connect="udpin:127.0.0.1:0",
+                                      signing_key=KEY if signed else None,
+                                      param_timeout_s=600.0, heartbeat_timeout_s=600.0))
 
 
 def _deliver(daemon, sender: socket.socket, frames) -> None:
     """Send frames in small batches, letting the daemon read each batch (bounded loops)."""
-    addr = daemon.sock.getsockname()
+    addr = daemon.address
     for i, f in enumerate(frames):
         sender.sendto(f, addr)
         if i % 100 == 99:
@@ -127,14 +125,18 @@ def test_daemon_structures_stay_bounded_under_a_spoofed_flood(signed):
             spoof.signing.sign_outgoing = True
             spoof.signing.timestamp = signing_timestamp()
         n = 5000
-        frames = [mavlink.MAVLink_param_value_message(f"X{i:06d}".encode(), 1.0, 9, n, i
+        # The vehicle's heartbeat first: the daemon takes sysid 1 as its target.
+        frames = [mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(spoof)]
+        frames += [mavlink.MAVLink_param_value_message(f"X{i:06d}".encode(), 1.0, 9, n, i
                                                       ).pack(spoof) for i in range(n)]
         frames += [mavlink.MAVLink_command_ack_message(i, 0).pack(spoof) for i in range(n)]
         frames += [mavlink.MAVLink_statustext_message(6, f"t{i}".encode()).pack(spoof)
                    for i in range(1000)]
         _deliver(d, s, frames)
-        assert len(d.params) <= 5 and len(d.acks) <= 1
-        assert len(d.stats.statustext) <= 200
+        sizes = d.store_sizes()
+        assert d.sup.target == 1 and not d.sup.done  # read it all, still waiting for parameters
+        assert sizes["params"] <= 5 and sizes["acks"] <= 1
+        assert 100 <= sizes["statustext"] <= 200
         if signed:  # forged signatures from 5000 different identities leave no state behind
             forger = mavlink.MAVLink(None, 0, 0)
             forger.signing.secret_key = bytes(32)
@@ -145,7 +147,8 @@ def test_daemon_structures_stay_bounded_under_a_spoofed_flood(signed):
                 forger.srcSystem, forger.srcComponent = 2 + i % 250, i // 250
                 forged.append(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 4).pack(forger))
             _deliver(d, s, forged)
-            assert len(d.mav.signing.stream_timestamps) <= 1
+            assert d.store_sizes()["signing_streams"] <= 1
+            assert d.sup.summary()["bad_packets"] >= n  # every forgery read and refused
     finally:
         s.close()
         d.close()

@@ -4,7 +4,7 @@ One telemetry sample is what ATTITUDE and LOCAL_POSITION_NED carry for one time_
 world, FRD body, float32 values as received). `OffboardCore.process` validates it, converts it
 to the paper frame (quadsto_sitl.frames), runs one cascade step (quadsto_sitl.cascade) and
 normalises the wrench into SET_ACTUATOR_CONTROL_TARGET controls (quadsto_sitl.actuation).
-The daemon (offboard.py) and the offline mirror (sitl_mirror.py) both drive exactly this class,
+The daemon (quadsto_sitl.offboard) and the offline mirror (sitl_mirror.py) both drive this class,
 so a flight over MAVLink and its offline twin execute the same code on the same numbers.
 
 Phases: before `start()` (disarmed, PX4-style pre-arm stream) it answers idle controls; from the
@@ -20,12 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .actuation import ActuationScales, controls_from_wrench, N_CONTROLS
-from .cascade import CascadeConfig, CascadeController
-from .frames import body_flu_from_frd, euler_paper_from_ned, euler_rates_from_body_rates, \
+from ..actuation import ActuationScales, controls_from_wrench, N_CONTROLS
+from ..cascade import CascadeConfig, CascadeController
+from ..frames import body_flu_from_frd, euler_paper_from_ned, euler_rates_from_body_rates, \
     unwrap_near, vec_paper_from_ned
-from .params import Airframe, ConfigError
-from .trajectories import Trajectory
+from ..params import Airframe, ConfigError
+from ..trajectories import Trajectory
 
 END_MODES = ("hold", "land")
 IDLE = np.zeros(N_CONTROLS)

@@ -1,0 +1,11 @@
+"""The offboard daemon (`quadsto-sitl offboard`): the STO + BSMC cascade flying a vehicle over
+MAVLink, PX4 offboard style.
+
+- `config`: the command line, parsed and checked once into a frozen `DaemonConfig`;
+- `core`: `OffboardCore`, the per-sample logic (telemetry in, group-0 controls out), which the
+  offline mirror (quadsto_sitl.sitl_mirror) drives too;
+- `events`: what goes into the supervisor and the actions that come out;
+- `supervisor`: `OffboardSupervisor`, every decision (phases, restart/disarm detection, flight
+  segments, the summary), without sockets;
+- `runlog`: the --log CSV; `shell`: the process (socket, encoding, signals, output).
+"""
