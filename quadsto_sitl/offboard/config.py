@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from ..cascade import (CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, CascadeConfig,
                        config_from_mapping)
+from ..compensation import COMPENSATIONS
 from ..mavwire.address import parse_address, parse_endpoint
 from ..mavwire.dialect import mavlink
 from ..mavwire.signing import SigningKeyError, parse_signing_key
@@ -49,6 +50,7 @@ class DaemonConfig:
     estimator: str | None = None         # command-line choices over the TOML's [cascade]
     controller: str | None = None
     observer: str | None = None
+    compensation: str | None = None
     differentiator: str | None = None
 
     def __post_init__(self) -> None:
@@ -95,7 +97,8 @@ class DaemonConfig:
                    on_vehicle_restart=ns.on_vehicle_restart,
                    max_vehicle_restarts=ns.max_vehicle_restarts, log_path=ns.log, json=ns.json,
                    config_path=ns.config, estimator=ns.estimator, controller=ns.controller,
-                   observer=ns.observer, differentiator=ns.differentiator)
+                   observer=ns.observer, compensation=ns.compensation,
+                   differentiator=ns.differentiator)
 
 
 def load_config(cfg: DaemonConfig) -> tuple[Airframe, CascadeConfig]:
@@ -109,7 +112,8 @@ def load_config(cfg: DaemonConfig) -> tuple[Airframe, CascadeConfig]:
                 if "airframe" in data else load_airframe(None))
     cascade = config_from_mapping(data.get("cascade", {}), f"{path or 'defaults'} [cascade]",
                                   controller=cfg.controller, estimator=cfg.estimator,
-                                  observer=cfg.observer, differentiator=cfg.differentiator)
+                                  observer=cfg.observer, differentiator=cfg.differentiator,
+                                  compensation=cfg.compensation)
     return airframe, cascade
 
 
@@ -122,6 +126,9 @@ def add_parser(subparsers, run) -> None:
     p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None, help="bsmc (default) or stc")
     p.add_argument("--observer", choices=tuple(OBSERVER_KINDS), default=None,
                    help="STO discretisation: implicit (default) or explicit (the paper's)")
+    p.add_argument("--compensation", choices=tuple(COMPENSATIONS), default=None,
+                   help="active disturbance compensation: none (default), sto (the STO's filtered "
+                        "output injection) or eso (extended STO)")
     p.add_argument("--differentiator", choices=tuple(DIFFERENTIATORS), default=None,
                    help="attitude-command derivatives: filter (default) or std")
     p.add_argument("--trajectory", choices=tuple(TRAJECTORY_KINDS), default="helix")
