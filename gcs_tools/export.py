@@ -33,9 +33,8 @@ from typing import Iterator
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from quadsto_sitl import frames
+from quadsto_sitl.mavwire.tlog import TlogError, TlogStats, iter_tlog
 from quadsto_sitl.model import STATE_NAMES
-
-from .tlog import TlogError, TlogStats, iter_tlog
 
 __all__ = ["Record", "records", "write_mcap", "write_csv", "add_arguments", "run"]
 

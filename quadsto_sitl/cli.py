@@ -87,7 +87,7 @@ def applied_disturbance(table, t_s):
     """d(t) on the six velocity equations at each logged time (n, 6)."""
     import numpy as np
 
-    from .disturbances import evaluate
+    from .disturbance_table import evaluate
 
     out, d12 = np.zeros((len(t_s), 6)), np.zeros(12)
     for k, t in enumerate(t_s):

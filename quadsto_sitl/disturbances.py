@@ -1,4 +1,4 @@
-"""Disturbance documents: schema, validation, and a compiled evaluation shared by every loop.
+"""Disturbance documents: the schema and its validation (the evaluation: disturbance_table).
 
 The offline engine, the vehicle (through its Zenoh channel) and the ground tools all read the
 same JSON document and evaluate it with the same compiled function, so a disturbance acts
@@ -30,30 +30,16 @@ Entry fields (all numbers are JSON numbers; ``true``/``false`` are not numbers):
                                                for tau = t - start_s in [0, length_s], then 0
                                                (peak = amplitude at tau = length_s / 2)
     noise:      amplitude (the RMS), cutoff_hz; seed (integer >= 0, default 0)
-                band-limited noise as a deterministic function of t: NOISE_COMPONENTS sinusoids,
-                frequencies stratified-random in (0, cutoff_hz], phases random, each of amplitude
+                band-limited noise as a deterministic function of t: NOISE_COMPONENTS
+                sinusoids (disturbance_table), frequencies stratified-random in (0, cutoff_hz], phases random, each of amplitude
                 amplitude * sqrt(2 / NOISE_COMPONENTS); the random numbers come from splitmix64
                 seeded with `seed`, so every process and every run evaluates the same values.
 
 Several entries add up. A document is validated whole; any problem rejects all of it with a
 DisturbanceError whose message says what is wrong and where.
 
-Table (what the compiled loops read): float64 array (n, NCOL), one row per primitive waveform
-(a noise entry expands into NOISE_COMPONENTS sinusoid rows), columns COL_*:
-
-    COL_KIND      KIND_SINUSOID | KIND_STEP | KIND_GUST
-    COL_OUT       index into out12 (0..11)
-    COL_START_S   start time (NaN = unresolved start: never active)
-    COL_END_S     end time, exclusive (inf = no duration)
-    COL_AMP       amplitude (noise: per-component amplitude)
-    COL_OMEGA     rad/s: 2 pi frequency_hz (sinusoid), 2 pi / length_s (gust)
-    COL_PHASE_RAD phase (sinusoid)
-    COL_BIAS      bias (sinusoid)
-    COL_LENGTH_S  gust length
-
-evaluate(table, t_s, out12) overwrites out12 with the sum of the rows active at t_s:
-out12[0:6] accelerations on roll pitch yaw x y z (d_j), out12[6:9] world force (N, NWU),
-out12[9:12] body torque (N m, FLU).
+The compiled evaluation (the table the loops read and `evaluate`) is
+quadsto_sitl.disturbance_table; a DisturbanceSet carries its table.
 """
 
 from __future__ import annotations
@@ -64,20 +50,18 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
+from .disturbance_table import build_table
 from .errors import DisturbanceError  # noqa: F401  (import-free for the CLIs)
+from .params import ConfigError, from_mapping, load_toml
 
 __all__ = [
     "DisturbanceError", "DisturbanceBounds", "Disturbance", "DisturbanceSet", "EMPTY",
     "parse_document", "decode_payload", "parse_mapping", "load_document_file", "load_bounds",
-    "evaluate",
-    "case3_document",
-    "case3_set", "NCOL", "NOISE_COMPONENTS", "CHANNELS", "AXES", "TARGETS", "TYPES",
+    "case3_document", "case3_set", "CHANNELS", "AXES", "TARGETS", "TYPES",
 ]
 
 SCHEMA_VERSION = 1
-NOISE_COMPONENTS = 32
 
 CHANNELS = ("roll", "pitch", "yaw", "x", "y", "z")
 AXES = ("x", "y", "z")
@@ -85,11 +69,6 @@ TARGETS = ("accel", "force", "torque")
 TYPES = ("sinusoid", "step", "gust", "noise")
 _OUT_BASE = {"accel": 0, "force": 6, "torque": 9}
 _UNITS = {"force": "N", "torque": "N m"}
-
-KIND_SINUSOID, KIND_STEP, KIND_GUST = 0, 1, 2
-(COL_KIND, COL_OUT, COL_START_S, COL_END_S, COL_AMP, COL_OMEGA, COL_PHASE_RAD, COL_BIAS,
- COL_LENGTH_S) = range(9)
-NCOL = 9
 
 _COMMON_FIELDS = ("type", "target", "channel", "axis", "start_s", "duration_s")
 _TYPE_FIELDS = {
@@ -131,7 +110,6 @@ def load_bounds(path: str | Path | None) -> DisturbanceBounds:
 
     Raises ConfigError (unknown key, wrong value) naming the file.
     """
-    from .params import ConfigError, from_mapping, load_toml
     if path is None:
         return DisturbanceBounds()
     data = load_toml(path)
@@ -187,7 +165,7 @@ class DisturbanceSet:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "entries", tuple(self.entries))
-        t = _build_table(self.entries)
+        t = build_table(self.entries)
         t.flags.writeable = False
         object.__setattr__(self, "table", t)
 
@@ -468,90 +446,6 @@ def _time(v: float, where: str, b: DisturbanceBounds, *, positive: bool) -> floa
     if v > b.max_time_s:
         raise DisturbanceError(f"{where} = {v:g} s, above the bound of {b.max_time_s:g} s")
     return v
-
-
-# ------------------------------------------------------------------------------------ table
-
-_MASK64 = (1 << 64) - 1
-
-
-def _splitmix64(state: int) -> tuple[int, int]:
-    state = (state + 0x9E3779B97F4A7C15) & _MASK64
-    z = state
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
-    return state, z ^ (z >> 31)
-
-
-def noise_components(cutoff_hz: float, seed: int) -> list[tuple[float, float]]:
-    """(frequency_hz, phase_rad) of the noise's sinusoids; same seed, same list, anywhere."""
-    state = seed & _MASK64
-    out = []
-    for k in range(NOISE_COMPONENTS):
-        state, r1 = _splitmix64(state)
-        state, r2 = _splitmix64(state)
-        u1 = (r1 >> 11) / float(1 << 53)  # [0, 1)
-        u2 = (r2 >> 11) / float(1 << 53)
-        freq = cutoff_hz * (k + 1.0 - u1) / NOISE_COMPONENTS  # (k/K, (k+1)/K] * cutoff
-        out.append((freq, 2.0 * math.pi * u2))
-    return out
-
-
-def _build_table(entries) -> np.ndarray:
-    rows = []
-    for e in entries:
-        start = math.nan if e.start_s is None else e.start_s
-        end = math.inf if e.duration_s is None else start + e.duration_s
-        out = e.out_index
-        if e.type == "sinusoid":
-            rows.append((KIND_SINUSOID, out, start, end, e.amplitude,
-                         2.0 * math.pi * e.frequency_hz, e.phase_rad, e.bias, 0.0))
-        elif e.type == "step":
-            rows.append((KIND_STEP, out, start, end, e.amplitude, 0.0, 0.0, 0.0, 0.0))
-        elif e.type == "gust":
-            rows.append((KIND_GUST, out, start, end, e.amplitude, 2.0 * math.pi / e.length_s,
-                         0.0, 0.0, e.length_s))
-        else:  # noise
-            a = e.amplitude * math.sqrt(2.0 / NOISE_COMPONENTS)
-            for f, ph in noise_components(e.cutoff_hz, e.seed):
-                rows.append((KIND_SINUSOID, out, start, end, a, 2.0 * math.pi * f, ph, 0.0,
-                             0.0))
-    if not rows:
-        return np.zeros((0, NCOL), dtype=np.float64)
-    return np.array(rows, dtype=np.float64)
-
-
-@njit(cache=True)
-def evaluate(table, t_s, out12):
-    """Overwrite out12 with the disturbance acting at simulated time t_s.
-
-    Parameters
-    ----------
-    table : (n, NCOL) float64 array, DisturbanceSet.table
-    t_s : float, simulated time (s)
-    out12 : (12,) float64 array; [0:6] d_j for roll pitch yaw x y z, [6:9] world force (N,
-        NWU), [9:12] body torque (N m, FLU). A row acts on start <= t_s < end.
-    """
-    for i in range(12):
-        out12[i] = 0.0
-    for r in range(table.shape[0]):
-        start = table[r, COL_START_S]
-        if not (t_s >= start and t_s < table[r, COL_END_S]):
-            continue
-        tau = t_s - start
-        kind = int(table[r, COL_KIND])
-        amp = table[r, COL_AMP]
-        if kind == KIND_SINUSOID:
-            v = table[r, COL_BIAS] + amp * np.sin(table[r, COL_OMEGA] * tau
-                                                   + table[r, COL_PHASE_RAD])
-        elif kind == KIND_STEP:
-            v = amp
-        else:
-            if tau <= table[r, COL_LENGTH_S]:
-                v = 0.5 * amp * (1.0 - np.cos(table[r, COL_OMEGA] * tau))
-            else:
-                v = 0.0
-        out12[int(table[r, COL_OUT])] += v
 
 
 EMPTY = DisturbanceSet()

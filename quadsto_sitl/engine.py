@@ -18,7 +18,7 @@ from numba import njit
 from .compensation import ESO, KP, NONE, ON, STO, WAITING, CompensationConfig, compensated, \
     eso_step, gate_step, lowpass_step, off_events
 from .controllers import BSMC, bsmc_accel, paper_inputs, stc_accel
-from .disturbances import evaluate as disturbance_at
+from .disturbance_table import evaluate as disturbance_at
 from .model import known_accel, reduced_rhs
 from .observer import IMPLICIT, sto_explicit_step, sto_implicit_step
 from .params import P_G, P_M

@@ -37,7 +37,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 from numba import njit
 
-from .disturbances import evaluate as evaluate_disturbance
+from .disturbance_table import evaluate as evaluate_disturbance
 from .params import (Airframe, P_G, P_IXX, P_IYY, P_IZZ, P_L, P_M)
 
 N_STATE = 17
@@ -276,7 +276,7 @@ def measure(x, out):
 
 @njit(cache=True)
 def table_rows(table, t0_s, h_s, rows):
-    """rows[i] = disturbances.evaluate(table, t0 + i h): the per-sub-step disturbance."""
+    """rows[i] = disturbance_table.evaluate(table, t0 + i h): the per-sub-step disturbance."""
     for i in range(rows.shape[0]):
         evaluate_disturbance(table, t0_s + i * h_s, rows[i])
 
@@ -383,7 +383,7 @@ class RigidBodyPlant:
 
         Sub-step i covers [t0 + i h, t0 + (i+1) h), h = duration_s / n_substeps, with the
         disturbance evaluated at its start. ``t0_s`` defaults to the plant's clock. ``table``
-        (a DisturbanceSet.table) is evaluated with quadsto_sitl.disturbances.evaluate and
+        (a DisturbanceSet.table) is evaluated with quadsto_sitl.disturbance_table.evaluate and
         added to ``disturbance``.
         """
         if n_substeps < 1 or not duration_s > 0.0:

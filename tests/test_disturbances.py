@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from quadsto_sitl import disturbance_table as dt
 from quadsto_sitl import disturbances as d
 from quadsto_sitl.disturbances import DisturbanceBounds, DisturbanceError, parse_document
 
@@ -25,7 +26,7 @@ def sin_entry(**kw):
 
 def ev(s: d.DisturbanceSet, t: float) -> np.ndarray:
     out = np.full(12, 99.0)
-    d.evaluate(s.table, t, out)
+    dt.evaluate(s.table, t, out)
     return out
 
 
@@ -37,12 +38,12 @@ def test_minimal_sinusoid_parses_with_defaults():
     assert (e.type, e.target, e.where, e.amplitude, e.frequency_hz) == ("sinusoid", "accel", "z",
                                                                          0.5, 0.2)
     assert e.phase_rad == 0.0 and e.bias == 0.0 and e.start_s is None and e.duration_s is None
-    assert s.table.shape == (1, d.NCOL) and not s.is_resolved
+    assert s.table.shape == (1, dt.NCOL) and not s.is_resolved
 
 
 def test_empty_list_is_a_valid_clear_and_bytes_accepted():
     s = parse_document(b'{"version": 1, "disturbances": []}')
-    assert len(s) == 0 and s.table.shape == (0, d.NCOL)
+    assert len(s) == 0 and s.table.shape == (0, dt.NCOL)
     assert np.all(ev(s, 3.0) == 0.0)
 
 
@@ -290,8 +291,8 @@ def test_noise_repeats_with_seed_and_has_requested_rms_and_band():
     a, b = parse_document(doc(e)), parse_document(doc(e))
     c = parse_document(doc({**e, "seed": 43}))
     assert np.array_equal(a.table, b.table) and not np.array_equal(a.table, c.table)
-    freqs = [f for f, _ in d.noise_components(4.0, 42)]
-    assert all(0.0 < f <= 4.0 for f in freqs) and len(set(freqs)) == d.NOISE_COMPONENTS
+    freqs = [f for f, _ in dt.noise_components(4.0, 42)]
+    assert all(0.0 < f <= 4.0 for f in freqs) and len(set(freqs)) == dt.NOISE_COMPONENTS
     ts = np.arange(0.0, 100.0, 0.002)
     v = np.array([ev(a, t)[4] for t in ts])
     assert np.sqrt(np.mean(v ** 2)) == pytest.approx(0.7, rel=0.05)
@@ -305,10 +306,10 @@ def test_noise_repeats_with_seed_and_has_requested_rms_and_band():
 
 def test_noise_components_are_pinned():
     # splitmix64-based: fixed numbers, whatever numpy version; a change here changes runs.
-    f0, p0 = d.noise_components(1.0, 0)[0]
-    assert 0.0 < f0 <= 1.0 / d.NOISE_COMPONENTS and 0.0 <= p0 < 2 * math.pi
-    assert d.noise_components(1.0, 0) == d.noise_components(1.0, 0)
-    assert d._splitmix64(0)[1] == 0xE220A8397B1DCDAF  # reference splitmix64 first output
+    f0, p0 = dt.noise_components(1.0, 0)[0]
+    assert 0.0 < f0 <= 1.0 / dt.NOISE_COMPONENTS and 0.0 <= p0 < 2 * math.pi
+    assert dt.noise_components(1.0, 0) == dt.noise_components(1.0, 0)
+    assert dt._splitmix64(0)[1] == 0xE220A8397B1DCDAF  # reference splitmix64 first output
 
 
 def test_case3_helper():

@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 
 from gcs_tools.cli import main as gcs_main
 from gcs_tools.export import csv_name, write_csv, write_mcap
-from gcs_tools.tlog import TlogStats, iter_tlog
+from quadsto_sitl.mavwire.tlog import TlogStats, iter_tlog
 from quadsto_sitl import frames
 from test_report import synthetic_tlog
 
@@ -94,7 +94,7 @@ def test_mcap_counts_values_and_schemas_match_the_tlog(flight_tlog, tmp_path):
 
 def test_nan_telemetry_is_null_not_invalid_json(tmp_path):
     from pymavlink.dialects.v20 import common as m2
-    from gcs_tools.tlog import TlogWriter
+    from quadsto_sitl.mavwire.tlog import TlogWriter
     mav = m2.MAVLink(None, srcSystem=1, srcComponent=1)
     nan = float("nan")
     with TlogWriter(tmp_path / "n.tlog") as w:

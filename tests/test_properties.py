@@ -25,11 +25,11 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_tools.tlog import TlogStats, TlogWriter, iter_tlog
 from quadsto_sitl.disturbances import DisturbanceError, parse_document, parse_mapping
+from quadsto_sitl.mavwire.fastpath import decode_telemetry
+from quadsto_sitl.mavwire.tlog import TlogStats, TlogWriter, iter_tlog
 from quadsto_sitl.params import Airframe, ConfigError
 from quadsto_sitl.scenario import SECTIONS, parse_override
-from quadsto_sitl.telemetry_wire import decode_telemetry
 from test_disturbance_schema import documents
 from vehicle.params_table import ParamTable, default_specs
 

@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from gcs_tools.disturb import DisturbClient
-from quadsto_sitl import disturbances
+from quadsto_sitl import disturbance_table
 from quadsto_sitl.disturbances import DisturbanceBounds
 from vehicle.zenoh_channel import (ChannelError, DisturbanceChannel, default_endpoint, keys,
                                    merge_events)
@@ -67,14 +67,14 @@ def test_accept_then_apply_atomically_at_next_poll(pair):
     ev = cl.wait_for(corr, 10.0)
     assert ev["event"] == "accepted" and ev["entries"] == 2 and ev["sim_time_s"] == 0.5
     # accepted but not yet applied: the active set has not moved
-    assert len(ch.active) == 0 and ch.table.shape == (0, disturbances.NCOL)
+    assert len(ch.active) == 0 and ch.table.shape == (0, disturbance_table.NCOL)
     texts = ch.poll(1.25)
     assert texts == [("INFO", f"Disturbance applied: 2 entries at t=1.250s ({corr})")]
     applied = cl.wait_for(corr, 10.0, applied=True)
     assert applied["event"] == "applied" and applied["sim_time_s"] == 1.25
     assert applied["start_s"] == [1.25, 0.0]
     out = np.zeros(12)
-    disturbances.evaluate(ch.table, 3.0, out)
+    disturbance_table.evaluate(ch.table, 3.0, out)
     assert out[5] == pytest.approx(0.5 * math.sin(2 * math.pi * 0.2 * 1.75), abs=1e-15)
     assert out[3] == 0.25 and np.count_nonzero(out) == 2
     assert ch.stats["accepted"] == 1 and ch.stats["applied"] == 1
@@ -87,9 +87,9 @@ def test_future_start_is_announced(pair):
     assert ch.poll(1.0) == [("INFO", f"Disturbance applied: 1 entries at t=1.000s, "
                                      f"from t=5.000s ({corr})")]
     out = np.zeros(12)
-    disturbances.evaluate(ch.table, 4.999, out)
+    disturbance_table.evaluate(ch.table, 4.999, out)
     assert out[3] == 0.0
-    disturbances.evaluate(ch.table, 5.0, out)
+    disturbance_table.evaluate(ch.table, 5.0, out)
     assert out[3] == 0.25
 
 
@@ -178,7 +178,7 @@ def test_bad_document_rejected_whole_with_reason(payload, reason):
         assert texts == [("WARNING", f"Disturbance rejected: {ev['reason']}")]
         assert ch.stats["rejected"] == 1 and ch.stats["accepted"] == 1 and not ch._pending
         out = np.zeros(12)
-        disturbances.evaluate(ch.table, 1.5, out)
+        disturbance_table.evaluate(ch.table, 1.5, out)
         assert out[3] == 0.25 and np.count_nonzero(out) == 1
 
 

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from quadsto_sitl import disturbances
+from quadsto_sitl import disturbance_table
 
 
 def free_port() -> int:
@@ -23,7 +23,7 @@ def endpoint(port: int) -> str:
 
 
 class StepLoop:
-    """Drives channel.poll + disturbances.evaluate like the vehicle's control loop (1 ms steps).
+    """Drives channel.poll + disturbance_table.evaluate like the vehicle's loop (1 ms steps).
 
     Records every STATUSTEXT pair and checks at every step that the active set is whole:
     `expect_entries[doc_id]` (if given) must equal the number of entries of the active set.
@@ -53,7 +53,7 @@ class StepLoop:
                 n = self.expect_entries[active.doc_id]
                 if len(active.entries) != n or active.table.shape[0] != n:
                     self.half_applied += 1
-            disturbances.evaluate(self.channel.table, self.sim_time_s, out)
+            disturbance_table.evaluate(self.channel.table, self.sim_time_s, out)
             self.steps += 1
             self.sim_time_s = round(self.sim_time_s + self.dt_s, 9)
             if self.pace_s:

@@ -246,7 +246,7 @@ class DisturbanceChannel:
 
     @property
     def table(self) -> np.ndarray:
-        """The active set's table, for disturbances.evaluate."""
+        """The active set's table, for disturbance_table.evaluate."""
         return self._active.table
 
     @property
