@@ -19,14 +19,14 @@ flown. The supervisor closes the segment (`segments`), then re-arms (parameters 
 pre-arm stream, ARM, a fresh OffboardCore flying the trajectory from the new arming;
 on_vehicle_restart "rearm") or ends with status 3 ("exit"). The summary's metrics are the last
 segment's; the telemetry counters are totals over every segment.
+
+(About 480 lines: one phase machine, each transition next to what triggers it; the counters,
+segments and summary live in record.py.)
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
-
-import numpy as np
 
 from ..actuation import ActuationScales
 from ..cascade import CascadeConfig
@@ -36,6 +36,7 @@ from ..trajectories import by_name
 from . import events as ev
 from .config import DaemonConfig
 from .core import OffboardCore
+from .record import FlightRecord, VehicleEvent, estimates_payload
 
 EXIT_OK, EXIT_VEHICLE = 0, 3
 SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
@@ -50,8 +51,6 @@ RESTART_CONFIRM = 3     # ... on this many samples in a row (one stray packet is
 REORDER_MS = 50         # a sample older than this is no reordering on the link: a new clock
 DISARM_CHECK_S = 2.0    # after a disarm, wait this long (+ the telemetry timeout) for a sample
 STATUSTEXT_KEPT = 200   # STATUSTEXT store bound (the oldest half dropped beyond)
-TOTAL_KEYS = ("telemetry_received", "telemetry_accepted", "telemetry_rejected", "telemetry_lost",
-              "resyncs", "duplicates")
 IDLE = (0.0,) * 8
 
 
@@ -70,41 +69,6 @@ class Phase(enum.Enum):
 FLYING = (Phase.TRAJECTORY, Phase.END)
 
 
-@dataclass
-class VehicleEvent:
-    """The vehicle stopped obeying in flight: restarted (clock went back) or disarmed."""
-
-    kind: str           # "restarted" or "disarmed"
-    detail: str
-    old_ms: int | None  # last time_boot_ms the flight used
-
-
-@dataclass
-class Stats:
-    setpoints_sent: int = 0
-    estimates_sent: int = 0
-    bad_packets: int = 0
-    foreign_messages: int = 0
-    telemetry_gaps: int = 0
-    samples_before_params: int = 0  # answered with idle setpoints while no core flew
-    vehicle_restarts: int = 0
-    vehicle_disarmed: int = 0
-    statustext: list = field(default_factory=list)
-
-
-def estimates_payload(core) -> list:
-    """DEBUG_FLOAT_ARRAY "sto" data: [0:6] velocity estimates, [6:12] position estimates,
-    [12:18] references, [18:24] measurement, as float32 (beyond float32 range: inf, which packs;
-    a finite 1e39 made the pack raise and killed the daemon)."""
-    data = np.zeros(58, dtype=np.float32)
-    with np.errstate(over="ignore"):
-        data[0:6] = core.velocity_estimate
-        data[6:12] = core.position_estimate
-        data[12:18] = core.reference
-        data[18:24] = core.y
-    return data.tolist()
-
-
 class OffboardSupervisor:
     """The daemon's phase machine around one OffboardCore per flight segment (see module doc)."""
 
@@ -116,7 +80,8 @@ class OffboardSupervisor:
         self.phase = Phase.HEARTBEAT
         self.target = config.target_system
         self.peer = peer           # where the vehicle is (udpout: given; udpin: first heard)
-        self.stats = Stats()
+        self.record = FlightRecord()
+        self.stats = self.record.stats
         self.params: dict[str, float] = {}
         self.acks: dict[int, int] = {}
         self.core: OffboardCore | None = None
@@ -124,7 +89,6 @@ class OffboardSupervisor:
         self.failsafe_in_flight = False
         self.stop_reason: str | None = None
         self.error: str | None = None
-        self.segments: list[dict] = []
         self._out: list = []
         self._deadline = self._next_ask = self._grace_end = None
         self._last_hb_s = -1e18
@@ -140,8 +104,6 @@ class OffboardSupervisor:
         self._event: VehicleEvent | None = None
         self._stopped_core: OffboardCore | None = None
         self._check_n0 = 0
-        self._totals = dict.fromkeys(TOTAL_KEYS, 0)
-        self._rejected: dict[str, int] = {}
 
     # -- the interface ----------------------------------------------------------------------
     @property
@@ -426,8 +388,9 @@ class OffboardSupervisor:
         self._back_ms = None
         self._in_flight = True
         self.phase = Phase.TRAJECTORY
-        self._note("armed: flying the trajectory" if not self.segments else
-                   f"re-armed: flying the trajectory again (segment {len(self.segments) + 1})")
+        n = len(self.record.segments)
+        self._note("armed: flying the trajectory" if not n else
+                   f"re-armed: flying the trajectory again (segment {n + 1})")
 
     def _flying(self, now_s: float) -> None:
         core, cfg = self.core, self.cfg
@@ -475,20 +438,9 @@ class OffboardSupervisor:
             if self._back_ms is not None:
                 e.kind = "restarted"
                 e.detail += f"; time_boot_ms went back from {e.old_ms} to {self._back_ms}"
-        if e.kind == "restarted":
-            self.stats.vehicle_restarts += 1
-        else:
-            self.stats.vehicle_disarmed += 1
-        m = core.metrics()
-        self.segments.append({"ended_by": f"vehicle {e.kind}", "detail": e.detail,
-                              "start_ms": m["start_ms"], "last_ms": e.old_ms, "t_s": core.t_s,
-                              "steps": m["steps"], "position_rms_m": m["position_rms_m"]})
-        for k in TOTAL_KEYS:
-            self._totals[k] += m[k]
-        for k, v in m["rejected"].items():
-            self._rejected[k] = self._rejected.get(k, 0) + v
+        self.record.close_segment(core, e.kind, e.detail, e.old_ms)
         self._stopped_core = None
-        n = self.stats.vehicle_restarts + self.stats.vehicle_disarmed
+        n = self.record.events
         if cfg.on_vehicle_restart == "exit":
             self._fail(f"vehicle restarted/disarmed in flight ({e.kind}: {e.detail})")
         elif n > cfg.max_vehicle_restarts:
@@ -528,23 +480,9 @@ class OffboardSupervisor:
 
     def summary(self) -> dict:
         """Metrics (the last segment's), counters (totals) and what happened."""
-        m = self.core.metrics() if self.core else {}
-        s, c = self.stats, self.cascade
-        if m:
-            for k in TOTAL_KEYS:
-                m[k] += self._totals[k]
-            for k, v in self._rejected.items():
-                m["rejected"][k] += v
-        elif self.segments:
-            m = {**self._totals, "rejected": dict(self._rejected)}
-        if m:
-            m["telemetry_received"] += s.samples_before_params
-        return {**m, "setpoints_sent": s.setpoints_sent, "estimates_sent": s.estimates_sent,
-                "bad_packets": s.bad_packets, "foreign_messages": s.foreign_messages,
-                "telemetry_gaps": s.telemetry_gaps, "estimator": c.estimator,
-                "controller": c.controller, "observer": c.observer,
-                "trajectory": self.cfg.trajectory, "duration_s": self.cfg.duration_s,
-                "stopped_by": self.stop_reason, "vehicle_failsafe_seen": self.failsafe_seen,
-                "vehicle_failsafe_in_flight": self.failsafe_in_flight,
-                "vehicle_restarts": s.vehicle_restarts,
-                "vehicle_disarmed_in_flight": s.vehicle_disarmed, "segments": self.segments}
+        c = self.cascade
+        return self.record.summary(self.core, {
+            "estimator": c.estimator, "controller": c.controller, "observer": c.observer,
+            "trajectory": self.cfg.trajectory, "duration_s": self.cfg.duration_s,
+            "stopped_by": self.stop_reason, "vehicle_failsafe_seen": self.failsafe_seen,
+            "vehicle_failsafe_in_flight": self.failsafe_in_flight})
