@@ -88,12 +88,7 @@ def config_from_args(ns: argparse.Namespace):
         if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
             raise ConfigError(f"--home {ns.home!r}: out of range")
         home = Home(lat, lon, alt)
-    key = None
-    if ns.signing_key:
-        try:
-            key = parse_signing_key(ns.signing_key)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
+    key = parse_signing_key(ns.signing_key) if ns.signing_key else None  # ConfigError if bad
     addr = lambda v: None if v is None else parse_address(v)  # noqa: E731
     return VehicleConfig(
         instance=ns.instance, clock=ns.clock, speed_factor=ns.speed_factor, core=core,

@@ -17,14 +17,17 @@ import time
 from pathlib import Path
 from typing import Callable, Collection
 
+from ..errors import ConfigError
+
 KEY_BYTES = 32
 PASSPHRASE_PREFIX = "passphrase:"
 SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count from 2015-01-01T00:00:00Z
 TIMESTAMP_UNITS_PER_S = 100_000  # ... in units of 10 us
 
 
-class SigningKeyError(ValueError):
-    """The signing key given cannot be used; the message never contains the key."""
+class SigningKeyError(ConfigError):
+    """The signing key given cannot be used (a configuration error: one line, exit 2); the
+    message never contains the key."""
 
 
 def parse_signing_key(text: str) -> bytes:

@@ -11,7 +11,7 @@ from ..cascade import (CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, CascadeConfig,
 from ..compensation import COMPENSATIONS
 from ..mavwire.address import parse_address, parse_endpoint
 from ..mavwire.dialect import mavlink
-from ..mavwire.signing import SigningKeyError, parse_signing_key
+from ..mavwire.signing import parse_signing_key
 from ..observer import KINDS as OBSERVER_KINDS
 from ..params import Airframe, ConfigError, from_mapping, load_airframe, load_toml
 from ..trajectories import KINDS as TRAJECTORY_KINDS
@@ -79,12 +79,7 @@ class DaemonConfig:
     @classmethod
     def from_args(cls, ns) -> DaemonConfig:
         """The parsed command line -> a checked DaemonConfig (ConfigError with the reason)."""
-        key = None
-        if ns.signing_key:
-            try:
-                key = parse_signing_key(ns.signing_key)
-            except SigningKeyError as exc:
-                raise ConfigError(str(exc)) from None
+        key = parse_signing_key(ns.signing_key) if ns.signing_key else None  # ConfigError if bad
         est_to = parse_address(ns.estimates_to, what="--estimates-to") if ns.estimates_to else None
         return cls(connect=ns.connect, trajectory=ns.trajectory, duration_s=ns.duration_s,
                    end=ns.end, hold_s=ns.hold_s, disarm_at_exit=ns.disarm_at_exit,
