@@ -23,7 +23,7 @@ from pathlib import Path
 
 import zenoh
 
-from vehicle.zenoh_channel import keys, make_config, wait_alive
+from vehicle.zenoh_channel import ChannelError, keys, make_config, wait_alive
 
 __all__ = ["DisturbClient", "build_entry", "add_arguments", "run", "DEFAULT_CONNECT"]
 
@@ -69,7 +69,6 @@ class DisturbClient:
         self._sub = None
 
     def open(self) -> DisturbClient:
-        from vehicle.zenoh_channel import ChannelError
         try:
             self._session = zenoh.open(self._config)
         except Exception as exc:
