@@ -227,6 +227,27 @@ def test_gap_stops_setpoints_counts_it_and_resynchronises():
     assert d.sup.done and d.sup.outcome()[1]["error"] == "telemetry lost for good"
 
 
+def test_a_lost_period_reply_is_asked_again_then_the_default_period_is_used():
+    d = Drive()
+    d.heartbeat()
+    for name in SCALE_PARAMS:
+        d.send(ev.Parameter(1, name, PARAMS[name], VEHICLE))
+    n = len(d.of(ev.ParamRequest))
+    for _ in range(2):
+        d.send(ev.Tick(), 0.11)
+    assert d.of(ev.ParamRequest)[n:] == [ev.ParamRequest(PERIOD_PARAM)] * 2
+    assert d.sup.phase is Phase.PARAMETERS
+    d.send(ev.Parameter(1, PERIOD_PARAM, 4.0, VEHICLE))
+    assert d.sup.phase is Phase.PREARM and "control period 4 ms" in d.notes()
+    d = Drive()
+    d.heartbeat()
+    for name in SCALE_PARAMS:
+        d.send(ev.Parameter(1, name, PARAMS[name], VEHICLE))
+    for _ in range(4):
+        d.send(ev.Tick(), 0.1)
+    assert d.sup.phase is Phase.PREARM and "control period 1 ms" in d.notes()  # the default
+
+
 def test_timeouts_and_refusals_are_errors_with_the_reason():
     d = Drive(heartbeat_timeout_s=1.0)
     d.send(ev.Tick(), 1.5)

@@ -41,7 +41,8 @@ from .record import FlightRecord, VehicleEvent, estimates_payload
 EXIT_OK, EXIT_VEHICLE = 0, 3
 SCALE_PARAMS = ("QS_THR_MAX_N", "QS_TRQ_R_MAX", "QS_TRQ_P_MAX", "QS_TRQ_Y_MAX")
 PERIOD_PARAM = "QS_CTRL_MS"
-PERIOD_GRACE_S = 0.3    # QS_CTRL_MS is optional: waited for this long after the scales
+PERIOD_GRACE_S = 0.3    # QS_CTRL_MS is optional: waited for this long after the scales,
+GRACE_RETRY_S = 0.1     # ... asked again this often (a lost reply would mean a 1 ms period)
 RETRY_S = 0.5           # parameter requests and commands are repeated this often
 HEARTBEAT_S = 1.0       # the daemon's own HEARTBEAT period
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -315,8 +316,12 @@ class OffboardSupervisor:
         if all(n in p for n in SCALE_PARAMS):
             if self._grace_end is None:
                 self._grace_end = now_s + PERIOD_GRACE_S
+                self._next_ask = now_s + GRACE_RETRY_S
             if PERIOD_PARAM in p or now_s >= self._grace_end:
                 self._start_segment(now_s)
+            elif now_s >= self._next_ask:
+                self._next_ask = now_s + GRACE_RETRY_S
+                self._out.append(ev.ParamRequest(PERIOD_PARAM))
             return
         if now_s > self._deadline:
             names = ", ".join(SCALE_PARAMS + (PERIOD_PARAM,))
