@@ -123,6 +123,15 @@ class CompensationConfig:
         return kp
 
 
+def config_of(cfg, where: str) -> CompensationConfig:
+    """The CompensationConfig of a configuration holding the flat `compensation*` fields
+    (scenario.ControllerConfig, cascade.CascadeConfig), validated, errors naming `where`."""
+    return CompensationConfig(cfg.compensation, cfg.compensation_bound,
+                              cfg.compensation_divergence, cfg.compensation_filter_s,
+                              cfg.eso_lipschitz, cfg.compensation_gate, cfg.compensation_gate_s,
+                              where=where)
+
+
 @njit(cache=True)
 def lowpass_step(dh, inj, tau, h) -> None:
     """d_hat += h/(tau + h) (inj - d_hat), per channel (backward Euler of a first-order lag)."""
@@ -182,6 +191,16 @@ def compensated(acc: float, i: int, dh, kp, on) -> float:
         return acc
     b = kp[KP.bound + i]
     return acc - clamp(d, -b, b)
+
+
+@njit(cache=True)
+def compensated_counted(acc: float, i: int, dh, kp, on, counter, k: int) -> float:
+    """`compensated`, adding 1 to counter[k] when it switches channel i off."""
+    was_on = on[i] == ON
+    out = compensated(acc, i, dh, kp, on)
+    if was_on and on[i] == OFF:
+        counter[k] += 1.0
+    return out
 
 
 def off_events(on: np.ndarray) -> int:
