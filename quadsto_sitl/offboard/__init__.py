@@ -5,7 +5,7 @@ MAVLink, PX4 offboard style.
 - `core`: `OffboardCore`, the per-sample logic (telemetry in, group-0 controls out), which the
   offline mirror (quadsto_sitl.sitl_mirror) drives too;
 - `events`: what goes into the supervisor and the actions that come out;
-- `supervisor`: `OffboardSupervisor`, every decision (phases, restart/disarm detection, flight
-  segments, the summary), without sockets;
+- `supervisor`: `OffboardSupervisor`, every decision (phases, restart/disarm/gap detection,
+  the end of the flight), without sockets; `record`: its counters, segments and summary;
 - `runlog`: the --log CSV; `shell`: the process (socket, encoding, signals, output).
 """
