@@ -8,6 +8,7 @@ must fail, naming that import; every module of the three packages must sit in a 
 
 from __future__ import annotations
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -84,8 +85,10 @@ def test_every_module_is_declared_in_a_layer():
             rel = path.relative_to(ROOT).with_suffix("")
             parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
             name = ".".join(parts)
-            if name in PACKAGES:
-                continue  # the package itself: its __init__ holds no code of a layer
+            if rel.name == "__init__" and not any(
+                    isinstance(n, (ast.Import, ast.ImportFrom))
+                    for n in ast.walk(ast.parse(path.read_text()))):
+                continue  # a package whose __init__ imports nothing: nothing to place
             if not any(name == d or name.startswith(d + ".") for d in declared):
                 missing.append(name)
     assert not missing, f"modules in no layer of pyproject.toml: {missing}"

@@ -14,7 +14,7 @@ import pytest
 from quadsto_sitl.mavwire.dialect import mavlink
 from quadsto_sitl.offboard import events as ev
 from quadsto_sitl.offboard.config import DaemonConfig, load_config
-from quadsto_sitl.offboard.supervisor import (CMD_ARM, PERIOD_PARAM, SCALE_PARAMS,
+from quadsto_sitl.offboard.supervisor import (CMD_ARM, FORCE_DISARM, PERIOD_PARAM, SCALE_PARAMS,
                                               OffboardSupervisor, Phase)
 
 NAN = math.nan
@@ -94,7 +94,8 @@ def test_phases_in_order_and_one_setpoint_per_sample():
         d.sample()         # t = 0 .. 0.049 s
     assert d.sup.phase is Phase.TRAJECTORY
     d.sample()             # t = 0.05 s = duration_s: over
-    assert d.sup.phase is Phase.DISARMING and d.of(ev.Command)[-1] == ev.Command(CMD_ARM, 0.0)
+    assert d.sup.phase is Phase.DISARMING  # forced: PX4 refuses a plain in-air disarm
+    assert d.of(ev.Command)[-1] == ev.Command(CMD_ARM, 0.0, FORCE_DISARM)
     d.ack()
     assert d.sup.done and "disarmed" in d.notes()
     setpoints = d.of(ev.Setpoint)

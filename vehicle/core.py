@@ -22,9 +22,13 @@ What the vehicle does, exactly (the runner only adds I/O around it):
    the plant integrates n = physics_hz T / 1000 RK4 sub-steps of T/n, the disturbance
    (DisturbanceSet table, or None) evaluated at each sub-step start t_k + i T/n, t_k computed as
    ``k * control_us / 1e6``. Then k += 1 and the failsafe rules run in integer microseconds:
-   armed, not in failsafe and ``t_{k+1} - t_last_setpoint > COM_OF_LOSS_T`` enters failsafe
-   (action QS_FS_ACTION: land, or disarm at once); a landing vehicle that has rested on the
-   ground for ``land_disarm_s`` disarms. Failsafe ends only with an explicit arm().
+   armed, under external control (a setpoint accepted since arming), not in failsafe and
+   ``t_{k+1} - t_last_setpoint > COM_OF_LOSS_T`` loses offboard; COM_OBL_RC_ACT says what
+   follows: land (failsafe "land", the built-in lander), disarm at once (failsafe "disarm"), or
+   hold / return, which the onboard autopilot flies (``loss_action`` tells the process; no
+   failsafe state, external control ends). A landing vehicle that has rested on the ground for
+   ``land_disarm_s`` disarms. Failsafe ends only with an explicit arm(). The onboard
+   autopilot's command enters by ``pilot()`` (armed, no failsafe), without the loss timer.
 
 Around it, the process (vehicle.runner) does, in lockstep: publish ATTITUDE then
 LOCAL_POSITION_NED of step k on the offboard link (re-sent unchanged every ``--resend-s`` of wall
@@ -55,7 +59,7 @@ from quadsto_sitl.params import Airframe, ConfigError
 from quadsto_sitl.rigidbody import RigidBodyPlant
 
 from .failsafe import land_command
-from .params_table import FS_DISARM, ParamTable
+from .params_table import FS_DISARM, FS_LAND, FS_RETURN, FS_TERMINATE, ParamTable
 
 # MAV_STATE and MAV_LANDED_STATE values (common dialect).
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
@@ -111,6 +115,11 @@ class CoreConfig:
                           self.noise_velocity_mps], 3)
 
 
+# measurement_array() indices sent (angles, body rates, position, velocity) and their signs
+_MEASURED = np.array([0, 1, 2, 6, 7, 8, 9, 10, 11, 12, 13, 14])
+_TO_NED = np.array([1.0, -1.0, -1.0] * 4)
+
+
 class Telemetry(NamedTuple):
     """The measurement of one step, NED/FRD, float32 values as MAVLink carries them."""
 
@@ -145,6 +154,8 @@ class VehicleCore:
         self.command_thrust_n = 0.0
         self.command_torque_nm = np.zeros(3)
         self.last_setpoint_us = 0
+        self.external = False  # a setpoint was accepted since arming: the loss timer runs
+        self.loss_action: int | None = None  # hold/return after an offboard loss, for the process
         self.ground_since_us: int | None = None
         self.applied_controls = np.zeros(8)
         self.applied_time_us = 0  # start of the step the applied controls were held over
@@ -153,6 +164,8 @@ class VehicleCore:
         self._noisy = bool(np.any(self._std > 0))
         self._noise = np.zeros(12)
         self._telemetry: Telemetry | None = None
+        self._scales_key: tuple | None = None
+        self._scales: ActuationScales | None = None
         self._begin_step()
 
     # ------------------------------------------------------------------ queries
@@ -165,9 +178,13 @@ class VehicleCore:
         return self.k * self.cfg.control_ms
 
     def scales(self) -> ActuationScales:
+        """The scales the parameters say now (built again only when one of them changed)."""
         p = self.params
-        return ActuationScales(p["QS_THR_MAX_N"],
-                               (p["QS_TRQ_R_MAX"], p["QS_TRQ_P_MAX"], p["QS_TRQ_Y_MAX"]))
+        key = (p["QS_THR_MAX_N"], p["QS_TRQ_R_MAX"], p["QS_TRQ_P_MAX"], p["QS_TRQ_Y_MAX"])
+        if key != self._scales_key:
+            self._scales = ActuationScales(key[0], key[1:])
+            self._scales_key = key
+        return self._scales
 
     @property
     def landed_state(self) -> int:
@@ -189,11 +206,12 @@ class VehicleCore:
 
     def _measure(self) -> Telemetry:
         m = self.plant.measurement_array()
-        roll, pitch, yaw = frames.euler_ned_from_paper(m[0], m[1], m[2])
-        rates = frames.body_frd_from_flu(m[6:9])
-        pos = frames.vec_ned_from_paper(m[9:12])
-        vel = frames.vec_ned_from_paper(m[12:15])
-        v = np.array([roll, pitch, yaw, *rates, *pos, *vel]) + 0.0  # + 0.0: no -0.0 on the wire
+        # paper -> MAVLink in one gather: (phi, -theta, -psi), FLU -> FRD rates, NWU -> NED
+        # position and velocity (frames.euler_ned_from_paper, body_frd_from_flu,
+        # vec_ned_from_paper: the same sign changes), then yaw wrapped
+        v = m[_MEASURED] * _TO_NED
+        v[2] = frames.wrap_pi(v[2])
+        v += 0.0  # no -0.0 on the wire
         if self._noisy:
             v = v + self._noise
             v[2] = frames.wrap_pi(v[2])
@@ -201,8 +219,8 @@ class VehicleCore:
             v[3:6] = np.nan
             v[9:12] = np.nan
         q = frames.quaternion_from_euler(v[0], v[1], v[2])
-        f32 = [float(x) for x in v.astype(np.float32)]
-        qf = tuple(float(x) for x in np.asarray(q, dtype=np.float32))
+        f32 = v.astype(np.float32).tolist()
+        qf = tuple(np.asarray(q, dtype=np.float32).tolist())
         return Telemetry(self.time_boot_ms, self.time_us, tuple(f32[0:6]), tuple(f32[6:12]), qf)
 
     # ------------------------------------------------------------------ commands
@@ -217,6 +235,7 @@ class VehicleCore:
         self.command_thrust_n = 0.0
         self.command_torque_nm[:] = 0.0
         self.last_setpoint_us = self.time_us
+        self.external = False
         self.ground_since_us = None
         if not was:
             events.append(("INFO", "Armed"))
@@ -247,7 +266,16 @@ class VehicleCore:
         self.command_thrust_n = w.thrust_n
         self.command_torque_nm[:] = w.torque_flu_nm
         self.last_setpoint_us = self.time_us
+        self.external = True
         return (SetpointStatus.CLAMPED if w.n_clamped else SetpointStatus.ACCEPTED), w.n_clamped
+
+    def pilot(self, thrust_n: float, torque_flu_nm) -> None:
+        """Hold the onboard autopilot's wrench (armed, no failsafe); ends external control."""
+        if not self.armed or self.failsafe is not None:
+            return
+        self.command_thrust_n = float(thrust_n)
+        self.command_torque_nm[:] = torque_flu_nm
+        self.external = False
 
     # ------------------------------------------------------------------ the step
     def step(self, table: np.ndarray | None = None) -> list[tuple[str, str]]:
@@ -273,17 +301,24 @@ class VehicleCore:
 
     def _rules(self) -> list[tuple[str, str]]:
         now = self.time_us
-        if self.armed and self.failsafe is None:
+        if self.armed and self.failsafe is None and self.external:
             timeout_us = int(round(self.params["COM_OF_LOSS_T"] * 1e6))
             if now - self.last_setpoint_us > timeout_us:
                 lost = (now - self.last_setpoint_us) / 1e6
-                if int(self.params["QS_FS_ACTION"]) == FS_DISARM:
+                action = int(self.params["COM_OBL_RC_ACT"])
+                if action in (FS_TERMINATE, FS_DISARM):
                     self.failsafe = "disarm"
                     return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, disarming")] \
                         + self.disarm("failsafe")
-                self.failsafe = "land"
-                self.ground_since_us = None
-                return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, landing")]
+                if action == FS_LAND:
+                    self.failsafe = "land"
+                    self.ground_since_us = None
+                    return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, landing")]
+                self.external = False
+                self.loss_action = action
+                what = "returning" if action == FS_RETURN else "holding"
+                return [("CRITICAL", f"Failsafe: no setpoint for {lost:.3f} s, {what} "
+                         f"(COM_OBL_RC_ACT {action})")]
         if self.armed and self.failsafe == "land":
             if self.plant.on_ground:
                 if self.ground_since_us is None:

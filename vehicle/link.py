@@ -21,6 +21,8 @@ from quadsto_sitl.mavwire.dialect import MsgId, mavlink
 from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
 from quadsto_sitl.mavwire.tlog import TlogWriter
 
+from quadsto_sitl.mavwire.fastpack import ATTITUDE, LOCAL_POSITION_NED, FramePacker, setpoint_message
+
 from .counters import Counters
 
 # With a key, these may still arrive unsigned; commands, setpoints and PARAM_SET may not.
@@ -56,6 +58,8 @@ class Link:
         self.sock.bind((bind[0], int(bind[1])))
         self.sock.setblocking(False)
         self.mav = new_parser(sysid, compid, signing_key, link_id, UNSIGNED_OK)
+        self._att_packer = FramePacker(ATTITUDE, self.mav)
+        self._lpos_packer = FramePacker(LOCAL_POSITION_NED, self.mav)
         self.signed = signing_key is not None
 
     @property
@@ -90,6 +94,25 @@ class Link:
             self._sendto(buf, self.last_sender)
         if self.tlog is not None:
             self.tlog.write_frame(buf)
+        return buf
+
+    def send_step(self, time_boot_ms: int, attitude, local_ned) -> bytes:
+        """ATTITUDE + LOCAL_POSITION_NED of one control step in ONE datagram (the lockstep hot
+        path: one sendto and one wake-up of the controller per step). The frames are
+        pymavlink's bytes (mavwire.fastpack); a signing link packs and signs with pymavlink."""
+        a = self._att_packer.pack(time_boot_ms, *attitude)
+        if a is None:
+            frames = (ATTITUDE(time_boot_ms, *attitude).pack(self.mav),
+                      LOCAL_POSITION_NED(time_boot_ms, *local_ned).pack(self.mav))
+        else:
+            frames = (a, self._lpos_packer.pack(time_boot_ms, *local_ned))
+        buf = frames[0] + frames[1]
+        self._sendto(buf, self.target)
+        if self.last_sender is not None and self.last_sender != self.target:
+            self._sendto(buf, self.last_sender)
+        if self.tlog is not None:  # one record per frame, as send() writes them
+            self.tlog.write_frame(frames[0])
+            self.tlog.write_frame(frames[1])
         return buf
 
     def _sendto(self, buf: bytes, addr) -> None:
@@ -127,6 +150,13 @@ class Link:
             self._window_n = 0
 
     def _parse(self, data: bytes, addr, out: list) -> None:
+        # The lockstep setpoint (one unsigned frame, good CRC) without pymavlink's per-byte
+        # parser; the same message object and the same checks below. A signing link always
+        # parses with pymavlink (unsigned setpoints are refused there).
+        fast = None if self.signed else setpoint_message(data)
+        if fast is not None:
+            self._accept([fast], addr, out)
+            return
         m = self.mav
         try:
             msgs, left = parse_datagram(m, data)
@@ -135,6 +165,11 @@ class Link:
             return
         if left > 0:
             self.counters.note("malformed", f"{self.name}: truncated frame ({left} bytes)")
+        self._accept(msgs, addr, out)
+
+    def _accept(self, msgs: list, addr, out: list) -> None:
+        """Count and filter parsed messages; append those the vehicle acts on to `out`."""
+        m = self.mav
         good = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":

@@ -2,8 +2,8 @@
 MAVLink, PX4 offboard style.
 
 - `config`: the command line, parsed and checked once into a frozen `DaemonConfig`;
-- `core`: `OffboardCore`, the per-sample logic (telemetry in, group-0 controls out), which the
-  offline mirror (quadsto_sitl.sitl_mirror) drives too;
+- the per-sample logic (telemetry in, group-0 controls out) is quadsto_sitl.offboard_core, one
+  layer down: the offline mirror and the vehicle's onboard autopilot drive it too;
 - `events`: what goes into the supervisor and the actions that come out;
 - `supervisor`: `OffboardSupervisor`, every decision (phases, restart/disarm/gap detection,
   the end of the flight), without sockets; `record`: its counters, segments and summary;

@@ -15,7 +15,7 @@ from ..mavwire.signing import parse_signing_key
 from ..observer import KINDS as OBSERVER_KINDS
 from ..params import Airframe, ConfigError, from_mapping, load_airframe, load_toml
 from ..trajectories import KINDS as TRAJECTORY_KINDS
-from .core import END_MODES
+from ..offboard_core import END_MODES
 
 ON_RESTART = ("rearm", "exit")
 

@@ -105,6 +105,7 @@ class Command(NamedTuple):
 
     command: int
     param1: float
+    param2: float = 0.0
 
 
 class ParamRequest(NamedTuple):

@@ -35,7 +35,7 @@ from ..params import Airframe, ConfigError
 from ..trajectories import by_name
 from . import events as ev
 from .config import DaemonConfig
-from .core import OffboardCore
+from ..offboard_core import OffboardCore
 from .record import FlightRecord, VehicleEvent, estimates_payload
 
 EXIT_OK, EXIT_VEHICLE = 0, 3
@@ -46,6 +46,7 @@ GRACE_RETRY_S = 0.1     # ... asked again this often (a lost reply would mean a 
 RETRY_S = 0.5           # parameter requests and commands are repeated this often
 HEARTBEAT_S = 1.0       # the daemon's own HEARTBEAT period
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+FORCE_DISARM = 21196.0  # PX4's magic param2: disarm even in the air
 LAND_LIMIT_S = 120.0    # simulated time allowed for --end land to touch down
 RESTART_BACK_MS = 1000  # time_boot_ms this far below the last accepted one: a new vehicle clock
 RESTART_CONFIRM = 3     # ... on this many samples in a row (one stray packet is not a reboot)
@@ -353,14 +354,15 @@ class OffboardSupervisor:
     def _enter_command(self, phase: Phase, param1: float, timeout_s: float, now_s: float) -> None:
         self.phase = phase
         self.acks.pop(CMD_ARM, None)
-        self._cmd = (param1, timeout_s)
+        # The disarm at exit is forced: the user asked for it, and PX4 denies a plain in-air one.
+        self._cmd = (param1, FORCE_DISARM if phase is Phase.DISARMING else 0.0, timeout_s)
         self._deadline = now_s + timeout_s
         self._next_ask = now_s
         self._command(now_s)
 
     def _command(self, now_s: float) -> None:
         """ARM (ARMING) or disarm (DISARMING): repeat until acknowledged or timed out."""
-        param1, timeout_s = self._cmd
+        param1, param2, timeout_s = self._cmd
         what = "arm" if self.phase is Phase.ARMING else "disarm"
         result = self.acks.get(CMD_ARM)
         if result is None:
@@ -368,7 +370,7 @@ class OffboardSupervisor:
                 self._command_failed(f"{what}: no answer within {timeout_s:g} s")
             elif now_s >= self._next_ask:
                 self._next_ask = now_s + RETRY_S
-                self._out.append(ev.Command(CMD_ARM, param1))
+                self._out.append(ev.Command(CMD_ARM, param1, param2))
         elif result != mavlink.MAV_RESULT_ACCEPTED:
             names = mavlink.enums["MAV_RESULT"]
             name = names[result].name if result in names else str(result)

@@ -20,12 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..actuation import ActuationScales, controls_from_wrench, N_CONTROLS
-from ..cascade import CascadeConfig, CascadeController
-from ..frames import body_flu_from_frd, euler_paper_from_ned, euler_rates_from_body_rates, \
+from .actuation import ActuationScales, controls_from_wrench, N_CONTROLS
+from .cascade import CascadeConfig, CascadeController
+from .frames import body_flu_from_frd, euler_paper_from_ned, euler_rates_from_body_rates, \
     unwrap_near, vec_paper_from_ned
-from ..params import Airframe, ConfigError
-from ..trajectories import Trajectory
+from .params import Airframe, ConfigError
+from .trajectories import Trajectory
 
 END_MODES = ("hold", "land")
 IDLE = np.zeros(N_CONTROLS)
@@ -220,6 +220,11 @@ class OffboardCore:
         r, _, _ = self.trajectory.evaluate(self.duration_s)
         climb = -self.land_speed_mps if self.end == "land" else 0.0
         self.ctrl.set_trajectory(Trajectory.hold((float(r[3]), float(r[4]), float(r[5])), climb))
+
+    def set_trajectory(self, trajectory) -> None:
+        """Fly `trajectory` (same clock: t = 0 at the start sample) from the next sample on."""
+        self.trajectory = trajectory
+        self.ctrl.set_trajectory(trajectory)
 
     # -- outputs ----------------------------------------------------------------------------
     @property
