@@ -107,6 +107,20 @@ def test_phases_in_order_and_one_setpoint_per_sample():
     assert doc["setpoints_sent"] == doc["telemetry_received"] == 71 and doc["segments"] == []
 
 
+def test_a_re_sent_step_is_answered_again_but_logged_and_published_once():
+    d = Drive(duration_s=5.0, log_path="unused.csv", estimates_rate_hz=1000.0)
+    d.to_flight()
+    d.sample()
+    d.sample()
+    first = d.sample(ms=d.ms)   # the vehicle re-sends step k while it waits (lockstep)
+    again = d.sample(ms=d.ms)
+    assert [type(a) for a in first] == [ev.Setpoint] == [type(a) for a in again]
+    assert first[0] == again[0] == d.of(ev.Setpoint)[-3]  # the same answer, same time
+    rows = d.of(ev.LogRow)
+    assert len(rows) == len(d.of(ev.Estimates)) == 2 and rows[0].values[0] < rows[1].values[0]
+    assert d.sup.summary()["duplicates"] == 2
+
+
 def test_hold_phase_then_done_without_disarm():
     d = Drive(hold_s=0.02)
     d.to_flight()

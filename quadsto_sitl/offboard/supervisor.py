@@ -232,8 +232,11 @@ class OffboardSupervisor:
             self._last_idle_ms = ms
             return
         controls = core.process(ms, att, lpos)
-        self._setpoint(ms, core.controls if controls is None else controls)  # skipped: repeat
-        if core.flying and core.last_accepted_ms == ms:
+        if controls is None:  # skipped (a re-sent step, a bad sample): the last answer again,
+            self._setpoint(ms, core.controls)  # but no second log row or estimate
+            return
+        self._setpoint(ms, controls)
+        if core.flying:
             self._publish(ms, core)
 
     def _setpoint(self, ms: int, controls) -> None:
