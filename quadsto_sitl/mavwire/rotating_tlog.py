@@ -22,11 +22,15 @@ import struct
 import time
 from pathlib import Path
 
-from .tlog import tlog_time_us
-
-__all__ = ["RotatingTlogWriter", "rotated_path"]
+__all__ = ["RotatingTlogWriter", "rotated_path", "tlog_time_us"]
 
 _TS = struct.Struct(">Q")
+
+
+def tlog_time_us(t_unix_s: float | None = None) -> int:
+    """A record's time: `t_unix_s` (default: now) rounded to the nearest microsecond, the one
+    timestamp rule (truncation would store 1.000001 s as 1.000000 s)."""
+    return int(round((time.time() if t_unix_s is None else t_unix_s) * 1e6))
 
 
 def rotated_path(path: Path, n: int) -> Path:

@@ -1,4 +1,4 @@
-"""Telemetry logs (.tlog): the one writer and the one reader.
+"""Telemetry logs (.tlog): the writer (uncapped; the capped one is rotating_tlog) and the reader.
 
 A tlog is what MAVProxy and QGroundControl record: per MAVLink frame, an 8-byte big-endian
 Unix time in microseconds followed by the frame exactly as it travelled (MAVLink 1 or 2,
@@ -13,12 +13,13 @@ counting what it skipped, so a truncated or corrupted log still yields every int
 from __future__ import annotations
 
 import struct
-import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import Iterator
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .rotating_tlog import RotatingTlogWriter, tlog_time_us
 
 __all__ = ["TlogWriter", "TlogStats", "TlogError", "iter_tlog", "tlog_time_us"]
 
@@ -30,17 +31,13 @@ _SIGNATURE_LEN = 13
 _TS_MIN_US, _TS_MAX_US = 978_307_200 * 10**6, 4_102_444_800 * 10**6
 
 
-def tlog_time_us(t_unix_s: float | None = None) -> int:
-    """A record's time: `t_unix_s` (default: now) rounded to the nearest microsecond."""
-    return int(round((time.time() if t_unix_s is None else t_unix_s) * 1e6))
-
-
 class TlogError(ValueError):
     """The file is not a readable tlog (missing, empty or holding no MAVLink frame)."""
 
 
-class TlogWriter:
-    """Append MAVLink frames to a tlog, each prefixed by its receive time.
+class TlogWriter(RotatingTlogWriter):
+    """The tlog writer without a size cap (mavwire.rotating_tlog is the one implementation),
+    taking pymavlink messages too.
 
     Parameters
     ----------
@@ -49,35 +46,11 @@ class TlogWriter:
     """
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self._f: BinaryIO | None = open(self.path, "wb")
-        self.frames = 0
-
-    def write_frame(self, frame: bytes, t_unix_s: float | None = None) -> None:
-        """Record one raw frame (as received or sent) at `t_unix_s` (default: now)."""
-        if self._f is None:
-            raise ValueError(f"tlog {self.path} is closed")
-        self._f.write(_TS.pack(tlog_time_us(t_unix_s)) + bytes(frame))
-        self.frames += 1
+        super().__init__(path, max_bytes=None)
 
     def write_message(self, msg, t_unix_s: float | None = None) -> None:
         """Record a pymavlink message (packed already, e.g. received or after `pack`)."""
         self.write_frame(msg.get_msgbuf(), t_unix_s)
-
-    def flush(self) -> None:
-        if self._f is not None:
-            self._f.flush()
-
-    def close(self) -> None:
-        f, self._f = self._f, None
-        if f is not None:
-            f.close()
-
-    def __enter__(self) -> TlogWriter:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 @dataclass
