@@ -83,18 +83,19 @@ def test_commands_in_the_wrong_state_change_nothing():
 
 
 def test_nan_setpoints_rejected_whole_and_ignored_types_announced_once_a_second():
-    with Peer() as gcs, launch_vehicle(gcs_target=gcs.port, clock="realtime") as v:
+    with Peer() as gcs, Peer() as ctl, launch_vehicle(
+            gcs_target=gcs.port, offboard_target=ctl.port, clock="realtime") as v:
         assert gcs.recv("HEARTBEAT", 10) is not None
         for _ in range(10):  # only NaN setpoints: no stream, OFFBOARD still refused
-            gcs.send_to(v.offboard_addr, _local(math.nan, 0.0, -3.0))
+            ctl.send_to(v.offboard_addr, _local(math.nan, 0.0, -3.0))
         time.sleep(0.2)
         assert _cmd(gcs, v, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == \
             mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         gcs.drain()
         t_end = time.monotonic() + 2.6
         while time.monotonic() < t_end:  # valid ones at 20 Hz in AUTO.LOITER: ignored
-            gcs.send_to(v.offboard_addr, _local(1.0, 0.0, -3.0))
-            gcs.send_to(v.offboard_addr, _local(1.0, 0.0, -3.0, mask=0b110111111111))
+            ctl.send_to(v.offboard_addr, _local(1.0, 0.0, -3.0))
+            ctl.send_to(v.offboard_addr, _local(1.0, 0.0, -3.0, mask=0b110111111111))
             time.sleep(0.05)
         gcs.collect(0.3)
         texts = _texts([m for m in gcs.received if m.get_type() == "STATUSTEXT"])
@@ -104,7 +105,7 @@ def test_nan_setpoints_rejected_whole_and_ignored_types_announced_once_a_second(
     assert c["setpoint_nonfinite"] == 10 and c["setpoint_SET_POSITION_TARGET_LOCAL_NED"] >= 40
     assert any("not OFFBOARD" in t for t in ignored) and any("type_mask" in t for t in ignored)
     said = [m for m in texts if m.startswith("Setpoint ignored")]
-    assert 4 <= len(said) <= 2 * 4, said  # two reasons, each about once a second for 2.6 s
+    assert 4 <= len(said) <= 2 * 3, said  # two reasons, each about once a second for 2.6 s
 
 
 def test_lockstep_vehicle_says_what_it_waits_for_once_a_second():
@@ -115,3 +116,17 @@ def test_lockstep_vehicle_says_what_it_waits_for_once_a_second():
     waiting = [t for t in _texts(msgs) if t.startswith("Lockstep: waiting")]
     assert 2 <= len(waiting) <= 4, waiting
     assert "SET_ACTUATOR_CONTROL_TARGET time_usec 0 on the offboard link" in waiting[0]
+
+
+def test_actuator_setpoints_of_another_group_counted_and_announced_once():
+    with Peer() as gcs, Peer() as ctl, launch_vehicle(
+            gcs_target=gcs.port, offboard_target=ctl.port, clock="realtime") as v:
+        assert gcs.recv("HEARTBEAT", 10) is not None
+        for _ in range(30):
+            ctl.send_to(v.offboard_addr, mavlink.MAVLink_set_actuator_control_target_message(
+                0, 2, 1, 1, [0.0] * 8))
+        gcs.collect(0.5)
+        texts = _texts([m for m in gcs.received if m.get_type() == "STATUSTEXT"])
+        stats = v.stop()
+    said = [t for t in texts if t == "Setpoint ignored: SET_ACTUATOR_CONTROL_TARGET group 2"]
+    assert len(said) == 1 and stats["counters"]["setpoint_wrong_group"] == 30, (texts, stats)

@@ -138,7 +138,8 @@ def _actuator(v: Vehicle, link: Link, msg) -> Result:
     c = v.counters
     if msg.group_mlx != 0:
         c.note("setpoint_wrong_group", f"group_mlx {msg.group_mlx} (only group 0)")
-        return Result()
+        return Result().say(v.announce("SET_ACTUATOR_CONTROL_TARGET:group", "Setpoint ignored: "
+                                       f"SET_ACTUATOR_CONTROL_TARGET group {msg.group_mlx}"))
     core = v.core
     lockstep = v.cfg.clock == "lockstep"
     if lockstep and msg.time_usec != core.time_us:
