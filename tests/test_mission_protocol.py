@@ -376,3 +376,43 @@ def test_hostile_message_sequences_never_raise_nor_half_store(events):
         for m in store.take_broadcasts():
             m.pack(packer)
 
+
+
+def test_service_poll_is_none_when_idle_and_carries_retries_and_broadcasts():
+    from vehicle.counters import Counters
+    from vehicle.mission_handlers import MissionService
+    svc, counters, gcs = MissionService(["gcs", "offboard"], HOME), Counters(), Gcs()
+    assert svc.poll(counters, 0.0) is None
+    r = svc.handle(counters, "gcs", gcs(M.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    assert [m.get_type() for m in r.replies] == ["MISSION_REQUEST_INT"]
+    per_link, bc = svc.poll(counters, RETRY_S + 0.01)
+    assert [m.seq for m in per_link["gcs"].replies] == [0] and per_link["offboard"].replies == []
+    assert bc == [] and counters.counts["mission_request_resent"] == 1
+    svc.handle(counters, "gcs", gcs(wp(0)), 0.3)
+    r = svc.handle(counters, "gcs", gcs(wp(1)), 0.4)
+    assert r.replies[0].type == M.MAV_MISSION_ACCEPTED and r.statustexts
+    per_link, bc = svc.poll(counters, 0.5)
+    assert [m.get_type() for m in bc] == ["MISSION_CURRENT"]  # for every link
+    assert svc.poll(counters, 0.6) is None
+    assert svc.stats() == {"items": 2, "version": 1, "current": 0, "broadcasts_dropped": 0}
+
+
+def test_executor_flies_relative_altitudes_above_a_moved_home():
+    """After DO_SET_HOME moved home 2 m up (down -2), a relative 5 m waypoint is 7 m above the
+    origin; an AMSL one stays where it was."""
+    from vehicle.mission_exec import MissionExecutor
+    from vehicle.modes import Sample
+    from vehicle.params_table import ParamTable, default_specs
+    from quadsto_sitl.params import Airframe
+    store = MissionStore()
+    upload(MissionProtocol(store, lambda: HOME), Gcs(),
+           [wp(0, 4, 0, 5.0), wp(1, 4, 4, HOME.alt_m + 3.0, frame=M.MAV_FRAME_GLOBAL_INT)])
+    params = ParamTable(default_specs(Airframe(), 1, 4, 1000))
+    home_down = [-2.0]
+    ex = MissionExecutor(store, params, HOME, lambda: home_down[0])
+    goal, _, _ = ex.start(Sample(0.0, True, False, (0.0, 0.0, -3.0)), None)
+    assert goal.position_ned[2] == pytest.approx(-7.0) and ex.target[2] == pytest.approx(-7.0)
+    store.set_current(1)
+    goal, _, _ = ex.start(Sample(1.0, True, False, (0.0, 0.0, -3.0)), None)
+    assert goal.position_ned[2] == pytest.approx(-3.0)  # AMSL: 3 m above the origin
+    assert MissionExecutor(store, params, HOME).home_down_fn() == 0.0
