@@ -31,9 +31,9 @@ from rich.table import Table  # noqa: E402
 
 from quadsto_sitl.cli_vocab import (add_alias, check_instance, check_mavlink_connect,  # noqa: E402
                                     check_zenoh_endpoint, open_error)
+from quadsto_sitl.mavwire.tlog import TlogError, iter_tlog  # noqa: E402
 
 from .monitor_state import MonitorState  # noqa: E402
-from .tlog import TlogError, iter_tlog  # noqa: E402
 
 __all__ = ["render", "add_arguments", "run"]
 

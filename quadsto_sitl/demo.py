@@ -20,6 +20,15 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from gcs_tools import report, sitl
+
+from .disturbances import case3_document
+from .params import ConfigError
+
 EXIT_OK, EXIT_FAILED = 0, 1
 GCS_WATCH_ADDR = ("127.0.0.1", 14550)
 
@@ -47,8 +56,6 @@ def _watch_hint(con) -> None:
 
 def _progress_until_done(con, duration_s: float, quiet: bool):
     """on_running callback: a progress bar on the simulated time until the daemon exits."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     def follow(vehicle, daemon) -> None:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.completed:5.2f} / {task.total:.1f} s simulated"),
@@ -64,12 +71,7 @@ def _progress_until_done(con, duration_s: float, quiet: bool):
 
 
 def run_demo(args) -> int:
-    from rich.console import Console
-
-    from gcs_tools import report, sitl
-    from quadsto_sitl.disturbances import case3_document
-    from quadsto_sitl.params import ConfigError
-
+    """`quadsto-sitl demo`; returns the exit code."""
     if not (0 < args.duration_s <= 120):
         raise ConfigError("--duration-s must be in (0, 120] s")
     con = Console(stderr=args.json)
@@ -136,8 +138,6 @@ def agreement(mdoc: dict, summary: dict) -> float:
 
 
 def _print_results(con, mdoc: dict, summary: dict, out: Path) -> None:
-    from rich.table import Table
-
     t = Table(title=f"Tracking, {mdoc['duration_s']:.1f} s of helix, from the vehicle's tlog "
                     f"(the daemon's own sums differ by at most "
                     f"{agreement(mdoc, summary):.1e} relative)")

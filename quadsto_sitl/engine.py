@@ -18,7 +18,7 @@ from numba import njit
 from .compensation import KP, NONE, OB, CompensationConfig, compensated, observe_after_law, \
     observe_before_law, off_events, start_observers
 from .controllers import BSMC, bsmc_accel, paper_inputs, stc_accel
-from .disturbances import evaluate as disturbance_at
+from .disturbance_table import evaluate as disturbance_at
 from .model import reduced_rhs
 from .observer import IMPLICIT
 from .params import P_G, P_M

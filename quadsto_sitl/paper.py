@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import figures
+from .disturbance_table import evaluate
 from .metrics import metrics_from_sums
 from .model import STATE_NAMES
 from .scenario import load_scenario, run_scenario
@@ -66,8 +67,6 @@ def run_compensation(suite=COMPENSATION_SUITE, settle_s: float = 5.0, overrides=
 
 def applied_disturbance(table, t_s) -> np.ndarray:
     """d(t) on the six velocity equations at each logged time (n, 6)."""
-    from .disturbances import evaluate
-
     out, d12 = np.zeros((len(t_s), 6)), np.zeros(12)
     for k, t in enumerate(t_s):
         evaluate(table, float(t), d12)

@@ -22,9 +22,15 @@ import struct
 import time
 from pathlib import Path
 
-__all__ = ["RotatingTlogWriter", "rotated_path"]
+__all__ = ["RotatingTlogWriter", "rotated_path", "tlog_time_us"]
 
 _TS = struct.Struct(">Q")
+
+
+def tlog_time_us(t_unix_s: float | None = None) -> int:
+    """A record's time: `t_unix_s` (default: now) rounded to the nearest microsecond, the one
+    timestamp rule (truncation would store 1.000001 s as 1.000000 s)."""
+    return int(round((time.time() if t_unix_s is None else t_unix_s) * 1e6))
 
 
 def rotated_path(path: Path, n: int) -> Path:
@@ -58,12 +64,11 @@ class RotatingTlogWriter:
         """Record one raw frame at `t_unix_s` (default: now)."""
         if self._f is None:
             raise ValueError(f"tlog {self.path} is closed")
-        t = time.time() if t_unix_s is None else t_unix_s
         n = 8 + len(frame)
         if self.max_bytes is not None and self._size and self._size + n > self.max_bytes:
             self._rotate()
         buf = self._buf
-        buf += _TS.pack(int(round(t * 1e6)))
+        buf += _TS.pack(tlog_time_us(t_unix_s))  # the one timestamp rule (mavwire.tlog)
         buf += frame
         self._lens.append(n)
         self._size += n
