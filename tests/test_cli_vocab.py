@@ -184,3 +184,35 @@ def test_vehicle_zenoh_errors_are_one_line():
                            timeout=60)
     assert r.returncode == 2 and f"listening on {ep}" in r.stderr and "in use" in r.stderr
     assert "Traceback" not in r.stderr and ".rs:" not in r.stderr
+
+
+def _daemon_config(*argv: str):
+    from quadsto_sitl.cli import build_parser
+    from quadsto_sitl.offboard.config import DaemonConfig
+    return DaemonConfig.from_args(build_parser("offboard").parse_args(["offboard", *argv]))
+
+
+def test_daemon_instance_sysid_and_udp(capsys):
+    cfg = _daemon_config("--instance", "3")
+    assert cfg.connect == "udpin:0.0.0.0:14543" and cfg.target_system == 4
+    cfg = _daemon_config()
+    assert cfg.connect == "udpin:0.0.0.0:14540" and cfg.target_system == 0  # as before
+    assert _daemon_config("--connect", "udp:127.0.0.1:0").endpoint == ("udpin", "127.0.0.1", 0)
+    assert _daemon_config("--instance", "3", "--sysid", "9").target_system == 9
+    assert _daemon_config("--target-system", "7").target_system == 7
+    assert "--target-system is deprecated, use --sysid" in capsys.readouterr().err
+    from quadsto_sitl.params import ConfigError
+    with pytest.raises(ConfigError, match="instance"):
+        _daemon_config("--instance", "300")
+    with pytest.raises(ConfigError, match="udp:, as pymavlink spells it"):
+        _daemon_config("--connect", "tcp:127.0.0.1:5760")
+
+
+def test_daemon_flies_on_a_udp_connect_string():
+    port = free_port()
+    with launch_vehicle("--clock", "lockstep", "--control-ms", "4", offboard_target=port):
+        r = subprocess.run([sys.executable, "-m", "quadsto_sitl.cli", "offboard", "--connect",
+                            f"udp:127.0.0.1:{port}", "--duration-s", "1", "--json"],
+                           capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.splitlines()[-1])["setpoints_sent"] > 200

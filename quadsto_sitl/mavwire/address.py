@@ -33,8 +33,10 @@ def parse_address(text: str, default_host: str = "127.0.0.1", what: str | None =
 
 
 def parse_endpoint(text: str, what: str = "--connect") -> tuple[str, str, int]:
-    """'udpin:HOST:PORT' / 'udpout:HOST:PORT' -> (mode, host, port)."""
+    """'udpin:HOST:PORT' / 'udp:HOST:PORT' (pymavlink's spelling of udpin) /
+    'udpout:HOST:PORT' -> (mode, host, port), mode udpin or udpout."""
     parts = text.split(":")
-    if len(parts) != 3 or parts[0] not in ENDPOINT_MODES:
-        raise AddressError(f"{what} must be udpin:HOST:PORT or udpout:HOST:PORT, got {text!r}")
-    return parts[0], parts[1], _port(parts[2], what)
+    if len(parts) != 3 or parts[0] not in ENDPOINT_MODES + ("udp",):
+        raise AddressError(f"{what} must be udpin:HOST:PORT (or udp:, as pymavlink spells it) "
+                           f"or udpout:HOST:PORT, got {text!r}")
+    return "udpin" if parts[0] == "udp" else parts[0], parts[1], _port(parts[2], what)

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from ..cascade import (CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, CascadeConfig,
                        config_from_mapping)
+from ..cli_vocab import add_alias, check_instance
 from ..compensation import COMPENSATIONS
 from ..mavwire.address import parse_address, parse_endpoint
 from ..mavwire.dialect import mavlink
@@ -81,12 +82,23 @@ class DaemonConfig:
         """The parsed command line -> a checked DaemonConfig (ConfigError with the reason)."""
         key = parse_signing_key(ns.signing_key) if ns.signing_key else None  # ConfigError if bad
         est_to = parse_address(ns.estimates_to, what="--estimates-to") if ns.estimates_to else None
-        return cls(connect=ns.connect, trajectory=ns.trajectory, duration_s=ns.duration_s,
+        instance = getattr(ns, "instance", None)
+        if instance is not None:
+            try:
+                check_instance(instance)
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        connect = ns.connect or f"udpin:0.0.0.0:{14540 + (instance or 0)}"
+        target = ns.target_system if ns.target_system is not None else (
+            0 if instance is None else 1 + instance)
+        if not 0 <= target <= 255:
+            raise ConfigError(f"--sysid must be in 1..255 (0: the first heard), got {target}")
+        return cls(connect=connect, trajectory=ns.trajectory, duration_s=ns.duration_s,
                    end=ns.end, hold_s=ns.hold_s, disarm_at_exit=ns.disarm_at_exit,
                    control_rate_hz=ns.control_rate_hz, heartbeat_timeout_s=ns.heartbeat_timeout_s,
                    param_timeout_s=ns.param_timeout_s, arm_timeout_s=ns.arm_timeout_s,
                    telemetry_timeout_s=ns.telemetry_timeout_s,
-                   prearm_setpoints=ns.prearm_setpoints, target_system=ns.target_system,
+                   prearm_setpoints=ns.prearm_setpoints, target_system=target,
                    source_system=ns.source_system, source_component=ns.source_component,
                    signing_key=key, estimates_rate_hz=ns.estimates_rate_hz, estimates_to=est_to,
                    on_vehicle_restart=ns.on_vehicle_restart,
@@ -115,8 +127,12 @@ def load_config(cfg: DaemonConfig) -> tuple[Airframe, CascadeConfig]:
 def add_parser(subparsers, run) -> None:
     """Register `offboard` on the `quadsto-sitl` sub-command parser; `run(namespace)` runs it."""
     p = subparsers.add_parser("offboard", help="fly a vehicle over MAVLink with the STO + BSMC cascade")
-    p.add_argument("--connect", default="udpin:0.0.0.0:14540",
-                   help="udpin:HOST:PORT (listen, PX4 offboard style) or udpout:HOST:PORT")
+    p.add_argument("--connect", default=None, metavar="ADDR",
+                   help="udpin:HOST:PORT or udp:HOST:PORT (listen, PX4 offboard style, as "
+                        "pymavlink spells them) or udpout:HOST:PORT (default "
+                        "udpin:0.0.0.0:(14540 + --instance))")
+    p.add_argument("--instance", type=int, default=None, metavar="N",
+                   help="PX4 SITL instance N: listen on 14540+N and fly system 1+N")
     p.add_argument("--estimator", choices=ESTIMATORS, default=None, help="sto (default) or measured")
     p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None, help="bsmc (default) or stc")
     p.add_argument("--observer", choices=tuple(OBSERVER_KINDS), default=None,
@@ -135,16 +151,23 @@ def add_parser(subparsers, run) -> None:
     p.add_argument("--disarm-at-exit", action="store_true", help="disarm before exiting")
     p.add_argument("--control-rate-hz", type=float, default=None,
                    help="nominal control rate (default: from the vehicle's QS_CTRL_MS)")
-    p.add_argument("--heartbeat-timeout-s", type=float, default=30.0)
-    p.add_argument("--param-timeout-s", type=float, default=5.0)
-    p.add_argument("--arm-timeout-s", type=float, default=5.0)
+    p.add_argument("--heartbeat-timeout-s", type=float, default=30.0,
+                   help="give up when no vehicle HEARTBEAT comes within this (s, default 30)")
+    p.add_argument("--param-timeout-s", type=float, default=5.0,
+                   help="time to read the vehicle's thrust/torque scales (s, default 5)")
+    p.add_argument("--arm-timeout-s", type=float, default=5.0,
+                   help="time for the vehicle to acknowledge arming (s, default 5)")
     p.add_argument("--telemetry-timeout-s", type=float, default=0.5,
                    help="wall time without telemetry counted as a gap")
     p.add_argument("--prearm-setpoints", type=int, default=20,
                    help="setpoints streamed before arming")
-    p.add_argument("--target-system", type=int, default=0, help="vehicle sysid (0: first heard)")
-    p.add_argument("--source-system", type=int, default=245)
-    p.add_argument("--source-component", type=int, default=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+    p.add_argument("--sysid", dest="target_system", type=int, default=None,
+                   help="vehicle system id to fly (default 1+--instance, else the first heard)")
+    add_alias(p, "--target-system", "--sysid", "target_system", type=int)
+    p.add_argument("--source-system", type=int, default=245,
+                   help="the daemon's own MAVLink system id (default 245)")
+    p.add_argument("--source-component", type=int, default=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+                   help="the daemon's own component id (default 191, onboard computer)")
     p.add_argument("--signing-key", metavar="KEY",
                    help="MAVLink 2 signing: 64 hex digits or a passphrase (SHA-256)")
     p.add_argument("--estimates-rate-hz", type=float, default=50.0,
