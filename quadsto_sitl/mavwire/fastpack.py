@@ -17,11 +17,7 @@ SET_ACTUATOR_CONTROL_TARGET frame, and the caller parses with pymavlink.
 
 from __future__ import annotations
 
-import os
-import struct
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from .dialect import mavlink
 
 try:  # what pymavlink itself uses when it can
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx

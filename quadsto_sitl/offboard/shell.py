@@ -18,6 +18,7 @@ import time
 
 from ..actuation import ActuationScales
 from ..mavwire.dialect import MsgId, mavlink
+from ..mavwire.fastpack import SET_ACTUATOR_CONTROL_TARGET, FramePacker
 from ..mavwire.fastpath import ID_ATTITUDE, decode_telemetry
 from ..mavwire.parser import new_parser, parse_datagram
 from ..params import ConfigError
@@ -100,6 +101,7 @@ class OffboardShell:
         # telemetry, parameters, acks) are refused and counted in bad_packets.
         self.mav = new_parser(cfg.source_system, cfg.source_component, cfg.signing_key)
         self.fast = cfg.signing_key is None  # signed frames need pymavlink's verification
+        self._sp_packer = FramePacker(SET_ACTUATOR_CONTROL_TARGET, self.mav)
         self.runlog = RunLog(cfg.log_path) if cfg.log_path else None
         self.flight_wall: list = [None, None, None, None]  # perf and CPU time at start/end
         self._flying = False
@@ -118,11 +120,14 @@ class OffboardShell:
 
     # -- I/O --------------------------------------------------------------------------------
     def send(self, msg, to=None) -> None:
+        self.send_bytes(msg.pack(self.mav), to)
+
+    def send_bytes(self, buf: bytes, to=None) -> None:
         dest = to or self.sup.peer
         if dest is None:
             return
         try:
-            self.sock.sendto(msg.pack(self.mav), dest)
+            self.sock.sendto(buf, dest)
         except OSError:
             pass  # e.g. ECONNREFUSED from a previous send: UDP, try again next time
 
@@ -130,9 +135,12 @@ class OffboardShell:
         mav, target = self.mav, self.sup.target
         for a in actions:
             kind = type(a)
-            if kind is ev.Setpoint:
-                self.send(mav.set_actuator_control_target_encode(a.time_boot_ms * 1000, 0,
-                                                                 target, 1, a.controls))
+            if kind is ev.Setpoint:  # every step: pymavlink's bytes without its objects
+                frame = self._sp_packer.pack(a.time_boot_ms * 1000, *a.controls, 0, target, 1)
+                if frame is None:  # signing: pymavlink packs and signs
+                    frame = mav.set_actuator_control_target_encode(
+                        a.time_boot_ms * 1000, 0, target, 1, a.controls).pack(mav)
+                self.send_bytes(frame)
             elif kind is ev.LogRow:
                 if self.runlog is not None:
                     self.runlog.write(a.values)
