@@ -60,11 +60,27 @@ class BatteryParams:
         return float(CELL_OCV_V[0]) * self.cells
 
 
+_FLOAT_MAX = float(np.finfo(float).max)
+
+
 def rotor_power_w(rotor_thrust_n, p: BatteryParams) -> float:
     """Electrical power (W) the four rotors draw at these thrusts (N), plus the avionics."""
-    f = np.clip(np.nan_to_num(np.asarray(rotor_thrust_n, dtype=float), nan=0.0), 0.0, None)
+    # Every control step: four Python floats, not NumPy temporaries (the values of
+    # np.clip(np.nan_to_num(f, nan=0.0), 0, None) and np.sum(f ** 1.5) to the last bit or
+    # two: NumPy's vector pow is not C's correctly rounded one).
+    total = 0.0
+    for v in rotor_thrust_n:
+        v = float(v)
+        if v != v:
+            v = 0.0
+        elif v == math.inf:
+            v = _FLOAT_MAX  # nan_to_num's +inf
+        try:
+            total += max(v, 0.0) ** 1.5
+        except OverflowError:  # NumPy gives inf there
+            total = math.inf
     area = math.pi * p.rotor_radius_m ** 2
-    ideal = float(np.sum(f ** 1.5)) / math.sqrt(2.0 * p.air_density_kgpm3 * area)
+    ideal = total / math.sqrt(2.0 * p.air_density_kgpm3 * area)
     return ideal / (p.figure_of_merit * p.drive_efficiency) + p.avionics_w
 
 

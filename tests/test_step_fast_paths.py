@@ -126,3 +126,27 @@ def test_vehicle_telemetry_bits_equal_the_elementwise_formula(sensors, noise):
         assert np.array(t.local_ned).tobytes() == np.array(ned).tobytes()
         assert np.array(t.quaternion).tobytes() == np.array(q).tobytes()
         core.step(None)
+
+
+def _reference_rotor_power_w(thrusts, p):
+    import math as m
+    f = np.clip(np.nan_to_num(np.asarray(thrusts, dtype=float), nan=0.0), 0.0, None)
+    area = m.pi * p.rotor_radius_m ** 2
+    ideal = float(np.sum(f ** 1.5)) / m.sqrt(2.0 * p.air_density_kgpm3 * area)
+    return ideal / (p.figure_of_merit * p.drive_efficiency) + p.avionics_w
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=4, max_size=4))
+def test_rotor_power_matches_the_numpy_formulation(thrusts):
+    import math as m
+
+    from quadsto_sitl.battery import BatteryParams, rotor_power_w
+
+    p = BatteryParams()
+    with np.errstate(all="ignore"):
+        got, ref = rotor_power_w(thrusts, p), _reference_rotor_power_w(thrusts, p)
+    if m.isinf(ref) or m.isnan(ref):
+        assert got == ref or (m.isnan(got) and m.isnan(ref))
+    else:
+        assert got == pytest.approx(ref, rel=1e-14, abs=0.0)
