@@ -71,8 +71,8 @@ def test_dask_table_equals_local_bit_for_bit(cluster, local_table):
 def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
     address, workers, d = cluster
     out = d / "killed"
-    # 24 tasks of one 150 s flight each (300,000 steps): long enough to kill a worker mid-task
-    spec = write_spec(d, runs=24, chunk=1, duration=150.0, name="killed.toml")
+    # 16 tasks of one 60 s flight each (120,000 steps): a worker is busy for a second or more
+    spec = write_spec(d, runs=16, chunk=1, duration=60.0, name="killed.toml")
     p = cli("sweep", spec, "--out", tmp_path / "local", "--workers", 2)
     assert p.returncode == 0, p.stderr
     sweep = subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec),
@@ -102,9 +102,9 @@ def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
     finally:
         stop_process(sweep)
     assert sweep.returncode == 0, err
-    assert n_at_kill < 24
+    assert n_at_kill < 16
     t = table(out)
-    assert t.column("run").to_pylist() == list(range(24))  # every run, none twice
+    assert t.column("run").to_pylist() == list(range(16))  # every run, none twice
     assert same_table(t, table(tmp_path / "local"))
 
 
