@@ -1,4 +1,4 @@
-"""Smooth references (quadsto_sitl.reference): goals reached, limits kept, re-planning continuous."""
+"""Smooth references (quadsto_sitl.reference): goals reached, limits kept, re-planning smooth."""
 
 from __future__ import annotations
 

@@ -12,9 +12,10 @@ Setpoints: SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED) and SET_POSITION_TARG
 velocity (+ yaw rate) -> a Velocity; acceleration/force-only and other frames are ignored.
 SET_ATTITUDE_TARGET: quaternion (NED), else all three body rates (FRD), with thrust 0..1
 (clamped) -> an Attitude, flown by the built-in stabiliser (vehicle.failsafe).
-A used field that is not finite (or a quaternion of norm outside 0.9-1.1) rejects it whole. SET_ACTUATOR_CONTROL_TARGET (group
-0) is the daemon's path: obeyed in OFFBOARD (or by an armed idle vehicle, which enters OFFBOARD).
-Whatever is ignored is counted and announced by STATUSTEXT at most once a second per kind.
+A used field that is not finite (or a quaternion of norm outside 0.9-1.1) rejects it whole.
+SET_ACTUATOR_CONTROL_TARGET (group 0) is the daemon's path: obeyed in OFFBOARD (or by an armed
+idle vehicle, which enters OFFBOARD). Whatever is ignored is counted and announced by
+STATUSTEXT at most once a second per kind and reason.
 """
 
 from __future__ import annotations

@@ -351,8 +351,8 @@ class FlightModes:
             return self._enter(Mode.HOLD, BRAKE, d.say("INFO", "Takeoff complete"))
         if m is Mode.RTL and self.phase == "climb" and reached:
             self.phase = "return"
-            self.goal = d.goal = GoTo((self.home_ned[0], self.home_ned[1], self.goal.position_ned[2]),
-                                      math.nan, self.speed_mps)
+            home_at_alt = (self.home_ned[0], self.home_ned[1], self.goal.position_ned[2])
+            self.goal = d.goal = GoTo(home_at_alt, math.nan, self.speed_mps)
         elif m is Mode.RTL and self.phase == "return" and reached:
             self.phase = "land"
             self.goal = d.goal = Velocity((0.0, 0.0, self.params["MPC_LAND_SPEED"]))

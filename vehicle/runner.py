@@ -2,7 +2,8 @@
 
 One thread, one ``select`` over both sockets. Lockstep: publish step k (ATTITUDE +
 LOCAL_POSITION_NED on the offboard link), handle input until a handler's Result says the step
-may advance (the setpoint stamped k), step, publish k+1 at once; re-send step k every ``resend_s`` while waiting.
+may advance (the setpoint stamped k), step, publish k+1 at once; re-send step k every
+``resend_s`` while waiting.
 Real time: step when the clock says so, with the latest setpoint. Both: HEARTBEAT and the other
 streams by wall clock from each link's StreamScheduler; STATUSTEXT on both links.
 """
