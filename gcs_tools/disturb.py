@@ -27,7 +27,8 @@ import zenoh
 from quadsto_sitl.cli_vocab import (NoAbbrevParser, add_alias, check_instance, check_zenoh_endpoint,
                                     vehicle_name_for, zenoh_endpoint_for)
 from quadsto_sitl.disturbances import DisturbanceBounds, DisturbanceError, parse_document
-from vehicle.zenoh_channel import keys, make_config, wait_alive
+from vehicle.zenoh_channel import (ChannelError, endpoints_of, keys, make_config, wait_alive,
+                                   zenoh_error_text)
 
 __all__ = ["DisturbClient", "build_entry", "add_arguments", "run", "DEFAULT_CONNECT"]
 
@@ -73,7 +74,6 @@ class DisturbClient:
         self._sub = None
 
     def open(self) -> DisturbClient:
-        from vehicle.zenoh_channel import ChannelError, endpoints_of, zenoh_error_text
         try:
             self._session = zenoh.open(self._config)
         except Exception as exc:

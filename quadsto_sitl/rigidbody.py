@@ -37,7 +37,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 from numba import njit
 
-from .disturbances import evaluate as evaluate_disturbance
+from .disturbance_table import evaluate as evaluate_disturbance
 from .params import (Airframe, P_G, P_IXX, P_IYY, P_IZZ, P_L, P_M)
 
 N_STATE = 17
@@ -48,7 +48,8 @@ P_C, P_FMAX, P_TAU_M, P_JR, P_KT = 12, 13, 14, 15, 16
 N_PARAM = 17
 
 # Rotor thrust coefficient used only by the rotor gyroscopic term (N per (rad/s)^2):
-# 3.4 N hover thrust per rotor -> ~580 rad/s. Not an Airframe field (lead-owned).
+# 3.4 N hover thrust per rotor -> ~580 rad/s. Not an Airframe field: the paper's
+# Table 1 has no rotor data, and only this term needs it.
 DEFAULT_THRUST_COEFF = 1.0e-5
 
 
@@ -275,7 +276,7 @@ def measure(x, out):
 
 @njit(cache=True)
 def table_rows(table, t0_s, h_s, rows):
-    """rows[i] = disturbances.evaluate(table, t0 + i h): the per-sub-step disturbance."""
+    """rows[i] = disturbance_table.evaluate(table, t0 + i h): the per-sub-step disturbance."""
     for i in range(rows.shape[0]):
         evaluate_disturbance(table, t0_s + i * h_s, rows[i])
 
@@ -382,7 +383,7 @@ class RigidBodyPlant:
 
         Sub-step i covers [t0 + i h, t0 + (i+1) h), h = duration_s / n_substeps, with the
         disturbance evaluated at its start. ``t0_s`` defaults to the plant's clock. ``table``
-        (a DisturbanceSet.table) is evaluated with quadsto_sitl.disturbances.evaluate and
+        (a DisturbanceSet.table) is evaluated with quadsto_sitl.disturbance_table.evaluate and
         added to ``disturbance``.
         """
         if n_substeps < 1 or not duration_s > 0.0:

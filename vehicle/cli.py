@@ -101,9 +101,11 @@ def config_file_text(parser: argparse.ArgumentParser, ns: argparse.Namespace) ->
 
 def config_from_args(ns: argparse.Namespace):
     """The VehicleConfig the options describe (ConfigError if they are wrong)."""
-    from .config import VehicleConfig, parse_address
+    from quadsto_sitl.mavwire.address import parse_address
+    from quadsto_sitl.mavwire.signing import parse_signing_key
+
+    from .config import VehicleConfig
     from .core import CoreConfig
-    from .link import parse_key
     from .telemetry import Home
 
     core = CoreConfig(control_ms=ns.control_ms, physics_hz=ns.physics_hz, sensors=ns.sensors,
@@ -121,12 +123,7 @@ def config_from_args(ns: argparse.Namespace):
         if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
             raise ConfigError(f"--home {ns.home!r}: out of range")
         home = Home(lat, lon, alt)
-    key = None
-    if ns.signing_key:
-        try:
-            key = parse_key(ns.signing_key)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
+    key = parse_signing_key(ns.signing_key) if ns.signing_key else None  # ConfigError if bad
     if ns.zenoh_endpoint is not None and not ns.no_zenoh:
         try:
             check_zenoh_endpoint(ns.zenoh_endpoint)
