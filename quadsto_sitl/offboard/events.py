@@ -106,6 +106,7 @@ class Command(NamedTuple):
     command: int
     param1: float
     param2: float = 0.0
+    param3: float = 0.0
 
 
 class ParamRequest(NamedTuple):

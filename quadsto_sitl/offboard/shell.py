@@ -143,7 +143,7 @@ class OffboardShell:
                     self.send(msg, self.cfg.estimates_to)
             elif kind is ev.Command:
                 self.send(mav.command_long_encode(target, 1, a.command, 0, a.param1,
-                                                  a.param2, 0, 0, 0, 0, 0))
+                                                  a.param2, a.param3, 0, 0, 0, 0))
             elif kind is ev.ParamRequest:
                 self.send(mav.param_request_read_encode(target, 1, a.name.encode(), -1))
             elif kind is ev.SendHeartbeat:

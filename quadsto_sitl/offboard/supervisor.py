@@ -7,7 +7,10 @@ request, the daemon's heartbeat, a note for the operator). The process shell (sh
 decodes datagrams into events and carries the actions out.
 
 Phases (`Phase`): heartbeat -> parameters -> pre-arm setpoint stream -> arm -> trajectory ->
-hold/land -> (disarm) -> done. Every setpoint answers one sample and carries its time
+hold/land -> (disarm) -> done. A vehicle already armed when the daemon meets it (taken off by
+a ground station) is taken over: after the ARM (a no-op) DO_SET_MODE OFFBOARD, and the
+trajectory is flown relative to the position where it took over; when the daemon stops, the
+vehicle's COM_OBL_RC_ACT (hold) takes it. Every setpoint answers one sample and carries its time
 (time_usec = time_boot_ms * 1000), which is what the vehicle's lockstep waits for; no telemetry,
 no setpoints (the vehicle's failsafe then acts), and the stream resumes with the telemetry.
 
@@ -27,6 +30,7 @@ segments and summary live in record.py.)
 from __future__ import annotations
 
 import enum
+from dataclasses import replace
 
 from ..actuation import ActuationScales
 from ..cascade import CascadeConfig
@@ -46,6 +50,8 @@ GRACE_RETRY_S = 0.1     # ... asked again this often (a lost reply would mean a 
 RETRY_S = 0.5           # parameter requests and commands are repeated this often
 HEARTBEAT_S = 1.0       # the daemon's own HEARTBEAT period
 CMD_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+CMD_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+PX4_OFFBOARD = (1.0, 6.0, 0.0)  # DO_SET_MODE: CUSTOM_MODE_ENABLED, PX4 main mode OFFBOARD
 FORCE_DISARM = 21196.0  # PX4's magic param2: disarm even in the air
 LAND_LIMIT_S = 120.0    # simulated time allowed for --end land to touch down
 RESTART_BACK_MS = 1000  # time_boot_ms this far below the last accepted one: a new vehicle clock
@@ -61,6 +67,7 @@ class Phase(enum.Enum):
     PARAMETERS = "reading the thrust and torque scales"
     PREARM = "streaming setpoints before arming"
     ARMING = "arming"
+    OFFBOARD = "switching a vehicle already flying to OFFBOARD"
     TRAJECTORY = "flying the trajectory"
     END = "holding or landing after the trajectory"
     VEHICLE_STOPPED = "vehicle disarmed in flight: looking at its clock"
@@ -89,6 +96,7 @@ class OffboardSupervisor:
         self.core: OffboardCore | None = None
         self.armed = self.vehicle_failsafe = self.failsafe_seen = False
         self.failsafe_in_flight = False
+        self.takeover = False      # the vehicle was armed (flying) before this daemon came
         self.stop_reason: str | None = None
         self.error: str | None = None
         self._out: list = []
@@ -134,8 +142,9 @@ class OffboardSupervisor:
                     (event.name in SCALE_PARAMS or event.name == PERIOD_PARAM):
                 self.params[event.name] = float(event.value)  # only what it asks for
         elif kind is ev.Ack:
-            if self._from_target(event.sysid, event.addr) and event.command == CMD_ARM:
-                self.acks[event.command] = event.result  # the only command it sends
+            if self._from_target(event.sysid, event.addr) and \
+                    event.command in (CMD_ARM, CMD_SET_MODE):  # the only commands it sends
+                self.acks[event.command] = event.result
         elif kind is ev.StatusText:
             if self._from_target(event.sysid, event.addr):
                 self.stats.statustext.append(event.text)
@@ -191,6 +200,9 @@ class OffboardSupervisor:
         if not self._from_target(h.sysid, h.addr) or h.compid != 1:
             return
         self.armed = bool(h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self.armed and not self.record.segments and self.phase in (
+                Phase.HEARTBEAT, Phase.PARAMETERS, Phase.PREARM):
+            self.takeover = True  # armed by someone else: take over in OFFBOARD, from there
         critical = h.system_status == mavlink.MAV_STATE_CRITICAL
         if self._in_flight:
             if self.armed:
@@ -297,10 +309,10 @@ class OffboardSupervisor:
                                "vehicle sends NaN (is it running with --sensors partial?); use "
                                "--estimator sto or start the vehicle with --sensors full")
                 else:
-                    self._enter_command(Phase.ARMING, 1.0, self.cfg.arm_timeout_s, now_s)
+                    self._enter_command(Phase.ARMING, (1.0,), self.cfg.arm_timeout_s, now_s)
             elif now_s > self._deadline:
                 self._fail(f"pre-arm telemetry: no answer within {self.cfg.heartbeat_timeout_s:g} s")
-        elif p is Phase.ARMING or p is Phase.DISARMING:
+        elif p in (Phase.ARMING, Phase.OFFBOARD, Phase.DISARMING):
             self._command(now_s)
         elif p in FLYING:
             self._flying(now_s)
@@ -354,44 +366,56 @@ class OffboardSupervisor:
         self.phase = Phase.PREARM
         self._deadline = now_s + cfg.heartbeat_timeout_s
 
-    def _enter_command(self, phase: Phase, param1: float, timeout_s: float, now_s: float) -> None:
+    def _enter_command(self, phase: Phase, params: tuple, timeout_s: float, now_s: float) -> None:
         self.phase = phase
-        self.acks.pop(CMD_ARM, None)
-        # The disarm at exit is forced: the user asked for it, and PX4 denies a plain in-air one.
-        self._cmd = (param1, FORCE_DISARM if phase is Phase.DISARMING else 0.0, timeout_s)
+        command = CMD_SET_MODE if phase is Phase.OFFBOARD else CMD_ARM
+        self.acks.pop(command, None)
+        if phase is Phase.DISARMING:
+            # Forced: the user asked for it, and PX4 denies a plain in-air disarm.
+            params = (params[0], FORCE_DISARM)
+        self._cmd = (command, params, timeout_s)
         self._deadline = now_s + timeout_s
         self._next_ask = now_s
         self._command(now_s)
 
     def _command(self, now_s: float) -> None:
-        """ARM (ARMING) or disarm (DISARMING): repeat until acknowledged or timed out."""
-        param1, param2, timeout_s = self._cmd
-        what = "arm" if self.phase is Phase.ARMING else "disarm"
-        result = self.acks.get(CMD_ARM)
+        """ARM, OFFBOARD or disarm: repeat until acknowledged or timed out."""
+        command, params, timeout_s = self._cmd
+        what = {Phase.ARMING: "arm", Phase.OFFBOARD: "OFFBOARD"}.get(self.phase, "disarm")
+        result = self.acks.get(command)
         if result is None:
             if now_s > self._deadline:
                 self._command_failed(f"{what}: no answer within {timeout_s:g} s")
             elif now_s >= self._next_ask:
                 self._next_ask = now_s + RETRY_S
-                self._out.append(ev.Command(CMD_ARM, param1, param2))
+                self._out.append(ev.Command(command, *params))
         elif result != mavlink.MAV_RESULT_ACCEPTED:
             names = mavlink.enums["MAV_RESULT"]
             name = names[result].name if result in names else str(result)
             self._command_failed(f"{what}: refused by the vehicle ({name})")
-        elif self.phase is Phase.ARMING:
+        elif self.phase is Phase.ARMING and self.takeover:
+            self._enter_command(Phase.OFFBOARD, PX4_OFFBOARD, self.cfg.arm_timeout_s, now_s)
+        elif self.phase in (Phase.ARMING, Phase.OFFBOARD):
             self._armed(now_s)
         else:
             self._note("disarmed")
             self.phase = Phase.DONE
 
     def _command_failed(self, msg: str) -> None:
-        if self.phase is Phase.ARMING:
+        if self.phase is not Phase.DISARMING:
             self._fail(msg)
         else:  # a failed disarm at exit is reported, not an error of the flight
             self._note(f"disarm: {msg}")
             self.phase = Phase.DONE
 
     def _armed(self, now_s: float) -> None:
+        if self.takeover:  # fly the trajectory relative to where the vehicle is now
+            traj = self.core.trajectory
+            here = self.core.y[3:6]
+            self.core.set_trajectory(replace(traj, center_m=tuple(
+                float(c + p) for c, p in zip(traj.center_m, here))))
+            self._note(f"took over in OFFBOARD at ({here[0]:.2f}, {here[1]:.2f}, {here[2]:.2f}) "
+                       "m (paper frame): the trajectory is flown from there")
         self.core.start()
         self._armed_hb_seen = False
         self._back_count = 0
@@ -421,7 +445,7 @@ class OffboardSupervisor:
         self._in_flight = False  # what follows is the daemon's own doing
         cfg = self.cfg
         if cfg.disarm_at_exit or (cfg.end == "land" and self.core.landed):
-            self._enter_command(Phase.DISARMING, 0.0,
+            self._enter_command(Phase.DISARMING, (0.0,),
                                 1.0 if self.stop_reason else cfg.arm_timeout_s, now_s)
         else:
             self.phase = Phase.DONE
