@@ -321,7 +321,8 @@ def test_other_systems_and_unasked_values_leave_no_state():
         d.send(ev.StatusText(7, f"t{i}", VEHICLE))
     d.send(ev.Telemetry(1, True, 5, (0.0,) * 6, VEHICLE))
     sizes = d.sup.store_sizes()
-    assert sizes["params"] == 0 and sizes["acks"] <= 1 and 100 <= sizes["statustext"] <= 200
+    # acks: one entry per command the daemon sends (ARM, DO_SET_MODE), however many arrive
+    assert sizes["params"] == 0 and sizes["acks"] <= 2 and 100 <= sizes["statustext"] <= 200
     assert sizes["pending_samples"] == 0
     doc = d.sup.summary()
     assert doc["foreign_messages"] == 2  # sysid 1's heartbeat and telemetry
