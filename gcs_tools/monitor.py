@@ -24,6 +24,7 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
+from rich import box  # noqa: E402
 from rich.console import Console, Group  # noqa: E402
 from rich.live import Live  # noqa: E402
 from rich.panel import Panel  # noqa: E402
@@ -40,7 +41,10 @@ __all__ = ["render", "add_arguments", "run"]
 EXIT_OK, EXIT_USAGE, EXIT_NOTHING_HEARD = 0, 2, 3
 REFRESH_HZ = 8.0
 ZENOH_PERIOD_S = 1.0
-MAX_LINK_ROWS = 10
+MAX_LINK_ROWS = 10      # rows of the link table (per column group)
+LINK_GROUPS_MAX = 3     # message | rate | count groups side by side, as the width allows
+LINK_GROUP_WIDTH = 40   # columns one group needs (ACTUATOR_CONTROL_TARGET, rate, count)
+LINK_NAME_WIDTH = 23    # len("ACTUATOR_CONTROL_TARGET"), the longest type the vehicle sends
 MAX_EVENT_ROWS = 5
 
 
@@ -110,17 +114,39 @@ def _disturbance_lines(snap: dict) -> str:
     return "\n".join(lines)
 
 
-def _link_table(snap: dict) -> Table:
+def _link_table(snap: dict, width: int = 120) -> Table:
+    """Rate and count of every message type, in side-by-side column groups as the width
+    allows (a vehicle streams ~15 types: one long column would push the low-rate ones, e.g.
+    HEARTBEAT, off a normal terminal). Beyond MAX_LINK_ROWS rows per group the rarest types are
+    summed up in the last cell; HEARTBEAT is always shown."""
     lk = snap["link"]
     t = Table(title=f"link: {lk['messages']} msgs, seq lost {lk['seq_lost']} "
                     f"({lk['loss_fraction'] * 100:.2f} %), max gap {lk['max_gap_s']:.2f} s, "
                     f"silent {_f(lk['silent_s'], '{:.2f}')} s", expand=True,
-              padding=(0, 1))
-    t.add_column("message")
-    t.add_column("rate (Hz)", justify="right")
-    t.add_column("count", justify="right")
-    for kind, n in sorted(lk["counts"].items(), key=lambda kv: -kv[1])[:MAX_LINK_ROWS]:
-        t.add_row(kind, f"{lk['rates_hz'][kind]:.1f}", str(n))
+              padding=(0, 1), box=box.SIMPLE_HEAD, show_edge=False)  # 2 groups fit 80 columns
+    kinds = [k for k, _ in sorted(lk["counts"].items(), key=lambda kv: (-kv[1], kv[0]))]
+    groups = max(1, min(LINK_GROUPS_MAX, width // LINK_GROUP_WIDTH))
+    rows = max(1, min(MAX_LINK_ROWS, math.ceil(len(kinds) / groups)))
+    if len(kinds) > rows * groups:  # keep the liveness row, sum up the rest in the last cell
+        shown = kinds[:rows * groups - 1]
+        if "HEARTBEAT" in kinds and "HEARTBEAT" not in shown:
+            shown[-1] = "HEARTBEAT"
+        rest = [k for k in kinds if k not in shown]
+        cells = [(k, f"{lk['rates_hz'][k]:.1f}", str(lk["counts"][k])) for k in shown]
+        cells.append((f"+{len(rest)} more types", "", str(sum(lk["counts"][k] for k in rest))))
+    else:
+        cells = [(k, f"{lk['rates_hz'][k]:.1f}", str(lk["counts"][k])) for k in kinds]
+    groups = max(1, min(groups, math.ceil(len(cells) / rows))) if cells else 1
+    for _ in range(groups):
+        t.add_column("message", no_wrap=True, min_width=LINK_NAME_WIDTH)
+        t.add_column("Hz", justify="right", no_wrap=True)
+        t.add_column("count", justify="right", no_wrap=True)
+    for r in range(rows if cells else 0):  # column-major: read down, then across
+        row: list[str] = []
+        for g in range(groups):
+            i = g * rows + r
+            row.extend(cells[i] if i < len(cells) else ("", "", ""))
+        t.add_row(*row)
     return t
 
 
@@ -130,11 +156,11 @@ def _events(snap: dict) -> str:
     return "[bold]STATUSTEXT[/] (boot time, severity, text)\n" + (body or "  (none)")
 
 
-def render(st: MonitorState, now_s: float, source: str):
-    """The whole screen as one rich renderable (about 40 lines)."""
+def render(st: MonitorState, now_s: float, source: str, width: int = 120):
+    """The whole screen as one rich renderable (about 40 lines) for a terminal `width` wide."""
     snap = st.snapshot(now_s)
     return Group(f"[bold]quadsto-gcs monitor[/] on {source}", _status(snap), _state_table(snap),
-                 _setpoint_line(snap), _disturbance_lines(snap), _link_table(snap),
+                 _setpoint_line(snap), _disturbance_lines(snap), _link_table(snap, width),
                  _events(snap))
 
 
@@ -252,7 +278,8 @@ def run(args) -> int:
         if args.json:
             print(json.dumps(st.snapshot(end), default=str))
         else:
-            Console().print(render(st, end, args.connect))
+            console = Console()
+            console.print(render(st, end, args.connect, console.width))
         return EXIT_OK if st.heartbeat is not None else EXIT_NOTHING_HEARD
     try:
         conn = mavutil.mavlink_connection(args.connect, dialect="common", autoreconnect=True)
@@ -271,10 +298,10 @@ def run(args) -> int:
         if args.json or not console.is_terminal:
             _loop(conn, st, deadline, lambda now: None, zen, heard)
         else:
-            with Live(render(st, time.monotonic(), args.connect), console=console,
-                      refresh_per_second=REFRESH_HZ, screen=False) as live:
-                _loop(conn, st, deadline,
-                      lambda now: live.update(render(st, now, args.connect)), zen, heard)
+            with Live(render(st, time.monotonic(), args.connect, console.width),
+                      console=console, refresh_per_second=REFRESH_HZ, screen=False) as live:
+                _loop(conn, st, deadline, lambda now: live.update(
+                    render(st, now, args.connect, console.width)), zen, heard)
     except KeyboardInterrupt:
         pass
     finally:
@@ -285,7 +312,7 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(st.snapshot(now), default=str))
     elif not console.is_terminal:
-        console.print(render(st, now, args.connect))
+        console.print(render(st, now, args.connect, console.width))
     if st.heartbeat is None:
         others = sorted(s for s in heard if s != st.sysid)
         print(f"quadsto-gcs monitor: no HEARTBEAT from "
