@@ -99,6 +99,7 @@ class VehicleProcess:
         self._started_s = now
         self._last_stats_s = now
         self._security_seen = (0, 0, 0)
+        self._landed_sent = self.landed_state()  # what EXTENDED_SYS_STATE said last
 
     @staticmethod
     def _warm_up(airframe: Airframe, cfg: VehicleConfig) -> None:
@@ -162,6 +163,19 @@ class VehicleProcess:
         items = ex.store.items
         cmd = items[ex.seq].command if 0 <= ex.seq < len(items) else None
         return tm.landed_state(self.core, "MISSION", ex.phase, cmd)
+
+    def send_landed_change(self) -> None:
+        """EXTENDED_SYS_STATE at once when the landed state changes, on each link that streams
+        it (besides its rate): a ground station sees every phase, also a LANDING or TAKEOFF
+        shorter than the 1 Hz stream period (the land detector's transitions, not only samples)."""
+        landed = self.landed_state()
+        if landed == self._landed_sent:
+            return
+        self._landed_sent = landed
+        msg = tm.extended_sys_state(self.core, landed)
+        for link in self.links:
+            if EXTENDED_SYS_STATE in self.streams[link.name].rates_hz:
+                link.send(msg)
 
     def rotor_thrust_n(self):
         """The rotor forces of the step just flown (the lagged state if the motors lag)."""
@@ -331,6 +345,7 @@ class VehicleProcess:
                     self.realtime.stepped(now)
                     self.publish_step()
                 deadline = self.realtime.next_deadline()
+            self.send_landed_change()
             for name, sched in self.streams.items():
                 link = self.gcs if name == "gcs" else self.offboard
                 for mid in sched.due(now):
