@@ -1,7 +1,7 @@
 """Explicit (paper) vs implicit STO discretisation at the control rates of a real link.
 
 The flight is the SITL one, offline: quadsto_sitl.sitl_mirror drives the vehicle's own
-VehicleCore with the daemon's OffboardCore (tests/test_equivalence.py shows it gives the
+VehicleCore with the daemon's OffboardCore (tests/sitl/test_equivalence.py shows it gives the
 lockstep SITL's metrics bit for bit). Helix, 15 s, --sensors partial, the cascade with the
 paper's STO gains (lam = 16, alpha = 8), 4 kHz physics. For each control rate and
 discretisation it prints the RMS error of the six velocity estimates against the plant's true

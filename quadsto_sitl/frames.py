@@ -13,7 +13,7 @@ on both sides (R_ned = D R_paper D), so
     phi, theta, psi -> phi, -theta, -psi    (roll right-wing-down is positive in both)
     p, q, r         ->  p, -q, -r           (body rates, torques)
 
-Physical checks (tests/test_frames.py): positive roll torque raises ATTITUDE.roll and drifts the
+Physical checks (tests/unit/test_frames.py): positive roll torque raises ATTITUDE.roll and drifts the
 vehicle east (+y NED); climbing makes NED z more negative; NED yaw is clockwise from above.
 """
 

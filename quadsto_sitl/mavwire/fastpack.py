@@ -6,7 +6,7 @@ pymavlink each frame is a message object, a header object and a few bytearrays; 
 ``struct.pack`` of the payload, the pre-packed header bytes of the sender, the CRC from the
 same ``fastcrc`` MCRF4XX pymavlink uses (its own ``x25crc`` if fastcrc is missing), and the
 same trailing-zero truncation of MAVLink 2 payloads. The bytes are pymavlink's, byte for byte
-(``tests/test_fastpack.py``), and the sender's sequence number is the one of its pymavlink
+(``tests/unit/test_fastpack.py``), and the sender's sequence number is the one of its pymavlink
 ``MAVLink`` object, so the two paths interleave on one link.
 
 Signed links are not handled here: ``FramePacker.pack`` returns None when the sender signs

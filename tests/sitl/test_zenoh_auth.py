@@ -27,7 +27,7 @@ from zenoh_support import free_port
 
 pytestmark = pytest.mark.sitl
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "zenoh"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "zenoh"
 RUST_LOG = ("zenoh_transport::unicast::establishment::accept=debug,"
             "zenoh::net::routing::interceptor::access_control=trace")
 STEP = ["step", "--channel", "z", "--amplitude", "0.3", "--start-s", "0"]

@@ -26,7 +26,7 @@ from gcs_tools import sitl
 from gcs_tools.cli import main as gcs_main
 from quadsto_sitl.disturbances import case3_document
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 class Tmux:

@@ -26,7 +26,7 @@ from vehicle.launch import Peer, launch_vehicle
 
 from gcs_tools.sitl import VEHICLE_1KHZ, wait_until
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from bench_loss import lossy_flight  # noqa: E402  (one implementation: the benchmark's flight)
 
 pytestmark = pytest.mark.sitl
@@ -103,7 +103,7 @@ def test_vehicle_killed_and_restarted_daemon_notices_and_follows_the_new_stream(
     The daemon counts the gap, sends nothing into it, survives the new vehicle's clock
     starting again at 0 (samples older than its last one are refused as stale, never flown
     on), and keeps answering every sample, so the new vehicle's lockstep runs; it sees the
-    restart and re-arms the new vehicle (tests/test_offboard_restart.py flies it through).
+    restart and re-arms the new vehicle (tests/sitl/test_offboard_restart.py flies it through).
     """
     args = (*VEHICLE_1KHZ, "--sensors", "partial")
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "8") as d:

@@ -22,7 +22,7 @@ from quadsto_sitl.mavwire.rotating_tlog import RotatingTlogWriter, rotated_path
 from vehicle import cli
 from vehicle.config_file import options
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "vehicle"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "vehicle"
 
 
 def _heartbeat() -> bytes:

@@ -13,7 +13,7 @@ from vehicle.launch import free_udp_port, launch_vehicle
 
 pytest.importorskip("mavsdk.asyncio", reason="mavsdk not installed")
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "examples" / "mavsdk_fly.py"
 
 

@@ -1,0 +1,33 @@
+"""Shared test configuration.
+
+Layout: ``tests/unit/`` runs in-process only (numerics, socket-free decision classes, codecs);
+``tests/sitl/`` starts real processes or opens sockets on loopback (vehicle, daemon, CLIs,
+MAVProxy, MAVSDK, Zenoh sessions, Dask). The support modules beside this file
+(``zenoh_support``, ``mavsdk_support``, ``sweep_support``) are importable from both, because
+pytest puts this folder on ``sys.path`` when it loads this conftest; ``tests/unit`` is put there
+too, so a process test can reuse a unit module's examples.
+
+Every test under ``tests/sitl/`` is marked ``sitl``, so ``pytest -m "not sitl"`` is the quick
+in-process run and ``pytest tests/sitl`` the process tests.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import sys
+
+import pytest
+
+TESTS_DIR = Path(__file__).resolve().parent
+SITL_DIR = TESTS_DIR / "sitl"
+
+# Some process tests reuse a unit module's examples (the disturbance documents, the
+# supervisor's scripted vehicle), so tests/unit is importable from tests/sitl as well.
+if str(TESTS_DIR / "unit") not in sys.path:
+    sys.path.insert(0, str(TESTS_DIR / "unit"))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if SITL_DIR in Path(str(item.fspath)).resolve().parents:
+            item.add_marker(pytest.mark.sitl)
