@@ -221,3 +221,20 @@ def test_cascade_attitude_loop_compensates_body_torques():
     # plus 0.1 N m yaw: the passive cascade loses the hover, the ESO holds it.
     lost, held = _torque_hover("none", 0.3, 0.1), _torque_hover("eso", 0.3, 0.1)
     assert lost["position_rms_m"] > 2.0 and held["position_rms_m"] < 0.5
+
+
+def test_daemon_config_carries_the_compensation_into_the_cascade(tmp_path):
+    from quadsto_sitl.cli import build_parser
+    from quadsto_sitl.offboard.config import DaemonConfig, load_config
+
+    ns = build_parser("offboard").parse_args(["offboard", "--compensation", "eso"])
+    cfg = DaemonConfig.from_args(ns)
+    assert cfg.compensation == "eso" and load_config(cfg)[1].compensation == "eso"
+    toml = tmp_path / "c.toml"
+    toml.write_text('[cascade]\ncompensation = "sto"\ncompensation_bound = [20, 20, 20, 3, 3, 3]\n')
+    ns = build_parser("offboard").parse_args(["offboard", "--config", str(toml)])
+    cascade = load_config(DaemonConfig.from_args(ns))[1]
+    assert cascade.compensation == "sto" and cascade.compensation_bound == (20, 20, 20, 3, 3, 3)
+    ns = build_parser("offboard").parse_args(["offboard", "--config", str(toml),
+                                              "--compensation", "none"])
+    assert load_config(DaemonConfig.from_args(ns))[1].compensation == "none"  # the option wins
