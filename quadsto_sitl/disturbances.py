@@ -39,7 +39,8 @@ Several entries add up. A document is validated whole; any problem rejects all o
 DisturbanceError whose message says what is wrong and where.
 
 The compiled evaluation (the table the loops read and `evaluate`) is
-quadsto_sitl.disturbance_table; a DisturbanceSet carries its table.
+quadsto_sitl.disturbance_table; a DisturbanceSet carries its table. (About 480 lines: the whole
+schema and its validation, one rule next to its error message.)
 """
 
 from __future__ import annotations
