@@ -124,7 +124,8 @@ class OffboardSupervisor:
             return []
         kind = type(event)
         if kind is ev.Telemetry:
-            self._telemetry(event, now_s)
+            if not self._telemetry(event, now_s):
+                return self._flush()  # half a sample: nothing to decide yet
         elif kind is ev.Sample:
             self._sample(event.time_boot_ms, event.attitude, event.position, now_s)
         elif kind is ev.Heartbeat:
@@ -168,22 +169,24 @@ class OffboardSupervisor:
             self.peer = addr
         return True
 
-    def _telemetry(self, t: ev.Telemetry, now_s: float) -> None:
+    def _telemetry(self, t: ev.Telemetry, now_s: float) -> bool:
+        """Pair the two halves of a sample; whether this one completed (and ran) a sample."""
         if not self._from_target(t.sysid, t.addr):
-            return
+            return False
         ms = t.time_boot_ms
         if t.attitude:
             other = self._lpos.pop(ms, None)
             if other is None:
                 self._att = {ms: t.values}
-            else:
-                self._sample(ms, t.values, other, now_s)
+                return False
+            self._sample(ms, t.values, other, now_s)
         else:
             other = self._att.pop(ms, None)
             if other is None:
                 self._lpos = {ms: t.values}
-            else:
-                self._sample(ms, other, t.values, now_s)
+                return False
+            self._sample(ms, other, t.values, now_s)
+        return True
 
     def _heartbeat(self, h: ev.Heartbeat) -> None:
         if self.target == 0 and h.compid == 1 and h.mav_type != mavlink.MAV_TYPE_GCS:
@@ -240,7 +243,8 @@ class OffboardSupervisor:
             self._publish(ms, core)
 
     def _setpoint(self, ms: int, controls) -> None:
-        self._out.append(ev.Setpoint(ms, tuple(controls)))
+        self._out.append(ev.Setpoint(ms, controls if type(controls) is tuple
+                                     else tuple(controls.tolist())))
         self.stats.setpoints_sent += 1
 
     def _publish(self, ms: int, core: OffboardCore) -> None:
@@ -281,7 +285,9 @@ class OffboardSupervisor:
             self._last_hb_s = now_s
             self._out.append(ev.SendHeartbeat())
         p = self.phase
-        if p is Phase.HEARTBEAT:
+        if p is Phase.TRAJECTORY or p is Phase.END:  # the per-sample case first
+            self._flying(now_s)
+        elif p is Phase.HEARTBEAT:
             if self.target != 0 and self.peer is not None:
                 self._note(f"vehicle sysid {self.target} at {self.peer[0]}:{self.peer[1]}")
                 self._enter_parameters(now_s)
@@ -302,8 +308,6 @@ class OffboardSupervisor:
                 self._fail(f"pre-arm telemetry: no answer within {self.cfg.heartbeat_timeout_s:g} s")
         elif p is Phase.ARMING or p is Phase.DISARMING:
             self._command(now_s)
-        elif p in FLYING:
-            self._flying(now_s)
         elif p is Phase.VEHICLE_STOPPED:
             if self.stats.samples_before_params > self._check_n0 or now_s > self._deadline:
                 self._close_segment(now_s)
@@ -403,17 +407,21 @@ class OffboardSupervisor:
                    f"re-armed: flying the trajectory again (segment {n + 1})")
 
     def _flying(self, now_s: float) -> None:
-        core, cfg = self.core, self.cfg
         if self._event is not None:
             self._vehicle_stopped(now_s)
             return
-        if core.flying and core.t_s >= cfg.duration_s:
+        core, cfg = self.core, self.cfg
+        t_s = core.t_s  # NaN until the first flown sample: every comparison below is False
+        if t_s >= cfg.duration_s:
             self.phase = Phase.END
-        if core.flying and core.t_s >= cfg.end_s and (cfg.end != "land" or core.landed):
-            self._finish_flight(now_s)
-        elif core.flying and core.t_s >= cfg.end_s + LAND_LIMIT_S:
-            self._fail(f"not landed {LAND_LIMIT_S:g} s after the trajectory")
-        elif self._last_sample_s is not None and \
+            end_s = cfg.end_s
+            if t_s >= end_s and (cfg.end != "land" or core.landed):
+                self._finish_flight(now_s)
+                return
+            if t_s >= end_s + LAND_LIMIT_S:
+                self._fail(f"not landed {LAND_LIMIT_S:g} s after the trajectory")
+                return
+        if self._last_sample_s is not None and \
                 now_s - self._last_sample_s > 10 * cfg.telemetry_timeout_s + 30:
             self._fail("telemetry lost for good")
 
