@@ -95,8 +95,14 @@ class Link:
         self.sock.close()
 
     # ---------------------------------------------------------------- sending
+    def _next_seq(self) -> None:
+        """Advance the link's MAVLink sequence number, as pymavlink's MAVLink.send does after
+        each frame (pack() alone does not: the frames all went out as seq 0 before)."""
+        self.mav.seq = (self.mav.seq + 1) % 256
+
     def send(self, msg: mavlink.MAVLink_message) -> bytes:
         buf = msg.pack(self.mav)
+        self._next_seq()
         self._sendto(buf, self.target)
         if self.last_sender is not None and self.last_sender != self.target:
             self._sendto(buf, self.last_sender)
@@ -110,10 +116,13 @@ class Link:
         pymavlink's bytes (mavwire.fastpack); a signing link packs and signs with pymavlink."""
         a = self._att_packer.pack(time_boot_ms, *attitude)
         if a is None:
-            frames = (ATTITUDE(time_boot_ms, *attitude).pack(self.mav),
-                      LOCAL_POSITION_NED(time_boot_ms, *local_ned).pack(self.mav))
+            a = ATTITUDE(time_boot_ms, *attitude).pack(self.mav)
+            self._next_seq()
+            frames = (a, LOCAL_POSITION_NED(time_boot_ms, *local_ned).pack(self.mav))
         else:
+            self._next_seq()
             frames = (a, self._lpos_packer.pack(time_boot_ms, *local_ned))
+        self._next_seq()
         buf = frames[0] + frames[1]
         self._sendto(buf, self.target)
         if self.last_sender is not None and self.last_sender != self.target:

@@ -123,6 +123,8 @@ class OffboardShell:
         self.send_bytes(msg.pack(self.mav), to)
 
     def send_bytes(self, buf: bytes, to=None) -> None:
+        """Send one packed frame; the sequence number advances as pymavlink's send() does."""
+        self.mav.seq = (self.mav.seq + 1) % 256
         dest = to or self.sup.peer
         if dest is None:
             return
