@@ -110,15 +110,23 @@ def test_vehicle_killed_and_restarted_daemon_notices_and_follows_the_new_stream(
         v1 = launch_vehicle(*args, gcs_target=gcs.port, offboard_target=d.port)
         try:
             wait_until(lambda: _flying(d), 60, "daemon never armed")
-            time.sleep(0.5)
+            # flown well past RESTART_BACK_MS (1 s) of simulated time, however slow the
+            # machine: the new clock at 0 is then a restart, not a reordering
+            assert gcs.recv("LOCAL_POSITION_NED", 60.0, lambda m: m.time_boot_ms > 2500) \
+                is not None, "the first vehicle never flew 2.5 s"
             os.kill(v1.pid, signal.SIGKILL)
             v1.proc.wait(10)
         finally:
             v1.stop()
         time.sleep(1.0)  # > the daemon's telemetry timeout (0.5 s): a gap
+        gcs.drain()  # what the first vehicle sent: from here on, the new one only
         with launch_vehicle(*args, gcs_target=gcs.port, offboard_target=d.port) as v2:
             wait_until(lambda: "telemetry back after" in d.stderr(), 30, "gap never noticed")
-            time.sleep(1.0)
+            # the restart seen, the new vehicle re-armed (its HEARTBEAT at 1 Hz says so)
+            wait_until(lambda: "re-armed: flying the trajectory again" in d.stderr(), 60,
+                       "the daemon never re-armed the new vehicle")
+            assert gcs.recv("HEARTBEAT", 30.0, lambda m: m.base_mode & ARMED
+                            and m.get_srcComponent() == 1) is not None, "not armed"
             d.signal(signal.SIGTERM)
             doc = d.wait_json(30)
             stats = v2.stop()
