@@ -26,12 +26,17 @@ STATES = ("phi", "theta", "psi", "x", "y", "z")
 
 
 def test_nominal_helix_tracks_and_the_tlog_gives_the_same_metrics(sitl_flight):
-    flight = sitl_flight(duration_s=6.0)
+    # the vehicle kept running after the flight (lockstep: it waits, armed, for the next
+    # setpoint), so its 1 Hz HEARTBEAT is heard armed even when the flight took < 1 s wall
+    flight = sitl_flight(duration_s=6.0, keep_vehicle=True)
+    armed = flight.telemetry.wait_for("HEARTBEAT", lambda m: m.base_mode
+                                      & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, timeout_s=10.0)
+    stats = flight.vehicle.stop()
     s = flight.summary
     assert flight.daemon_exit == 0 and s["stopped_by"] is None
     assert s["telemetry_rejected"] == 0 and s["telemetry_lost"] == 0
     assert s["position_rms_m"] < 0.05  # the cascade holds the helix after 5 s
-    assert flight.vehicle_stats["armed"] and flight.vehicle_stats["failsafe"] is None
+    assert stats["armed"] and stats["failsafe"] is None
     an = flight.analysis()
     assert an.t0_source == "first setpoint"
     assert an.t0_boot_s == pytest.approx(s["start_ms"] / 1000, abs=1e-9)
@@ -40,8 +45,6 @@ def test_nominal_helix_tracks_and_the_tlog_gives_the_same_metrics(sitl_flight):
         assert an.metrics[ch]["iae"] == pytest.approx(s["iae"][ch], rel=1e-6)
     assert an.position_rms_m == pytest.approx(s["position_rms_m"], rel=1e-6)
     assert an.vhat is not None  # the daemon's STO estimates were in the tlog
-    armed = flight.telemetry.wait_for("HEARTBEAT", lambda m: m.base_mode
-                                      & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, timeout_s=1.0)
     assert armed is not None and flight.gcs_tlog.stat().st_size > 0
 
 
