@@ -164,39 +164,45 @@ def test_bind_all_binds_every_interface_and_answers_a_new_peer():
     assert json.dumps(stats)  # exited with its stats line
 
 
+def _cmd(c, *p):
+    p = list(p) + [0.0] * (7 - len(p))
+    return mavlink.MAVLink_command_long_message(1, 1, c, 0, *p)
+
+
+def landed_phases(gcs: Peer, seen: list, until_state: int, timeout_s: float) -> bool:
+    """Append each new landed state heard; True once `until_state` follows another one."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        m = gcs.recv("EXTENDED_SYS_STATE", 1.0)
+        if m is None:
+            continue
+        if not seen or seen[-1] != m.landed_state:
+            seen.append(m.landed_state)
+        if m.landed_state == until_state and len(seen) > 1:
+            return True
+    return False
+
+
 @pytest.mark.slow
 def test_landed_state_transitions_through_takeoff_and_landing():
     """EXTENDED_SYS_STATE over a real-time takeoff to 1.5 m and an AUTO.LAND: ON_GROUND ->
     TAKEOFF -> IN_AIR (Hold at altitude) -> LANDING -> ON_GROUND, in that order; then the
     same phases from a mission (NAV_TAKEOFF, NAV_LAND) started with MISSION_START."""
-    def cmd(c, *p):
-        p = list(p) + [0.0] * (7 - len(p))
-        return mavlink.MAVLink_command_long_message(1, 1, c, 0, *p)
-
     with Peer() as gcs:
         with launch_vehicle(*REALTIME, gcs_target=gcs.port) as v:
-            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 245, 50_000))
+            gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 245, 50_000))
             gcs.send_to(v.gcs_addr, mavlink.MAVLink_param_set_message(
                 1, 1, b"MIS_TAKEOFF_ALT", 1.5, mavlink.MAV_PARAM_TYPE_REAL32))
             assert gcs.recv("PARAM_VALUE", 3.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
-            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
-            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7))
+            gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+            gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7))
             seen = []
 
             def watch(until_state, timeout_s):
-                end = time.monotonic() + timeout_s
-                while time.monotonic() < end:
-                    m = gcs.recv("EXTENDED_SYS_STATE", 1.0)
-                    if m is None:
-                        continue
-                    if not seen or seen[-1] != m.landed_state:
-                        seen.append(m.landed_state)
-                    if m.landed_state == until_state and len(seen) > 1:
-                        return True
-                return False
+                return landed_phases(gcs, seen, until_state, timeout_s)
 
             assert watch(mavlink.MAV_LANDED_STATE_IN_AIR, 30), seen
-            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_NAV_LAND, *[math.nan] * 7))
+            gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_NAV_LAND, *[math.nan] * 7))
             assert watch(mavlink.MAV_LANDED_STATE_ON_GROUND, 30), seen
             by_commands, seen = seen, []
             # the same phases from a mission: NAV_TAKEOFF here to 1.5 m, NAV_LAND here
@@ -212,8 +218,8 @@ def test_landed_state_transitions_through_takeoff_and_landing():
             gcs.recv("HEARTBEAT", 5.0, cond=lambda m: not m.base_mode & 128)  # auto-disarmed
             gcs.drain()
             seen.append(gcs.recv("EXTENDED_SYS_STATE", 2.0).landed_state)
-            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
-            gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_MISSION_START, 0, 1))
+            gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+            gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_MISSION_START, 0, 1))
             assert watch(mavlink.MAV_LANDED_STATE_ON_GROUND, 40), seen
             v.stop()
     S = mavlink
@@ -248,3 +254,43 @@ def test_qgc_check_command_exit_status():
                            f"udpin:127.0.0.1:{free_udp_port()}", "--timeout-s", "1"],
                           capture_output=True, text=True, timeout=60, env=env)
     assert none.returncode == 1 and json.loads(none.stdout)["why"] == "no HEARTBEAT"
+
+
+# EXTENDED_SYS_STATE also on change: every landed phase reaches the ground station, a LANDING
+# or TAKEOFF shorter than the stream period too; a link with the stream off gets none.
+def test_every_landed_phase_arrives_with_the_stream_at_one_message_per_100_s():
+    with Peer() as gcs, launch_vehicle("--clock", "realtime", gcs_target=gcs.port) as v:
+        gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 245, 100e6))  # 100 s
+        ack = gcs.recv("COMMAND_ACK", 3.0,
+                       cond=lambda m: m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        gcs.send_to(v.gcs_addr, mavlink.MAVLink_param_set_message(
+            1, 1, b"MIS_TAKEOFF_ALT", 0.8, mavlink.MAV_PARAM_TYPE_REAL32))
+        assert gcs.recv("PARAM_VALUE", 3.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+        gcs.drain()
+        seen = [mavlink.MAV_LANDED_STATE_ON_GROUND]  # at rest: the scheduled one already went
+        gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+        gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7))
+        assert landed_phases(gcs, seen, mavlink.MAV_LANDED_STATE_IN_AIR, 30), seen
+        gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_NAV_LAND, *[math.nan] * 7))
+        assert landed_phases(gcs, seen, mavlink.MAV_LANDED_STATE_ON_GROUND, 30), seen
+    assert seen == [mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_TAKEOFF,
+                    mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_LANDING,
+                    mavlink.MAV_LANDED_STATE_ON_GROUND], seen
+
+
+def test_a_link_with_the_stream_off_gets_no_landed_state_changes():
+    with Peer() as gcs, launch_vehicle("--clock", "realtime", gcs_target=gcs.port) as v:
+        gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 245, -1))  # off
+        ack = gcs.recv("COMMAND_ACK", 3.0,
+                       cond=lambda m: m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        gcs.drain()
+        gcs.received.clear()  # only what comes with the stream off
+        gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+        gcs.send_to(v.gcs_addr, _cmd(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7))
+        # climbing (TAKEOFF, then IN_AIR at the takeoff altitude): changes, none sent here
+        up = gcs.recv("LOCAL_POSITION_NED", 30.0, cond=lambda m: m.z < -1.0)
+        assert up is not None
+        assert gcs.recv("EXTENDED_SYS_STATE", 0.5) is None
+        assert not any(m.get_type() == "EXTENDED_SYS_STATE" for m in gcs.received)
