@@ -5,7 +5,7 @@ Layout: ``tests/unit/`` runs in-process only (numerics, socket-free decision cla
 MAVProxy, MAVSDK, Zenoh sessions, Dask). The support modules beside this file
 (``zenoh_support``, ``mavsdk_support``, ``sweep_support``) are importable from both, because
 pytest puts this folder on ``sys.path`` when it loads this conftest; ``tests/unit`` is put there
-too, so a process test can reuse a unit module's examples.
+and ``tests/sitl`` too, so a test can reuse another module's examples.
 
 Every test under ``tests/sitl/`` is marked ``sitl``, so ``pytest -m "not sitl"`` is the quick
 in-process run and ``pytest tests/sitl`` the process tests.
@@ -21,10 +21,11 @@ import pytest
 TESTS_DIR = Path(__file__).resolve().parent
 SITL_DIR = TESTS_DIR / "sitl"
 
-# Some process tests reuse a unit module's examples (the disturbance documents, the
-# supervisor's scripted vehicle), so tests/unit is importable from tests/sitl as well.
-if str(TESTS_DIR / "unit") not in sys.path:
-    sys.path.insert(0, str(TESTS_DIR / "unit"))
+# Some tests reuse another module's examples across the two folders (the disturbance
+# documents, the supervisor's scripted vehicle), so both folders are importable from either.
+for _folder in (TESTS_DIR / "unit", SITL_DIR):
+    if str(_folder) not in sys.path:
+        sys.path.insert(0, str(_folder))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

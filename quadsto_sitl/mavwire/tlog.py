@@ -85,6 +85,24 @@ def _record_at(buf: memoryview, i: int) -> bool:
             and _frame_len(buf, i + 8) > 0)
 
 
+def _next_checked_record(buf: memoryview, i: int, mav) -> int | None:
+    """First offset >= i where a record with a CRC-checked, complete frame starts, else None."""
+    n = len(buf)
+    for j in range(i, n - 15):
+        if not _record_at(buf, j):
+            continue
+        flen = _frame_len(buf, j + 8)
+        if j + 8 + flen > n:
+            continue
+        try:
+            msg = mav.decode(bytearray(buf[j + 8:j + 8 + flen]))
+        except Exception:
+            continue
+        if not isinstance(msg, mavlink2.MAVLink_unknown):
+            return j
+    return None
+
+
 def iter_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[tuple[float, object]]:
     """Yield (unix_time_s, message) for every intact frame of a tlog, in file order.
 
@@ -108,8 +126,15 @@ def iter_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[tupl
             st.skipped_bytes += 1
             continue
         if i + 8 + flen > n:
-            st.truncated_tail_bytes = n - i
-            return
+            # A frame running past the end is a cut tail, unless a checked record follows:
+            # then its length byte was corrupted and the reader resynchronises there.
+            j = _next_checked_record(buf, i + 1, mav)
+            if j is None:
+                st.truncated_tail_bytes = n - i
+                return
+            st.skipped_bytes += j - i
+            i = j
+            continue
         frame = bytearray(buf[i + 8:i + 8 + flen])
         try:
             msg = mav.decode(frame)

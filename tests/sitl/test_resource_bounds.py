@@ -140,7 +140,9 @@ def test_daemon_structures_stay_bounded_under_a_spoofed_flood(signed):
         _deliver(d, s, frames)
         sizes = d.store_sizes()
         assert d.sup.target == 1 and not d.sup.done  # read it all, still waiting for parameters
-        assert sizes["params"] <= 5 and sizes["acks"] <= 1
+        # acks: one entry per command the daemon sends (ARM, DO_SET_MODE), whatever arrives;
+        # the flood's 5000 ids include both
+        assert sizes["params"] <= 5 and sizes["acks"] <= 2
         assert 100 <= sizes["statustext"] <= 200
         if signed:  # forged signatures from 5000 different identities leave no state behind
             forger = mavlink.MAVLink(None, 0, 0)

@@ -11,7 +11,7 @@ from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
 from quadsto_sitl.mavwire.signing import (SIGNING_EPOCH_S, SigningKeyError, setup_signing,
                                           signing_timestamp)
 from quadsto_sitl.mavwire.statustext import StatusTextAssembler
-from quadsto_sitl.mavwire.tlog import TlogWriter, iter_tlog, tlog_time_us
+from quadsto_sitl.mavwire.tlog import TlogStats, TlogWriter, iter_tlog, tlog_time_us
 from quadsto_sitl.params import ConfigError
 
 KEY = bytes(range(32))
@@ -92,9 +92,34 @@ def test_addresses():
     assert parse_address("14550") == ("127.0.0.1", 14550)
     assert parse_address(":7") == ("127.0.0.1", 7) and parse_address("h:1") == ("h", 1)
     assert parse_endpoint("udpin:0.0.0.0:14540") == ("udpin", "0.0.0.0", 14540)
+    assert parse_endpoint("udp:0.0.0.0:14540") == ("udpin", "0.0.0.0", 14540)  # pymavlink's udpin
     for bad in ("h:99999", "h:x", "h:-1"):
         with pytest.raises(AddressError):
             parse_address(bad)
-    for bad in ("udp:h:1", "udpin:h", "udpin:h:x", "udpout:h:70000"):
+    for bad in ("tcp:h:1", "udpin:h", "udpin:h:x", "udpout:h:70000"):
         with pytest.raises(ConfigError):  # AddressError is a ConfigError: one-line CLI errors
             parse_endpoint(bad)
+
+
+def test_tlog_reader_resynchronises_after_a_corrupted_length_byte(tmp_path):
+    """A length byte flipped so the frame seems to run past the end of the file is not a cut
+    tail when checked records follow: they are all read, the bad record's bytes counted as
+    skipped (the case Hypothesis found: a flip at byte 857 lost every later record)."""
+    mav = mavlink.MAVLink(None, 1, 1)
+    frames = [mavlink.MAVLink_heartbeat_message(2, 12, 0, i, 4, 3).pack(mav) for i in range(3)]
+    path = tmp_path / "f.tlog"
+    with TlogWriter(path) as w:
+        for k, f in enumerate(frames):
+            w.write_frame(f, 1.7e9 + k)
+    raw = bytearray(path.read_bytes())
+    raw[8 + 1] = 255  # the first frame's payload length: now 267+ bytes, past the end
+    path.write_bytes(bytes(raw))
+    st = TlogStats()
+    got = [m.get_msgbuf() for _, m in iter_tlog(path, st)]
+    assert got == frames[1:]
+    assert st.skipped_bytes == 8 + len(frames[0]) and st.truncated_tail_bytes == 0
+    raw = raw[:-5]  # and a real cut tail is still reported as one
+    path.write_bytes(bytes(raw))
+    st = TlogStats()
+    assert [m.get_msgbuf() for _, m in iter_tlog(path, st)] == frames[1:2]
+    assert st.truncated_tail_bytes == 8 + len(frames[2]) - 5
