@@ -8,6 +8,9 @@ Every put carries a correlation id as its Zenoh attachment; the vehicle echoes i
 of its events, so the tool waits for the answer to *its* document: exit 0 when accepted (or
 applied with --wait-applied), 1 when rejected (the reason goes to stderr), 3 when no vehicle
 answers in time. Puts use congestion control BLOCK so no document is lost on the way.
+
+(About 470 lines: the client and the command of one tool, kept together so the command's
+options and the client's checks before any network I/O cannot drift apart.)
 """
 
 from __future__ import annotations

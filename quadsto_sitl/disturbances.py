@@ -4,6 +4,10 @@ The offline engine, the vehicle (through its Zenoh channel) and the ground tools
 same JSON document and evaluate it with the same compiled function, so a disturbance acts
 identically offline and live at any simulated time.
 
+(About 480 lines, a third of them the schema text below: the schema and the per-field checks
+stay in one module so that every rejection names its field and the JSON Schema export,
+disturbance_schema.py, reads one set of rules.)
+
 Document (INTERFACES.md, "Zenoh disturbance channel")::
 
     {"version": 1,

@@ -16,6 +16,9 @@ change, by swapping one reference to an immutable DisturbanceSet, so a step neve
 document. A flood costs one validation per put on Zenoh's threads and at most `max_pending`
 documents of memory.
 
+(About 490 lines: the session, the four key expressions and the thread hand-over are one
+bounded-queue design; split, the locking would span modules.)
+
 Events (UTF-8 JSON on quadsto/<v>/events)::
 
     {"event": "accepted" | "rejected" | "applied" | "superseded",
