@@ -49,40 +49,6 @@ def _rk4(x, u, table, t, dt, ap):
 
 
 @njit(cache=True)
-def control_update(first, y, vmeas, r, dr, ddr, ob, kp, use_observer, implicit, ap, lam, alpha, h,
-                   ctrl_kind, gains, w, comp, dh, comp_on, vhat, acc, u):
-    """One control update of the paper's six-channel loop, the engine's and the sweep kernel's.
-
-    The observer (or the measured rates) gives vhat, the law gives the desired accelerations
-    (minus the bounded disturbance estimate with compensation on), paper_inputs turns them into
-    u, and the observer takes its model step with that u. Writes vhat, acc, u and the states.
-    """
-    observe_before_law(ob, kp, use_observer, implicit, first, y, u, ap, lam, alpha, h, vmeas, vhat)
-    for i in range(6):
-        e = r[i] - y[i]
-        de = dr[i] - vhat[i]
-        if ctrl_kind == BSMC:
-            acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
-        else:
-            acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
-        if comp != NONE:
-            acc[i] = compensated(acc[i], i, dh, kp, comp_on)
-    paper_inputs(y, vhat, acc, ap, u)
-    observe_after_law(ob, kp, use_observer, implicit, y, u, ap, lam, alpha, h)
-
-
-@njit(cache=True)
-def log_sample(j, t, x, r, vhat, u, dh, log_t, log_x, log_r, log_vhat, log_u, log_dhat):
-    """Row j of the decimated logs."""
-    log_t[j] = t
-    log_x[j, :] = x
-    log_r[j, :] = r
-    log_vhat[j, :] = vhat
-    log_u[j, :] = u
-    log_dhat[j, :] = dh
-
-
-@njit(cache=True)
 def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl_kind, gains,
              use_observer, observer_kind, lam, alpha, offset_pos, offset_vel, table, float32_meas,
              log_every, x0, kp, settle_s):
@@ -147,11 +113,27 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
                 y[i] = np.float32(q[i]) if float32_meas else q[i]
             for i in range(6):
                 vmeas[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
-            control_update(k == 0, y, vmeas, r, dr, ddr, ob, kp, use_observer, implicit, ap, lam,
-                           alpha, h, ctrl_kind, gains, w, comp, dh, comp_on, vhat, acc, u)
+            observe_before_law(ob, kp, use_observer, implicit, k == 0, y, u, ap, lam, alpha, h,
+                               vmeas, vhat)
+            for i in range(6):
+                e = r[i] - y[i]
+                de = dr[i] - vhat[i]
+                if ctrl_kind == BSMC:
+                    acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+                else:
+                    acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+                if comp != NONE:
+                    acc[i] = compensated(acc[i], i, dh, kp, comp_on)
+            paper_inputs(y, vhat, acc, ap, u)
+            observe_after_law(ob, kp, use_observer, implicit, y, u, ap, lam, alpha, h)
         if k % log_every == 0:
-            log_sample(k // log_every, t, x, r, vhat, u, dh, log_t, log_x, log_r, log_vhat, log_u,
-                       log_dhat)
+            j = k // log_every
+            log_t[j] = t
+            log_x[j, :] = x
+            log_r[j, :] = r
+            log_vhat[j, :] = vhat
+            log_u[j, :] = u
+            log_dhat[j, :] = dh
         if integrator == EULER:
             _accel_total(x, u, table, t, ap, dx, d12)
             for i in range(12):

@@ -27,7 +27,7 @@ from numba import njit
 from ..cascade import ST, CascadeConfig, cascade_step
 from ..controllers import BsmcGains, StcGains
 from ..rigidbody import N_STATE, advance_rows, measure, mix, pack_params, table_rows
-from .paper_kernel import M, accumulate
+from .paper_kernel import M
 
 
 @njit(cache=True)
@@ -75,7 +75,27 @@ def cascade_run(n_ctrl, h, n_sub, cp, gains, lam, alpha, ap, prm_plant, traj_kin
             y[i] = np.float32(yi) if float32_meas else yi
         cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, h, k == 0,
                      r, vhat, wrench)
-        if accumulate(m, r, y_true, h, t >= settle_s, diverge_bound):
+        settled = t >= settle_s
+        bad = False
+        for i in range(6):
+            e = r[i] - y_true[i]
+            m[M.ise + i] += e * e * h
+            m[M.iae + i] += abs(e) * h
+            m[M.sse + i] += e * e
+            ae = abs(e)
+            if not ae <= diverge_bound:
+                bad = True
+            elif ae > m[M.max_abs + i]:
+                m[M.max_abs + i] = ae
+            if settled:
+                m[M.sse_settled + i] += e * e
+                if i >= 3:
+                    m[M.pos_sse_settled] += e * e
+        m[M.steps] += 1.0
+        if settled:
+            m[M.settled_steps] += 1.0
+        if bad:
+            m[M.diverged] = 1.0
             break
         buf[k % nb, :] = wrench
         src = buf[(k + 1) % nb]

@@ -27,9 +27,10 @@ import time
 import numpy as np
 from numba import njit
 
-from ..compensation import KP, OB, OFF, start_observers
-from ..controllers import CONTROLLERS
-from ..engine import EULER, INTEGRATORS, RunResult, _accel_total, _rk4, control_update, log_sample
+from ..compensation import KP, NONE, OB, OFF, compensated, observe_after_law, observe_before_law, \
+    start_observers
+from ..controllers import BSMC, CONTROLLERS, bsmc_accel, paper_inputs, stc_accel
+from ..engine import EULER, INTEGRATORS, RunResult, _accel_total, _rk4
 from ..kernel_util import packed_layout
 from ..observer import IMPLICIT, KINDS as OBSERVER_KINDS
 from ..params import P_G, P_M
@@ -40,36 +41,6 @@ from ..trajectories import reference
 M = packed_layout("M", (("ise", 6), ("iae", 6), ("sse", 6), ("sse_settled", 6), ("max_abs", 6),
                         "pos_sse_settled", "steps", "settled_steps", "sat_steps", "ctrl_steps",
                         "diverged", "comp_off"))
-
-
-@njit(cache=True)
-def accumulate(m, r, q, h, settled, diverge_bound):
-    """Add one step's tracking errors r - q (step h) to the metrics vector m.
-
-    Returns True, with M.diverged set, when an error is beyond diverge_bound or NaN (the run then
-    stops); shared by this kernel and the cascade kernel.
-    """
-    bad = False
-    for i in range(6):
-        e = r[i] - q[i]
-        m[M.ise + i] += e * e * h
-        m[M.iae + i] += abs(e) * h
-        m[M.sse + i] += e * e
-        ae = abs(e)
-        if not ae <= diverge_bound:  # also NaN
-            bad = True
-        elif ae > m[M.max_abs + i]:
-            m[M.max_abs + i] = ae
-        if settled:
-            m[M.sse_settled + i] += e * e
-            if i >= 3:
-                m[M.pos_sse_settled] += e * e
-    m[M.steps] += 1.0
-    if settled:
-        m[M.settled_steps] += 1.0
-    if bad:
-        m[M.diverged] = 1.0
-    return bad
 
 
 @njit(cache=True)
@@ -130,10 +101,29 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
     for k in range(n_steps):
         t = k * dt
         reference(traj_kind, traj_p, t, r, dr, ddr)
+        settled = t >= settle_s
+        bad = False
         for i in range(6):
             q[i] = x[2 * i]
             vtrue[i] = x[2 * i + 1]
-        if accumulate(m, r, q, dt, t >= settle_s, diverge_bound):
+            e = r[i] - q[i]
+            m[M.ise + i] += e * e * dt
+            m[M.iae + i] += abs(e) * dt
+            m[M.sse + i] += e * e
+            ae = abs(e)
+            if not ae <= diverge_bound:  # also NaN
+                bad = True
+            elif ae > m[M.max_abs + i]:
+                m[M.max_abs + i] = ae
+            if settled:
+                m[M.sse_settled + i] += e * e
+                if i >= 3:
+                    m[M.pos_sse_settled] += e * e
+        m[M.steps] += 1.0
+        if settled:
+            m[M.settled_steps] += 1.0
+        if bad:
+            m[M.diverged] = 1.0
             break
         if k % control_every == 0:
             for i in range(6):
@@ -143,14 +133,30 @@ def paper_run(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, t
                 y[i] = np.float32(yi) if float32_meas else yi
             for i in range(6):
                 vmeas[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
-            control_update(k == 0, y, vmeas, r, dr, ddr, ob, kp, use_observer, implicit, ap, lam,
-                           alpha, h, ctrl_kind, gains, w, comp, dh, comp_on, vhat, acc, u)
+            observe_before_law(ob, kp, use_observer, implicit, k == 0, y, u, ap, lam, alpha, h,
+                               vmeas, vhat)
+            for i in range(6):
+                e = r[i] - y[i]
+                de = dr[i] - vhat[i]
+                if ctrl_kind == BSMC:
+                    acc[i] = bsmc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2])
+                else:
+                    acc[i] = stc_accel(e, de, ddr[i], gains[i, 0], gains[i, 1], gains[i, 2], w, i, h)
+                if comp != NONE:
+                    acc[i] = compensated(acc[i], i, dh, kp, comp_on)
+            paper_inputs(y, vhat, acc, ap, u)
+            observe_after_law(ob, kp, use_observer, implicit, y, u, ap, lam, alpha, h)
             m[M.ctrl_steps] += 1.0
             if mix(u[0], u[1], u[2], u[3], prm_plant, f_rot, applied) > 0:
                 m[M.sat_steps] += 1.0
         if log_every > 0 and k % log_every == 0:
-            log_sample(k // log_every, t, x, r, vhat, u, dh, log_t, log_x, log_r, log_vhat, log_u,
-                       log_dhat)
+            j = k // log_every
+            log_t[j] = t
+            log_x[j, :] = x
+            log_r[j, :] = r
+            log_vhat[j, :] = vhat
+            log_u[j, :] = u
+            log_dhat[j, :] = dh
         buf[k % nb, :] = u
         src = buf[(k + 1) % nb]
         for i in range(6):
