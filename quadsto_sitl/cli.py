@@ -48,6 +48,9 @@ def _add_paper(sub) -> None:
 
 
 def cmd_simulate(args) -> int:
+    from .jit_target import init as init_jit_target
+    init_jit_target()  # before the first kernel: numba's target without SciPy up front
+
     from .metrics import metrics_from_sums
     from .scenario import load_scenario, run_scenario
 
@@ -124,6 +127,9 @@ def _print_metrics(name: str, doc: dict) -> None:
 
 
 def cmd_paper(args) -> int:
+    from .jit_target import init as init_jit_target
+    init_jit_target()
+
     from . import paper
 
     results = paper.run_all(overrides=args.overrides)

@@ -164,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.disturbance_bounds_path is not None:
             from quadsto_sitl.disturbances import load_bounds
             load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
+        from quadsto_sitl.jit_target import init as init_jit_target
+        init_jit_target()  # numba's target without SciPy up front (see jit_target)
         from .runner import VehicleProcess  # after validation: imports numba kernels
         proc = VehicleProcess(cfg, airframe, out=sys.stdout)
     except ConfigError as exc:

@@ -21,6 +21,7 @@ from ..mavwire.dialect import MsgId, mavlink
 from ..mavwire.fastpack import SET_ACTUATOR_CONTROL_TARGET, FramePacker
 from ..mavwire.fastpath import ID_ATTITUDE, decode_telemetry
 from ..mavwire.parser import new_parser, parse_datagram
+from ..jit_target import init as init_jit_target
 from ..params import ConfigError
 from ..trajectories import by_name
 from . import events as ev
@@ -236,6 +237,7 @@ def run_offboard(args) -> int:
     """Entry point of `quadsto-sitl offboard` (args: its parsed command line); the exit code."""
     cfg = DaemonConfig.from_args(args)
     load_config(cfg)  # a bad --config is a usage error before anything compiles
+    init_jit_target()  # numba's target without SciPy up front (see jit_target)
     warm_up(cfg)
     shell = OffboardShell(cfg)
 

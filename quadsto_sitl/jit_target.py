@@ -1,0 +1,67 @@
+"""numba's CPU target, initialised without importing SciPy up front (numerics, no I/O).
+
+numba initialises its CPU target on the first compile or cache load of a kernel. On the way it
+imports ``numba.np.arraymath``, which imports ``scipy.linalg`` only to learn whether BLAS is
+there (``_check_blas``): 0.15-0.3 s here, most of it SciPy's array-API layer walking NumPy's
+lazy submodules (``numpy.f2py``, ``numpy.testing``), a third of a ``simulate`` process. No
+kernel of this project uses BLAS.
+
+`init()` does that first initialisation with ``scipy.linalg`` held back, then records the
+answer numba would have found (whether ``scipy.linalg`` is installed), so a kernel compiled
+later that uses ``np.dot``, ``@``, ``np.linalg``, ``np.correlate`` or ``np.convolve`` is typed
+and compiled exactly as before: numba's typing of those calls runs ``ensure_blas()``, which
+imports ``scipy.linalg`` at that moment. Only *when* SciPy is imported changes. The entry
+points (``quadsto-sitl simulate``/``paper``, ``quadsto-vehicle``, the offboard daemon) call it
+before their first kernel; a library user who does not is served by numba as usual.
+"""
+
+from __future__ import annotations
+
+import importlib.abc
+import importlib.util
+import sys
+
+HELD_BACK = "scipy.linalg"
+
+
+class _HoldBack(importlib.abc.MetaPathFinder):
+    """Refuses ``scipy.linalg`` (and its submodules) while numba's target initialises."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name == HELD_BACK or name.startswith(HELD_BACK + "."):
+            raise ImportError(f"{name}: imported later, when a kernel first needs BLAS")
+        return None
+
+
+def _blas_installed() -> bool:
+    try:
+        return importlib.util.find_spec(HELD_BACK) is not None  # finds, does not import
+    except ImportError:  # no scipy at all
+        return False
+
+
+def init() -> bool:
+    """Initialise numba's CPU target now, deferring ``scipy.linalg`` to the first BLAS kernel.
+
+    Returns True if this call initialised the target, False if it was already (then nothing
+    is changed: numba imported SciPy as it always does).
+    """
+    if "numba.np.arraymath" in sys.modules:
+        return False
+    from numba.core.compiler_lock import global_compiler_lock
+    from numba.core.registry import cpu_target
+
+    with global_compiler_lock:
+        if "numba.np.arraymath" in sys.modules:
+            return False
+        hold = _HoldBack()
+        sys.meta_path.insert(0, hold)
+        try:
+            cpu_target.target_context.refresh()
+        finally:
+            sys.meta_path.remove(hold)
+        from numba.np import arraymath
+
+        # What _check_blas would have found; the import itself waits for ensure_blas().
+        arraymath._HAVE_BLAS = _blas_installed()
+    return True
