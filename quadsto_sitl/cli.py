@@ -245,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
+    if first is not None and not {"-h", "--help"} & set(argv):  # every sub-command imports numpy
+        from .jit_target import import_numpy
+        import_numpy()  # before any module imports it: without BLAS threads
     args = build_parser(first if first in EXTERNAL else "").parse_args(argv)
     try:
         code = int(args.func(args) or 0)

@@ -1,4 +1,10 @@
-"""numba's CPU target, initialised without importing SciPy up front (numerics, no I/O).
+"""A numerics process's start-up: numpy without BLAS threads, numba's CPU target without SciPy.
+
+`import_numpy()`: numpy's OpenBLAS starts one thread per core when numpy is imported (40-60 ms
+here, more on a loaded machine). Our processes use BLAS only on tiny arrays, which OpenBLAS
+runs on the calling thread anyway, so the CLIs import numpy with ``OPENBLAS_NUM_THREADS=1``
+(unless the user set a BLAS thread count) and take the variable out again at once, so the
+processes they start see the environment they were given.
 
 numba initialises its CPU target on the first compile or cache load of a kernel. On the way it
 imports ``numba.np.arraymath``, which imports ``scipy.linalg`` only to learn whether BLAS is
@@ -19,9 +25,26 @@ from __future__ import annotations
 
 import importlib.abc
 import importlib.util
+import os
 import sys
 
 HELD_BACK = "scipy.linalg"
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def import_numpy() -> bool:
+    """Import numpy with one BLAS thread (see above); True if this call imported it so.
+
+    Nothing is changed if numpy is already imported or a BLAS thread count is set.
+    """
+    if "numpy" in sys.modules or any(v in os.environ for v in BLAS_THREAD_VARS):
+        return False
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"  # read once, when OpenBLAS loads
+    try:
+        import numpy  # noqa: F401
+    finally:
+        del os.environ["OPENBLAS_NUM_THREADS"]
+    return True
 
 
 class _HoldBack(importlib.abc.MetaPathFinder):

@@ -157,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(config_file_text(parser, ns))
         return 0
     try:
+        from quadsto_sitl.jit_target import import_numpy
+        import_numpy()  # before any module imports it: without BLAS threads
         from quadsto_sitl.params import load_airframe
 
         cfg = config_from_args(ns)

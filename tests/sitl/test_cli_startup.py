@@ -14,7 +14,7 @@ import pytest
 HEAVY = ("numpy", "numba", "pymavlink", "zenoh", "matplotlib", "scipy", "rich")
 
 PROBE = r"""
-import contextlib, io, json, sys
+import contextlib, io, json, os, sys
 mod = __import__(sys.argv[1], fromlist=["main"])
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
@@ -23,6 +23,8 @@ with contextlib.redirect_stdout(out):
     except SystemExit as exc:
         code = exc.code
 print(json.dumps({"code": code, "help": out.getvalue(), "modules": sorted(sys.modules),
+                  "threads": len(os.listdir("/proc/self/task")),
+                  "blas_env": "OPENBLAS_NUM_THREADS" in os.environ,
                   "loaded": sorted({m.split(".")[0] for m in sys.modules})}))
 """
 
@@ -69,8 +71,10 @@ def test_simulate_loads_no_scipy_linalg_and_gives_the_same_numbers():
     assert doc["code"] == 0
     assert "numba.np.arraymath" in doc["modules"]  # numba's target did initialise
     assert "scipy.linalg" not in doc["modules"]
+    assert doc["threads"] == 1 and not doc["blas_env"]  # numpy without BLAS threads, env as given
     assert not set(NOT_FOR_SIMULATE) & set(doc["loaded"]), set(NOT_FOR_SIMULATE) & set(doc["loaded"])
-    # numba's usual path: scipy.linalg already there, so its BLAS check imports nothing new
+    # numba's usual path: scipy.linalg already there, so its BLAS check imports nothing new;
+    # numpy imported by it first, with OpenBLAS's threads
     ref = _probe("quadsto_sitl.cli", *SIMULATE, first="import scipy.linalg\n")
     assert "scipy.linalg" in ref["modules"]
     a, b = json.loads(doc["help"]), json.loads(ref["help"])
@@ -118,3 +122,4 @@ def test_vehicle_loads_no_scipy_linalg():
     assert doc["code"] == 0 and lines[0]["event"] == "ready"
     assert lines[-1]["event"] == "stats" and lines[-1]["steps"] == 3
     assert "numba.np.arraymath" in doc["modules"] and "scipy.linalg" not in doc["modules"]
+    assert not doc["blas_env"]
