@@ -3,25 +3,42 @@
 One compiled loop (`run_loop`) integrates eq. 19 with explicit Euler (the paper) or RK4, runs
 the controller every `control_every` physics steps with a zero-order hold, feeds it either the
 true velocities (case 1) or the STO's estimates (cases 2-3), optionally rounds measurements to
-float32 as MAVLink carries them, and accumulates ISE/IAE/sum of squares on the fly. Under
+float32 as MAVLink carries them, and accumulates the metrics of `loop_metrics.M` on the fly.
+The same loop serves `simulate`, `paper` and the sweep's `paper` engine; what a sweep varies is
+off by default and then costs no arithmetic on the paper's path:
+
+- the active disturbance compensation (`controller.compensation`, compensation.py);
+- the plant integrates with its own packed airframe `ap_plant` (mass, inertias), the observer
+  and the controller keep the model's `ap`;
+- the applied input is the command delayed by `delay_steps` physics steps, then passed through
+  a first-order lag of time constant `lag_s` (thrust and the three torques);
+- seeded Gaussian noise on the measured channels (numba's Mersenne Twister, seeded per run);
+- the fraction of control steps whose rotor forces (the '+' mixer of u1..u4, `rigidbody.mix`)
+  leave [0, max_rotor_thrust_n] (the paper model applies them unclamped), and divergence: an
+  |error| above `diverge_bound` or a non-finite one stops the run.
+
+Logs are optional (`log_every` = 0: none), so a sweep runs without per-step memory. Under
 NUMBA_DISABLE_JIT=1 the same code runs as plain per-step NumPy (the benchmark's baseline).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from .compensation import KP, NONE, OB, CompensationConfig, compensated, observe_after_law, \
-    observe_before_law, off_events, start_observers
+from .compensation import KP, NONE, OB, OFF, compensated, observe_after_law, observe_before_law, \
+    start_observers
 from .controllers import BSMC, bsmc_accel, paper_inputs, stc_accel
 from .disturbance_table import evaluate as disturbance_at
+from .loop_metrics import M, accumulate
 from .model import reduced_rhs
 from .observer import IMPLICIT
 from .params import P_G, P_M
+from .rigidbody import mix
 from .trajectories import reference
 
 EULER, RK4 = 0, 1
@@ -49,29 +66,47 @@ def _rk4(x, u, table, t, dt, ap):
 
 
 @njit(cache=True)
-def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl_kind, gains,
-             use_observer, observer_kind, lam, alpha, offset_pos, offset_vel, table, float32_meas,
-             log_every, x0, kp, settle_s):
-    """Run the closed loop; return (ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u,
-    log_dhat, comp_on, sse_settled, n_settled); the settled sums cover t >= settle_s.
+def run_loop(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, traj_kind, traj_p,
+             ctrl_kind, gains, use_observer, observer_kind, lam, alpha, offset_pos, offset_vel,
+             table, float32_meas, x0, kp, lag_s, delay_steps, noise, noise_seed, settle_s,
+             diverge_bound, log_every, m):
+    """Run the closed loop, metrics into m (layout loop_metrics.M, zeroed here); return the logs
+    (log_t, log_x, log_r, log_vhat, log_u, log_dhat), empty if log_every = 0.
 
-    kp: compensation parameters (compensation.KP). With kind none the arithmetic is the paper
-    scheme's, operation for operation; sto/eso run the estimator even with measured velocities.
+    ap: the controller's and observer's model; ap_plant, prm_plant: the plant's airframe (packed
+    for reduced_rhs and rigidbody.mix). kp: compensation parameters (compensation.KP): with kind
+    none the arithmetic is the paper scheme's, operation for operation; sto/eso run the
+    estimator even with measured velocities. The run stops at the first |error| above
+    diverge_bound or non-finite.
     """
+    m[:] = 0.0
     x = x0.copy()
     q = np.empty(6)
     vtrue = np.empty(6)
     for i in range(6):
         q[i] = x[2 * i]
         vtrue[i] = x[2 * i + 1]
-    ob = np.zeros(OB.size)  # STO (the paper's), ESO and compensation state
+    ob = np.zeros(OB.size)  # STO (the paper's), ESO and compensation state (compensation.py)
     start_observers(ob, q + offset_pos, vtrue + offset_vel)
     dh, comp_on = ob[OB.dhat:OB.dhat + 6], ob[OB.on:OB.on + 6]
     w = np.zeros(6)  # STC integral states
     comp = int(kp[KP.kind])
+    implicit = observer_kind == IMPLICIT
     vmeas = np.empty(6)
     u = np.zeros(6)
-    u[0] = ap[P_M] * ap[P_G]  # hover thrust until the first control update
+    u[0] = ap[P_M] * ap[P_G]  # the model's hover thrust until the first control update
+    ua = u.copy()  # what the plant gets
+    nb = delay_steps + 1
+    buf = np.empty((nb, 6))
+    for j in range(nb):
+        buf[j, :] = u
+    lag_a = 1.0 - math.exp(-dt / lag_s) if lag_s > 0.0 else 1.0
+    noisy = False
+    for i in range(6):
+        if noise[i] > 0.0:
+            noisy = True
+    if noisy:
+        np.random.seed(noise_seed)
     y = np.empty(6)
     vhat = np.empty(6)
     acc = np.empty(6)
@@ -79,13 +114,11 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
     dr = np.empty(6)
     ddr = np.empty(6)
     dx = np.empty(12)
+    e6 = np.empty(6)
     d12 = np.zeros(12)
-    ise = np.zeros(6)
-    iae = np.zeros(6)
-    sse = np.zeros(6)
-    sse_set = np.zeros(6)
-    n_set = 0
-    n_log = (n_steps + log_every - 1) // log_every
+    f_rot = np.empty(4)
+    applied = np.empty(4)
+    n_log = (n_steps + log_every - 1) // log_every if log_every > 0 else 0
     log_t = np.empty(n_log)
     log_x = np.empty((n_log, 12))
     log_r = np.empty((n_log, 6))
@@ -93,24 +126,27 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
     log_u = np.empty((n_log, 6))
     log_dhat = np.zeros((n_log, 6))
     h = dt * control_every
-    implicit = observer_kind == IMPLICIT
+    # phase counters instead of k % n: an integer division per test costs more than the
+    # metrics of a step
+    ctrl_phase = 0
+    log_phase = 0
+    j = 0
+    wi = 0  # delay ring: written at wi, read one slot on (the oldest command)
     for k in range(n_steps):
         t = k * dt
         reference(traj_kind, traj_p, t, r, dr, ddr)
         for i in range(6):
             q[i] = x[2 * i]
             vtrue[i] = x[2 * i + 1]
-            e = r[i] - q[i]
-            ise[i] += e * e * dt
-            iae[i] += abs(e) * dt
-            sse[i] += e * e
-            if t >= settle_s:
-                sse_set[i] += e * e
-        if t >= settle_s:
-            n_set += 1
-        if k % control_every == 0:
+            e6[i] = r[i] - q[i]
+        if accumulate(m, e6, dt, t >= settle_s, diverge_bound):
+            break
+        if ctrl_phase == 0:
             for i in range(6):
-                y[i] = np.float32(q[i]) if float32_meas else q[i]
+                yi = q[i]
+                if noisy:
+                    yi += noise[i] * np.random.standard_normal()
+                y[i] = np.float32(yi) if float32_meas else yi
             for i in range(6):
                 vmeas[i] = np.float32(vtrue[i]) if float32_meas else vtrue[i]
             observe_before_law(ob, kp, use_observer, implicit, k == 0, y, u, ap, lam, alpha, h,
@@ -126,21 +162,41 @@ def run_loop(n_steps, dt, control_every, integrator, ap, traj_kind, traj_p, ctrl
                     acc[i] = compensated(acc[i], i, dh, kp, comp_on)
             paper_inputs(y, vhat, acc, ap, u)
             observe_after_law(ob, kp, use_observer, implicit, y, u, ap, lam, alpha, h)
-        if k % log_every == 0:
-            j = k // log_every
+            m[M.ctrl_steps] += 1.0
+            if mix(u[0], u[1], u[2], u[3], prm_plant, f_rot, applied) > 0:
+                m[M.sat_steps] += 1.0
+        ctrl_phase += 1
+        if ctrl_phase == control_every:
+            ctrl_phase = 0
+        if log_every > 0 and log_phase == 0:
             log_t[j] = t
             log_x[j, :] = x
             log_r[j, :] = r
             log_vhat[j, :] = vhat
             log_u[j, :] = u
             log_dhat[j, :] = dh
+            j += 1
+        log_phase += 1
+        if log_phase == log_every:
+            log_phase = 0
+        buf[wi, :] = u
+        wi = wi + 1 if wi + 1 < nb else 0
+        src = buf[wi]
+        for i in range(6):
+            if i < 4 and lag_s > 0.0:
+                ua[i] += lag_a * (src[i] - ua[i])
+            else:
+                ua[i] = src[i]
         if integrator == EULER:
-            _accel_total(x, u, table, t, ap, dx, d12)
+            _accel_total(x, ua, table, t, ap_plant, dx, d12)
             for i in range(12):
                 x[i] += dt * dx[i]
         else:
-            x = _rk4(x, u, table, t, dt, ap)
-    return ise, iae, sse, log_t, log_x, log_r, log_vhat, log_u, log_dhat, comp_on.copy(), sse_set, n_set
+            x = _rk4(x, ua, table, t, dt, ap_plant)
+    for i in range(6):
+        if comp_on[i] == OFF:
+            m[M.comp_off] += 1.0
+    return log_t, log_x, log_r, log_vhat, log_u, log_dhat
 
 
 @dataclass(frozen=True)
@@ -170,28 +226,29 @@ class RunResult:
         return np.sqrt(self.sse_settled / self.n_settled)
 
 
-def run_arrays(n_steps: int, dt: float, control_every: int, integrator: int, ap, traj_kind: int,
-               traj_p, ctrl_kind: int, gains, use_observer: bool, observer_kind: int, lam, alpha,
-               offset_pos, offset_vel, table, float32_meas: bool, log_every: int,
-               x0=None, compensation: np.ndarray | None = None,
-               settle_s: float = 5.0) -> RunResult:
-    """Call the compiled loop with validated arrays and time it (loop only).
+def run_logged(args: tuple, settle_s: float, diverge_bound: float, log_every: int) -> RunResult:
+    """Run the loop with logs every log_every steps and time it (loop only).
 
-    compensation: CompensationConfig.packed() (None: off); settle_s: start of rms_settled.
+    args: run_loop's arguments up to settle_s (scenario.loop_args). A run stopped by divergence
+    keeps the steps and logs it made.
     """
-    x0 = np.zeros(12) if x0 is None else np.asarray(x0, dtype=np.float64)
-    kp = CompensationConfig().packed() if compensation is None else compensation
-    args = (int(n_steps), float(dt), int(control_every), int(integrator),
-            np.ascontiguousarray(ap, dtype=np.float64), int(traj_kind),
-            np.ascontiguousarray(traj_p, dtype=np.float64), int(ctrl_kind),
-            np.ascontiguousarray(gains, dtype=np.float64), bool(use_observer), int(observer_kind),
-            np.ascontiguousarray(lam, dtype=np.float64), np.ascontiguousarray(alpha, dtype=np.float64),
-            np.ascontiguousarray(offset_pos, dtype=np.float64),
-            np.ascontiguousarray(offset_vel, dtype=np.float64),
-            np.ascontiguousarray(table, dtype=np.float64), bool(float32_meas), int(log_every), x0,
-            np.ascontiguousarray(kp, dtype=np.float64), float(settle_s))
+    m = np.zeros(M.size)
+    n_steps = int(args[0])
     t0 = time.perf_counter()
-    ise, iae, sse, lt, lx, lr, lv, lu, ld, on, sse_set, n_set = run_loop(*args)
+    lt, lx, lr, lv, lu, ld = run_loop(*args, float(settle_s), float(diverge_bound), int(log_every), m)
     wall = time.perf_counter() - t0
-    return RunResult(ise, iae, np.sqrt(sse / max(n_steps, 1)), int(n_steps), wall, lt, lx, lr, lv,
-                     lu, ld, off_events(on), sse_set, int(n_set), float(settle_s))
+    n = int(m[M.steps])
+    keep = lt.size if n >= n_steps else (n + log_every - 1) // log_every
+    return RunResult(m[M.ise:M.ise + 6].copy(), m[M.iae:M.iae + 6].copy(),
+                     np.sqrt(m[M.sse:M.sse + 6] / max(n, 1)), n, wall, lt[:keep], lx[:keep],
+                     lr[:keep], lv[:keep], lu[:keep], ld[:keep], int(m[M.comp_off]),
+                     m[M.sse_settled:M.sse_settled + 6].copy(), int(m[M.settled_steps]),
+                     float(settle_s))
+
+
+def run_metrics(args: tuple, settle_s: float, diverge_bound: float) -> tuple[np.ndarray, float]:
+    """Run the loop without logs: (metrics vector m, loop wall time in s)."""
+    m = np.zeros(M.size)
+    t0 = time.perf_counter()
+    run_loop(*args, float(settle_s), float(diverge_bound), 0, m)
+    return m, time.perf_counter() - t0

@@ -21,9 +21,10 @@ from . import disturbances, uncertainty
 from .cli_vocab import did_you_mean
 from .compensation import CompensationConfig, config_of as compensation_config_of
 from .controllers import CONTROLLERS, BsmcGains, StcGains, gains_table
-from .engine import INTEGRATORS, RunResult, run_arrays
+from .engine import INTEGRATORS, RunResult, run_logged
 from .observer import KINDS as OBSERVER_KINDS
 from .params import Airframe, ConfigError, from_mapping, load_airframe, load_toml
+from .rigidbody import pack_params
 from .trajectories import Trajectory
 
 BUILTIN = ("case1", "case2", "case3", "stc")
@@ -270,21 +271,29 @@ def build_scenario(data: dict, base_dir: Path = Path("."), where: str = "scenari
                     obs, traj, airframe, dset, dfile, plant, sensor)
 
 
-def run_scenario(sc: Scenario, settle_s: float = 5.0) -> RunResult:
+def loop_args(sc: Scenario) -> tuple:
+    """engine.run_loop's arguments up to (not including) settle_s, for this scenario."""
+    lam, alpha, off_p, off_v = sc.observer.arrays()
+    plant_air = sc.plant.airframe(sc.airframe)
+    s = sc.sensor
+    noise = np.array([s.noise_angle_rad] * 3 + [s.noise_position_m] * 3, dtype=np.float64)
+    c = np.ascontiguousarray
+    return (int(sc.sim.n_steps), float(sc.sim.dt), int(sc.sim.control_every),
+            int(INTEGRATORS[sc.sim.integrator]), sc.airframe.as_array(), plant_air.as_array(),
+            pack_params(plant_air), int(sc.trajectory.code), c(sc.trajectory.as_array(), np.float64),
+            int(CONTROLLERS[sc.controller.kind]), c(sc.controller.gains(), np.float64),
+            bool(sc.observer.enabled), int(OBSERVER_KINDS[sc.observer.kind]), lam, alpha, off_p,
+            off_v, c(sc.disturbance.table, np.float64), bool(sc.sim.float32_measurements),
+            np.zeros(12), c(sc.controller.compensation_config().packed(), np.float64),
+            float(sc.plant.motor_time_constant_s), sc.plant.delay_steps(sc.sim.dt),
+            noise, int(s.seed))
+
+
+def run_scenario(sc: Scenario, settle_s: float = 5.0, diverge_bound: float = math.inf) -> RunResult:
     """Run one scenario with the compiled offline engine (rms_settled over t >= settle_s).
 
-    A plant that differs from the model, or sensor noise, runs through the sweep's kernel
-    (same arithmetic, plant and model apart); the paper's scenarios never do.
+    The run stops early at an |error| above diverge_bound or a non-finite one.
     """
     if not (isinstance(settle_s, (int, float)) and math.isfinite(settle_s) and settle_s >= 0):
         raise ConfigError(f"settle_s must be a finite number >= 0, got {settle_s!r}")
-    if not (sc.plant.is_nominal and sc.sensor.is_off):
-        from .sweep.paper_kernel import run_scenario_logged
-        return run_scenario_logged(sc, settle_s)
-    lam, alpha, off_p, off_v = sc.observer.arrays()
-    return run_arrays(sc.sim.n_steps, sc.sim.dt, sc.sim.control_every, INTEGRATORS[sc.sim.integrator],
-                      sc.airframe.as_array(), sc.trajectory.code, sc.trajectory.as_array(),
-                      CONTROLLERS[sc.controller.kind], sc.controller.gains(), sc.observer.enabled,
-                      OBSERVER_KINDS[sc.observer.kind], lam, alpha, off_p, off_v, sc.disturbance.table,
-                      sc.sim.float32_measurements, sc.sim.log_every,
-                      compensation=sc.controller.compensation_config().packed(), settle_s=settle_s)
+    return run_logged(loop_args(sc), settle_s, diverge_bound, sc.sim.log_every)

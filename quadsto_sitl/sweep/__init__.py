@@ -5,7 +5,7 @@ Layers (each module imports only those above it):
 
     spec.py         the SPEC.toml format, validation, the spec hash
     sampling.py     per-run seeds, grid points and random draws -> `--set` overrides
-    paper_kernel.py compiled loop of the paper engine with plant and model apart (no logs)
+    paper_kernel.py the paper engine (engine.run_loop) without logs: plant and model apart, metrics only
     cascade_kernel.py the same for the underactuated rigid body flown by the cascade
     batch.py        one chunk of runs -> result columns (what a worker executes)
     executors.py    local process pool, Dask distributed

@@ -30,8 +30,8 @@ ENGINE_KERNELS = {"paper": _paper_metrics, "cascade": _cascade_metrics}
 
 
 def metrics_row(m: np.ndarray) -> dict:
-    """The table's metric columns from a kernel's metrics vector (layout paper_kernel.M)."""
-    from .paper_kernel import M
+    """The table's metric columns from a kernel's metrics vector (layout loop_metrics.M)."""
+    from ..loop_metrics import M
     n = max(m[M.steps], 1.0)
     ns = m[M.settled_steps]
     row = {}

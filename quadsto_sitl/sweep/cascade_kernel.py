@@ -5,7 +5,7 @@ rotor limited to [0, max_rotor_thrust_n], optional rotor lag, ground contact, RK
 the disturbance evaluated per sub-step) and the daemon's controller (`cascade.cascade_step`:
 STO, position BSMC/STC -> tilt -> command filter -> attitude BSMC/STC, compensation), with the
 plant's airframe apart from the controller's model, a pure delay of the wrench, seeded sensor
-noise and the metrics of paper_kernel's layout M (errors of the true state against the
+noise and the metrics of loop_metrics' layout M (errors of the true state against the
 references the cascade tracks: x, y, z, psi from the trajectory, phi and theta from the
 filtered desired tilt). No per-step logs.
 
@@ -27,7 +27,7 @@ from numba import njit
 from ..cascade import ST, CascadeConfig, cascade_step
 from ..controllers import BsmcGains, StcGains
 from ..rigidbody import N_STATE, advance_rows, measure, mix, pack_params, table_rows
-from .paper_kernel import M
+from ..loop_metrics import M, accumulate
 
 
 @njit(cache=True)
@@ -40,6 +40,7 @@ def cascade_run(n_ctrl, h, n_sub, cp, gains, lam, alpha, ap, prm_plant, traj_kin
     st = np.zeros(ST.size)
     meas = np.empty(15)
     y_true = np.empty(6)
+    e6 = np.empty(6)
     y = np.empty(6)
     vmeas = np.empty(6)
     r = np.empty(6)
@@ -75,27 +76,9 @@ def cascade_run(n_ctrl, h, n_sub, cp, gains, lam, alpha, ap, prm_plant, traj_kin
             y[i] = np.float32(yi) if float32_meas else yi
         cascade_step(cp, gains, lam, alpha, ap, traj_kind, traj_p, st, y, vmeas, t, h, k == 0,
                      r, vhat, wrench)
-        settled = t >= settle_s
-        bad = False
         for i in range(6):
-            e = r[i] - y_true[i]
-            m[M.ise + i] += e * e * h
-            m[M.iae + i] += abs(e) * h
-            m[M.sse + i] += e * e
-            ae = abs(e)
-            if not ae <= diverge_bound:
-                bad = True
-            elif ae > m[M.max_abs + i]:
-                m[M.max_abs + i] = ae
-            if settled:
-                m[M.sse_settled + i] += e * e
-                if i >= 3:
-                    m[M.pos_sse_settled] += e * e
-        m[M.steps] += 1.0
-        if settled:
-            m[M.settled_steps] += 1.0
-        if bad:
-            m[M.diverged] = 1.0
+            e6[i] = r[i] - y_true[i]
+        if accumulate(m, e6, h, t >= settle_s, diverge_bound):
             break
         buf[k % nb, :] = wrench
         src = buf[(k + 1) % nb]

@@ -1,4 +1,4 @@
-"""The sweep's paper kernel: the engine's numbers when plant == model, and model error when not."""
+"""The sweep's paper engine (the engine's loop without logs): simulate's numbers when plant == model, model error when not."""
 
 import math
 
@@ -27,7 +27,7 @@ def _metrics(name, overrides, settle=1.0, diverge=math.inf):
 ])
 def test_plant_equal_to_model_gives_the_engine_bit_for_bit(name, overrides):
     sc = load_scenario(name, SHORT + overrides)
-    ref = run_scenario(sc, settle_s=1.0)  # the paper engine (engine.run_loop)
+    ref = run_scenario(sc, settle_s=1.0)  # the same loop with logs, as simulate runs it
     m = _metrics(name, overrides, settle=1.0)
     assert np.array_equal(ref.sse_settled, m[pk.M.sse_settled:pk.M.sse_settled + 6])
     assert ref.n_settled == m[pk.M.settled_steps]
