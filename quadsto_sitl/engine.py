@@ -34,6 +34,7 @@ from .compensation import KP, NONE, OB, OFF, compensated, observe_after_law, obs
     start_observers
 from .controllers import BSMC, bsmc_accel, paper_inputs, stc_accel
 from .disturbance_table import evaluate as disturbance_at
+from .kernel_util import seed_noise
 from .loop_metrics import M, accumulate
 from .model import reduced_rhs
 from .observer import IMPLICIT
@@ -101,12 +102,7 @@ def run_loop(n_steps, dt, control_every, integrator, ap, ap_plant, prm_plant, tr
     for j in range(nb):
         buf[j, :] = u
     lag_a = 1.0 - math.exp(-dt / lag_s) if lag_s > 0.0 else 1.0
-    noisy = False
-    for i in range(6):
-        if noise[i] > 0.0:
-            noisy = True
-    if noisy:
-        np.random.seed(noise_seed)
+    noisy = seed_noise(noise, noise_seed)
     y = np.empty(6)
     vhat = np.empty(6)
     acc = np.empty(6)

@@ -1,6 +1,7 @@
 """Scalar helpers and named packed layouts shared by the compiled kernels (numerics, no I/O).
 
-`sign` and `clamp` are the one copy every kernel uses. `packed_layout` turns one tuple of field
+`sign` and `clamp` are the one copy every kernel uses; `seed_noise` seeds numba's generator
+for a run with sensor noise. `packed_layout` turns one tuple of field
 names (with widths) into a namedtuple of offsets: a global namedtuple is a compile-time constant
 to numba, so a kernel indexes `st[ST.filt + i]` and the Python side packs and reads the same
 array through the same names, with no hand-numbered constants to keep in agreement.
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 from collections import namedtuple
 
+import numpy as np
 from numba import njit
 
 
@@ -42,3 +44,13 @@ def packed_layout(name: str, fields: tuple):
     if "size" in names or len(set(names)) != len(names):
         raise ValueError(f"layout {name}: duplicate or reserved field name")
     return namedtuple(name, [*names, "size"])(*offsets, off)
+
+
+@njit(cache=True)
+def seed_noise(noise, seed: int) -> bool:
+    """Seed numba's generator with `seed` if any noise standard deviation is > 0; True if so."""
+    for i in range(noise.size):
+        if noise[i] > 0.0:
+            np.random.seed(seed)
+            return True
+    return False

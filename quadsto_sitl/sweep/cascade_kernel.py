@@ -26,6 +26,7 @@ from numba import njit
 
 from ..cascade import ST, CascadeConfig, cascade_step
 from ..controllers import BsmcGains, StcGains
+from ..kernel_util import seed_noise
 from ..rigidbody import N_STATE, advance_rows, measure, mix, pack_params, table_rows
 from ..loop_metrics import M, accumulate
 
@@ -55,12 +56,7 @@ def cascade_run(n_ctrl, h, n_sub, cp, gains, lam, alpha, ap, prm_plant, traj_kin
     rows = np.zeros((n_sub, 12))
     work = np.empty((5, N_STATE))
     dt = h / n_sub
-    noisy = False
-    for i in range(6):
-        if noise[i] > 0.0:
-            noisy = True
-    if noisy:
-        np.random.seed(noise_seed)
+    noisy = seed_noise(noise, noise_seed)
     for k in range(n_ctrl):
         t = k * h
         measure(x, meas)
