@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 
-from .procs import stop_process
+from .procs import stop_process, wait_or_stop
 
 _LISTEN = re.compile(r"offboard: listening on ([\d.]+):(\d+)")
 
@@ -118,9 +118,4 @@ def launch_offboard(*args: str, timeout_s: float = 60.0, env: dict | None = None
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             stdin=subprocess.DEVNULL, text=True, env=full_env)
     h = OffboardHandle(proc)
-    try:
-        h.wait_port(timeout_s)
-    except BaseException:  # Ctrl-C while waiting: do not leave the process behind
-        h.stop()
-        raise
-    return h
+    return wait_or_stop(h, h.wait_port, timeout_s)

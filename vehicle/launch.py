@@ -24,7 +24,7 @@ from collections import deque
 
 from quadsto_sitl.mavwire.dialect import mavlink
 from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
-from quadsto_sitl.procs import stop_process
+from quadsto_sitl.procs import stop_process, wait_or_stop
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -135,12 +135,7 @@ def launch_vehicle(*args: str, gcs_target: int | None = None, offboard_target: i
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
                                 text=True, bufsize=1, env=full_env)
     handle = VehicleHandle(proc, err_path)
-    try:
-        handle.wait_ready(timeout_s)
-    except BaseException:  # Ctrl-C while waiting: do not leave the process behind
-        handle.stop()
-        raise
-    return handle
+    return wait_or_stop(handle, handle.wait_ready, timeout_s)
 
 
 class Peer:
