@@ -23,18 +23,12 @@ async def _session(port: int) -> dict:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = await sdk.first_autopilot(timeout_s=15)
         tel = TelemetryAsync(system)
-        async for att in tel.subscribe_attitude_euler():
-            out["attitude"] = att
-            break
-        async for pv in tel.subscribe_position_velocity_ned():
-            out["pv"] = pv
-            break
-        async for home in tel.subscribe_home():
-            out["home"] = home
-            break
-        async for mode in tel.subscribe_flight_mode():
-            out["mode"] = mode
-            break
+        for key, stream in (("attitude", tel.subscribe_attitude_euler),
+                            ("pv", tel.subscribe_position_velocity_ned),
+                            ("home", tel.subscribe_home), ("mode", tel.subscribe_flight_mode)):
+            async for value in stream():  # the first value of each stream
+                out[key] = value
+                break
         out["thr_max"] = await ParamAsync(system).get_param_float("QS_THR_MAX_N")
         await ActionAsync(system).arm()
         async for armed in tel.subscribe_armed():

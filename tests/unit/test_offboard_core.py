@@ -121,16 +121,23 @@ def test_gap_restarts_observer_keeps_metrics():
     assert c.metrics()["ise"]["z"] > ise
 
 
-def test_end_phase_freezes_metrics_and_holds_the_last_reference():
-    v = make_vehicle(AF, MirrorSetup(sensors="partial"))
-    c = OffboardCore(AF, helix(), CascadeConfig(), SCALES, 2.0, 0.001)
+def _fly(v, c, max_steps, until=lambda: False):
+    """Arm v, start c and close the loop in-process for at most max_steps or until until()."""
     v.arm()
     c.start()
-    for _ in range(3000):
+    for _ in range(max_steps):
         t = v.telemetry()
         out = c.process(t.time_boot_ms, t.attitude, t.local_ned)
         v.submit_setpoint(np.float32(out).astype(float), t.time_usec)
         v.step()
+        if until():
+            break
+
+
+def test_end_phase_freezes_metrics_and_holds_the_last_reference():
+    v = make_vehicle(AF, MirrorSetup(sensors="partial"))
+    c = OffboardCore(AF, helix(), CascadeConfig(), SCALES, 2.0, 0.001)
+    _fly(v, c, 3000)
     assert c.finished and c.metrics()["steps"] == 2000
     r2, _, _ = helix().evaluate(2.0)
     assert np.allclose(c.reference[3:], r2[3:])
@@ -139,15 +146,7 @@ def test_end_phase_freezes_metrics_and_holds_the_last_reference():
 def test_land_end_mode_reaches_the_ground():
     v = make_vehicle(AF, MirrorSetup(sensors="partial"))
     c = OffboardCore(AF, hover((0.0, 0.0, 1.0)), CascadeConfig(), SCALES, 3.0, 0.001, end="land")
-    v.arm()
-    c.start()
-    for _ in range(8000):
-        t = v.telemetry()
-        out = c.process(t.time_boot_ms, t.attitude, t.local_ned)
-        v.submit_setpoint(np.float32(out).astype(float), t.time_usec)
-        v.step()
-        if c.landed:
-            break
+    _fly(v, c, 8000, until=lambda: c.landed)
     assert c.landed and v.plant.x[2] < 0.05
 
 
