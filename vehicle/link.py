@@ -19,7 +19,7 @@ import time
 
 from quadsto_sitl.mavwire.dialect import MsgId, mavlink
 from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
-from quadsto_sitl.mavwire.tlog import TlogWriter
+from quadsto_sitl.mavwire.rotating_tlog import RotatingTlogWriter
 
 from quadsto_sitl.mavwire.fastpack import ATTITUDE, LOCAL_POSITION_NED, FramePacker, setpoint_message
 
@@ -35,7 +35,7 @@ class Link:
     """A bound UDP socket plus its own MAVLink parser/packer (sequence numbers, signing)."""
 
     def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int], sysid: int,
-                 compid: int, counters: Counters, tlog: TlogWriter | None = None,
+                 compid: int, counters: Counters, tlog: RotatingTlogWriter | None = None,
                  signing_key: bytes | None = None, link_id: int = 0,
                  rx_budget: int = 256, flood_rate: int = 10_000) -> None:
         self.name = name

@@ -114,7 +114,7 @@ def test_jit_target_defers_scipy_until_a_kernel_needs_blas():
                    "after": True, "equal": True}, doc
 
 
-def test_vehicle_loads_no_scipy_linalg():
+def test_vehicle_loads_no_scipy_linalg_nor_the_tlog_readers_dialect():
     doc = _probe("vehicle.cli", "--no-zenoh", "--max-steps", "3", "--gcs-bind", "127.0.0.1:0",
                  "--offboard-bind", "127.0.0.1:0", "--gcs-target", "127.0.0.1:9",
                  "--offboard-target", "127.0.0.1:9")
@@ -123,3 +123,5 @@ def test_vehicle_loads_no_scipy_linalg():
     assert lines[-1]["event"] == "stats" and lines[-1]["steps"] == 3
     assert "numba.np.arraymath" in doc["modules"] and "scipy.linalg" not in doc["modules"]
     assert not doc["blas_env"]
+    # the tlog reader's dialect (ardupilotmega) is not the vehicle's: it writes, in common
+    assert "pymavlink.dialects.v20.ardupilotmega" not in doc["modules"]
