@@ -305,10 +305,15 @@ def main() -> int:
         print(f"baseline bare Zenoh put -> callback: p50 {b['p50_ms']:.3f} ms  "
               f"p99 {b['p99_ms']:.3f} ms  max {b['max_ms']:.3f} ms  (load avg "
               f"{load[0]:.2f} on {os.cpu_count()} cores)")
+        w = result["breakdown"].get("callback -> poll at the next step")
+        if w:
+            print(f"the vehicle adds over bare Zenoh (its callback -> the physics step the "
+                  f"force acts in): p50 {w['p50_ms']:.3f} ms  p99 {w['p99_ms']:.3f} ms; the wait "
+                  f"for the next step boundary alone is uniform in [0, 1 ms) at 1 ms steps")
         d = result["vehicle_added_after_callback"]
         if a and d:
-            print(f"the vehicle adds over bare Zenoh: per trial (its callback -> the acting "
-                  f"step's telemetry) p50 {d['p50_ms']:.3f} ms  p99 {d['p99_ms']:.3f} ms; "
+            print(f"with the telemetry hop that shows it: per trial (its callback -> the "
+                  f"acting step's telemetry) p50 {d['p50_ms']:.3f} ms  p99 {d['p99_ms']:.3f} ms; "
                   f"end to end minus the baseline: p50 {a['p50_ms'] - b['p50_ms']:+.3f} ms  "
                   f"p99 {a['p99_ms'] - b['p99_ms']:+.3f} ms")
         if flood:
