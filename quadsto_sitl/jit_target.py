@@ -17,8 +17,9 @@ answer numba would have found (whether ``scipy.linalg`` is installed), so a kern
 later that uses ``np.dot``, ``@``, ``np.linalg``, ``np.correlate`` or ``np.convolve`` is typed
 and compiled exactly as before: numba's typing of those calls runs ``ensure_blas()``, which
 imports ``scipy.linalg`` at that moment. Only *when* SciPy is imported changes. The entry
-points (``quadsto-sitl simulate``/``paper``, ``quadsto-vehicle``, the offboard daemon) call it
-before their first kernel; a library user who does not is served by numba as usual.
+points (``quadsto-sitl simulate``/``paper``, ``quadsto-vehicle``, the offboard daemon, a sweep
+worker's first chunk) call it before their first kernel; a library user who does not is served
+by numba as usual.
 """
 
 from __future__ import annotations

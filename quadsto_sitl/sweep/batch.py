@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from ..jit_target import init as init_jit_target
 from ..scenario import Scenario, load_scenario
 from .spec import STATES
 
@@ -75,6 +76,7 @@ def _warm_up(task: dict) -> None:
     """Load the compiled kernel once per process (a few steps), so no run's wall time has it."""
     if task["engine"] in _warm or not task["runs"]:
         return
+    init_jit_target()  # a pool or Dask worker: numba's target without SciPy up front
     run_one(task["base"], list(task["runs"][0][4]) + ["sim.duration_s=0.01"], task["engine"],
             task["settle_s"], task["diverge_abs_error"])
     _warm.add(task["engine"])

@@ -125,3 +125,22 @@ def test_vehicle_loads_no_scipy_linalg_nor_the_tlog_readers_dialect():
     assert not doc["blas_env"]
     # the tlog reader's dialect (ardupilotmega) is not the vehicle's: it writes, in common
     assert "pymavlink.dialects.v20.ardupilotmega" not in doc["modules"]
+
+
+SWEEP_WORKER = r"""
+import json, sys
+from quadsto_sitl.sweep.batch import run_chunk
+task = {"chunk": 0, "base": "case3", "engine": "paper", "settle_s": 5.0,
+        "diverge_abs_error": 10.0, "criteria": [], "vary_keys": [],
+        "runs": [(0, 0, 0, [], ["sim.duration_s=0.2"])]}
+cols = run_chunk(task)  # as a pool or Dask worker runs it
+print(json.dumps({"runs": cols["columns"]["run"], "target": "numba.np.arraymath" in sys.modules,
+                  "scipy_linalg": "scipy.linalg" in sys.modules}))
+"""
+
+
+def test_a_sweep_worker_loads_no_scipy_linalg():
+    out = subprocess.run([sys.executable, "-c", SWEEP_WORKER], capture_output=True, text=True,
+                         timeout=300, check=True)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc == {"runs": [0], "target": True, "scipy_linalg": False}, doc
