@@ -323,46 +323,75 @@ class VehicleProcess:
             self.tlog.close()
 
     # ---------------------------------------------------------------- the loop
-    def _loop(self) -> None:
-        cfg = self.cfg
-        socks = [self.gcs.sock, self.offboard.sock]
-        by_fd = {self.gcs.sock.fileno(): self.gcs, self.offboard.sock.fileno(): self.offboard}
-        self._started_s = self.now()
+    # One pass of the loop is loop_pass (what is due now -> the next deadline) and on_readable
+    # (a socket has input), so that one event loop can drive one vehicle (_loop) or several in
+    # one process (vehicle.host).
+    def begin_loop(self, now_s: float) -> None:
+        """The loop starts now: wall-clock origin of the stats and of the real-time clock."""
+        self._started_s = now_s
         if self.realtime is not None:
-            self.realtime.restart(self._started_s)
+            self.realtime.restart(now_s)
+
+    def link_by_fd(self) -> dict:
+        """{socket file descriptor: Link} of the sockets the loop waits on."""
+        return {link.sock.fileno(): link for link in self.links}
+
+    def loop_pass(self, now: float) -> float | None:
+        """Do what is due at `now` (step, publish, streams, mission, stats); the next deadline
+        (monotonic s), or None when --max-steps / --max-wall-s says the vehicle is done."""
+        cfg = self.cfg
+        if self.lockstep is not None:
+            if self.lockstep.must_publish(self.core.k, now):
+                if self.lockstep.published(self.core.k, now):
+                    self.counters.count("resends")
+                self.publish_step()
+            deadline = self.lockstep.next_deadline()
+            self._say_waiting(now)
+        else:
+            if self.realtime.due(now):
+                self.advance()
+                self.realtime.stepped(now)
+                self.publish_step()
+            deadline = self.realtime.next_deadline()
+        self.send_landed_change()
+        for name, sched in self.streams.items():
+            link = self.gcs if name == "gcs" else self.offboard
+            for mid in sched.due(now):
+                try:
+                    link.send(self.build(mid))
+                except Exception as exc:  # a stream must never stop the vehicle
+                    self.counters.note("telemetry_error", f"message {mid}: {exc}")
+            deadline = min(deadline, sched.next_deadline())
+        self._mission_poll(now)
+        if now - self._last_stats_s >= 1.0:
+            self._last_stats_s = now
+            self.announce_security()
+            self.write_stats_file()
+            if self.tlog is not None:
+                self.tlog.flush()
+        if (cfg.max_steps is not None and self.core.k >= cfg.max_steps) or \
+                (cfg.max_wall_s is not None and now - self._started_s >= cfg.max_wall_s):
+            return None
+        return deadline
+
+    def on_readable(self, link: Link) -> None:
+        """Handle every datagram waiting on `link` (a lockstep setpoint steps the vehicle)."""
+        for msg in link.receive():
+            try:
+                result = self.dispatch(self, link, msg)
+            except Exception as exc:  # bad input must never stop the vehicle
+                self.counters.note("handler_error",
+                                   f"{msg.get_type()}: {type(exc).__name__}: {exc}")
+                continue
+            self.apply(link, result)
+
+    def _loop(self) -> None:
+        socks = [self.gcs.sock, self.offboard.sock]
+        by_fd = self.link_by_fd()
+        self.begin_loop(self.now())
         while not self._stop:
-            now = self.now()
-            if self.lockstep is not None:
-                if self.lockstep.must_publish(self.core.k, now):
-                    if self.lockstep.published(self.core.k, now):
-                        self.counters.count("resends")
-                    self.publish_step()
-                deadline = self.lockstep.next_deadline()
-                self._say_waiting(now)
-            else:
-                if self.realtime.due(now):
-                    self.advance()
-                    self.realtime.stepped(now)
-                    self.publish_step()
-                deadline = self.realtime.next_deadline()
-            self.send_landed_change()
-            for name, sched in self.streams.items():
-                link = self.gcs if name == "gcs" else self.offboard
-                for mid in sched.due(now):
-                    try:
-                        link.send(self.build(mid))
-                    except Exception as exc:  # a stream must never stop the vehicle
-                        self.counters.note("telemetry_error", f"message {mid}: {exc}")
-                deadline = min(deadline, sched.next_deadline())
-            self._mission_poll(now)
-            if now - self._last_stats_s >= 1.0:
-                self._last_stats_s = now
-                self.announce_security()
-                self.write_stats_file()
-                if self.tlog is not None:
-                    self.tlog.flush()
-            if (cfg.max_steps is not None and self.core.k >= cfg.max_steps) or \
-                    (cfg.max_wall_s is not None and now - self._started_s >= cfg.max_wall_s):
+            deadline = self.loop_pass(self.now())
+            if deadline is None:
                 break
             timeout = min(max(0.0, deadline - self.now()), MAX_POLL_S)
             try:
@@ -370,15 +399,7 @@ class VehicleProcess:
             except InterruptedError:
                 continue
             for s in ready:
-                link = by_fd[s.fileno()]
-                for msg in link.receive():
-                    try:
-                        result = self.dispatch(self, link, msg)
-                    except Exception as exc:  # bad input must never stop the vehicle
-                        self.counters.note("handler_error",
-                                           f"{msg.get_type()}: {type(exc).__name__}: {exc}")
-                        continue
-                    self.apply(link, result)
+                self.on_readable(by_fd[s.fileno()])
 
     def _say_waiting(self, now: float) -> None:
         """Lockstep: once a second without a step, say what the vehicle waits for."""
