@@ -3,16 +3,17 @@
 Prints steps/s of one paper scenario (case 2: 15 s at dt = 1e-4, observer on), the ratio
 against the same loop run with NUMBA_DISABLE_JIT=1 (the identical source as plain Python and
 NumPy, measured in this run on fewer steps), and the wall time of all of `quadsto-sitl paper`
-including process start. Start-up, split, in fresh processes with a warm numba cache: importing
-numpy (as the CLIs do, without OpenBLAS's threads), numba and our modules; numba's CPU target (quadsto_sitl.jit_target, SciPy deferred: what
-importing scipy.linalg would have added is timed after, in the same process); the first call's
-kernel load (first call minus the warm loop of the same process); the warm loop. The same for
-`quadsto-vehicle` up to its ready line (imports, numba's target, the process object with every
-kernel loaded, the Zenoh session). Whole processes (`--help`, `simulate --scenario case2`,
-`quadsto-vehicle` start -> ready line) run interleaved with a bare `python -c pass`, and with
---compare DIR also with the tree in DIR (e.g. an export of main before a change). Medians.
+including process start. Start-up, split, in fresh processes with a warm numba cache:
+importing numpy (as the CLIs do, without OpenBLAS's threads), numba and our modules; numba's
+CPU target (quadsto_sitl.jit_target, SciPy deferred: what importing scipy.linalg would have
+added is timed after, in the same process); the first call's kernel load (first call minus the
+warm loop of the same process); the warm loop. The same for `quadsto-vehicle` up to its ready
+line (imports, numba's target, the process object with every kernel loaded, the Zenoh
+session). Whole processes (`--help`, `simulate --scenario case2`, `quadsto-vehicle` start ->
+ready line) run interleaved with a bare `python -c pass`, and with --compare DIR (repeatable)
+also with the tree in DIR (e.g. an export of main before a change). Medians.
 
-    python benchmarks/bench_engine.py [--repeats 5] [--compare DIR]
+    python benchmarks/bench_engine.py [--repeats 5] [--start-up-only] [--compare DIR ...]
 """
 
 from __future__ import annotations
@@ -170,8 +171,9 @@ def _ms(v: float) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--compare", metavar="DIR",
-                    help="also time the whole processes with this tree's packages, interleaved")
+    ap.add_argument("--compare", metavar="DIR", action="append", default=[],
+                    help="also time the whole processes with this tree's packages, interleaved "
+                         "(repeatable)")
     ap.add_argument("--start-up-only", action="store_true",
                     help="skip the loop speed and the paper wall time")
     args = ap.parse_args()
@@ -213,8 +215,8 @@ def main() -> None:
               f"{_ms(med('process_s', rows))}, Zenoh session {_ms(med('zenoh_s', rows))}")
 
     trees = {"this tree": None}
-    if args.compare:
-        trees[f"--compare {args.compare}"] = args.compare
+    for tree in args.compare:
+        trees[f"--compare {tree}"] = tree
     walls = whole_processes(args.repeats, trees)
     print(f"whole processes, interleaved, median of {args.repeats} (load average "
           f"{os.getloadavg()[0]:.2f}):")
