@@ -73,7 +73,7 @@ def controls_from_wrench(thrust_n: float, torque_flu_nm, scales: ActuationScales
     Raises NonFiniteSetpoint on NaN/inf input.
     """
     if len(torque_flu_nm) == 3:
-        t0, t1, t2 = (float(v) for v in torque_flu_nm)
+        t0, t1, t2 = float(torque_flu_nm[0]), float(torque_flu_nm[1]), float(torque_flu_nm[2])
         if math.isfinite(thrust_n) and math.isfinite(t0) and math.isfinite(t1) \
                 and math.isfinite(t2):
             m = scales.max_torque_nm

@@ -22,12 +22,12 @@ import numpy as np
 
 from .actuation import ActuationScales, controls_from_wrench, N_CONTROLS
 from .cascade import CascadeConfig, CascadeController
-from .frames import body_flu_from_frd, euler_paper_from_ned, euler_rates_from_body_rates, \
-    unwrap_near, vec_paper_from_ned
+from .frames import euler_paper_from_ned, euler_rates_from_body_rates, unwrap_near
 from .params import Airframe, ConfigError
 from .trajectories import Trajectory
 
 END_MODES = ("hold", "land")
+_PI_TOL, _HALF_PI_TOL = math.pi + 1e-3, 0.5 * math.pi + 1e-3  # |roll|, |yaw| and |pitch| bounds
 IDLE = np.zeros(N_CONTROLS)
 
 
@@ -147,8 +147,9 @@ class OffboardCore:
             else:
                 c.rejected_stale += 1
             return None
-        vel_ok = math.isfinite(position[3]) and math.isfinite(position[4]) \
-            and math.isfinite(position[5]) and all(math.isfinite(v) for v in attitude[3:6])
+        isfinite = math.isfinite
+        vel_ok = isfinite(position[3]) and isfinite(position[4]) and isfinite(position[5]) \
+            and isfinite(attitude[3]) and isfinite(attitude[4]) and isfinite(attitude[5])
         if self.measured and not vel_ok:
             c.rejected_no_velocity += 1
             return None
@@ -157,12 +158,15 @@ class OffboardCore:
         phi, theta, psi = euler_paper_from_ned(attitude[0], attitude[1], attitude[2])
         self._yaw = psi if self._yaw is None else unwrap_near(psi, self._yaw)
         y = self.y
+        # NED -> paper (frames.vec_paper_from_ned, body_flu_from_frd: x, -y, -z) on the finite
+        # values _valid let through, element by element: the same bits without NumPy temporaries
         y[0], y[1], y[2] = phi, theta, self._yaw
-        y[3:6] = vec_paper_from_ned(position[0:3])
+        y[3], y[4], y[5] = float(position[0]), -float(position[1]), -float(position[2])
         if vel_ok:
-            p, q, r = body_flu_from_frd(attitude[3:6])
-            self.vmeas[0:3] = euler_rates_from_body_rates(phi, theta, p, q, r)
-            self.vmeas[3:6] = vec_paper_from_ned(position[3:6])
+            vm = self.vmeas
+            vm[0], vm[1], vm[2] = euler_rates_from_body_rates(
+                phi, theta, float(attitude[3]), -float(attitude[4]), -float(attitude[5]))
+            vm[3], vm[4], vm[5] = float(position[3]), -float(position[4]), -float(position[5])
         else:
             self.vmeas[:] = np.nan
         if self._start_pending:
@@ -195,6 +199,24 @@ class OffboardCore:
         return self.controls
 
     def _valid(self, attitude, position) -> bool:
+        if len(attitude) == 6 and len(position) == 6:  # every sample: no generators
+            r, p, w, dr, dp, dw = attitude
+            x, y, z, vx, vy, vz = position
+            isfinite, isinf = math.isfinite, math.isinf
+            if not (isfinite(r) and isfinite(p) and isfinite(w) and isfinite(x) and isfinite(y)
+                    and isfinite(z)) or isinf(dr) or isinf(dp) or isinf(dw) or isinf(vx) \
+                    or isinf(vy) or isinf(vz):
+                self.counters.rejected_nonfinite += 1
+                return False
+            b = self.bounds
+            pos_m, rate, vel = b.max_abs_position_m, b.max_abs_rate_radps, b.max_abs_velocity_mps
+            if (abs(r) > _PI_TOL or abs(p) > _HALF_PI_TOL or abs(w) > _PI_TOL
+                    or abs(x) > pos_m or abs(y) > pos_m or abs(z) > pos_m
+                    or abs(dr) > rate or abs(dp) > rate or abs(dw) > rate
+                    or abs(vx) > vel or abs(vy) > vel or abs(vz) > vel):
+                self.counters.rejected_absurd += 1
+                return False
+            return True
         vals = (*attitude[0:3], *position[0:3])
         if not all(math.isfinite(v) for v in vals):
             self.counters.rejected_nonfinite += 1
@@ -204,8 +226,8 @@ class OffboardCore:
             self.counters.rejected_nonfinite += 1
             return False
         b = self.bounds
-        if (abs(attitude[0]) > math.pi + 1e-3 or abs(attitude[1]) > 0.5 * math.pi + 1e-3
-                or abs(attitude[2]) > math.pi + 1e-3
+        if (abs(attitude[0]) > _PI_TOL or abs(attitude[1]) > _HALF_PI_TOL
+                or abs(attitude[2]) > _PI_TOL
                 or any(abs(v) > b.max_abs_position_m for v in position[0:3])
                 or any(abs(v) > b.max_abs_rate_radps for v in attitude[3:6])
                 or any(abs(v) > b.max_abs_velocity_mps for v in position[3:6])):

@@ -1,8 +1,9 @@
 """Fast path for the two telemetry messages the daemon reads every control step.
 
 A datagram holding only unsigned MAVLink 2 ATTITUDE / LOCAL_POSITION_NED frames with good CRCs
-is decoded here with one struct call per frame (~3x cheaper than pymavlink's parse_buffer, which
-stays the path for everything else: any other message, signed frames, bad CRCs, garbage).
+is decoded here with one struct call per frame and MAVLink's CRC from fastcrc (~3x cheaper than
+pymavlink's parse_buffer, which stays the path for everything else: any other message, signed
+frames, bad CRCs, garbage).
 The values are exactly pymavlink's: the same little-endian float32 fields widened to float,
 trailing-zero truncation of MAVLink 2 payloads undone the same way.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 import struct
 
 from .dialect import MsgId, mavlink
+from .fastpack import crc16
 
 ID_ATTITUDE = MsgId.ATTITUDE
 ID_LPOS = MsgId.LOCAL_POSITION_NED
@@ -19,7 +21,6 @@ _BODY = struct.Struct("<Iffffff")  # both messages: time_boot_ms + six float32
 _CRC_EXTRA = {ID_ATTITUDE: bytes([mavlink.MAVLink_attitude_message.crc_extra]),
               ID_LPOS: bytes([mavlink.MAVLink_local_position_ned_message.crc_extra])}
 _PAD = b"\0" * _BODY.size
-_x25 = mavlink.x25crc
 
 
 def decode_telemetry(data: bytes) -> list[tuple[int, int, int, int, tuple]] | None:
@@ -38,9 +39,7 @@ def decode_telemetry(data: bytes) -> list[tuple[int, int, int, int, tuple]] | No
         extra = _CRC_EXTRA.get(mid)
         if extra is None:
             return None
-        crc = _x25(data[i + 1:end])
-        crc.accumulate(extra)
-        if crc.crc != data[end] | (data[end + 1] << 8):
+        if crc16(data[i + 1:end] + extra) != data[end] | (data[end + 1] << 8):
             return None
         v = _BODY.unpack((data[i + 10:end] + _PAD)[:_BODY.size])
         out.append((mid, data[i + 5], data[i + 6], v[0], v[1:]))

@@ -21,6 +21,17 @@ class Telemetry(NamedTuple):
     addr: Address = None
 
 
+class TelemetryPair(NamedTuple):
+    """ATTITUDE and LOCAL_POSITION_NED of one time_boot_ms from one system in one datagram (the
+    vehicle's step): handled exactly as the two Telemetry events in that order, in one call."""
+
+    sysid: int
+    time_boot_ms: int
+    attitude: tuple
+    position: tuple
+    addr: Address = None
+
+
 class Sample(NamedTuple):
     """One telemetry sample: ATTITUDE and LOCAL_POSITION_NED of one time_boot_ms."""
 

@@ -13,13 +13,14 @@ import json
 import select
 import signal
 import socket
+import struct
 import sys
 import time
 
 from ..actuation import ActuationScales
 from ..mavwire.dialect import MsgId, mavlink
 from ..mavwire.fastpack import SET_ACTUATOR_CONTROL_TARGET, FramePacker
-from ..mavwire.fastpath import ID_ATTITUDE, decode_telemetry
+from ..mavwire.fastpath import ID_ATTITUDE, ID_LPOS, decode_telemetry
 from ..mavwire.parser import new_parser, parse_datagram
 from ..params import ConfigError
 from ..trajectories import by_name
@@ -29,7 +30,9 @@ from ..offboard_core import OffboardCore
 from .runlog import RunLog
 from .supervisor import FLYING, OffboardSupervisor
 
-POLL_S = 0.05  # longest wait in select: timers and the stop flag are looked at this often
+POLL_S = 0.05  # longest wait for a datagram: timers and the stop flag are looked at this often
+TICK_S = 0.01  # timers (a Tick event) at most this often while datagrams flow (each event runs
+#                the supervisor's timers too): one Tick per control step cost as much as a step
 
 
 def log(text: str) -> None:
@@ -41,6 +44,10 @@ def decode(mav, data: bytes, addr, fast: bool) -> list:
     if fast:
         frames = decode_telemetry(data)
         if frames is not None:
+            if len(frames) == 2:  # the vehicle's step: ATTITUDE + LOCAL_POSITION_NED
+                (m0, s0, _, ms0, v0), (m1, s1, _, ms1, v1) = frames
+                if m0 == ID_ATTITUDE and m1 == ID_LPOS and s0 == s1 and ms0 == ms1:
+                    return [ev.TelemetryPair(s0, ms0, v0, v1, addr)]
             return [ev.Telemetry(src, mid == ID_ATTITUDE, ms, v, addr)
                     for mid, src, _comp, ms, v in frames]
     try:
@@ -92,7 +99,12 @@ class OffboardShell:
         except OSError as exc:
             self.sock.close()
             raise ConfigError(f"--connect {cfg.connect}: {exc.strerror or exc}") from None
-        self.sock.setblocking(False)
+        # One syscall per datagram in the flight loop: a blocking recvfrom that gives up after
+        # POLL_S (SO_RCVTIMEO) instead of select + recvfrom + the recvfrom that finds nothing;
+        # every other receive and every send are non-blocking (MSG_DONTWAIT). Elsewhere: select.
+        self._rcvtimeo = _set_receive_timeout(self.sock, POLL_S)
+        if not self._rcvtimeo:
+            self.sock.setblocking(False)
         if supervisor is None:
             airframe, cascade = load_config(cfg)
             supervisor = OffboardSupervisor(cfg, airframe, cascade, peer)
@@ -129,7 +141,7 @@ class OffboardShell:
         if dest is None:
             return
         try:
-            self.sock.sendto(buf, dest)
+            self.sock.sendto(buf, _DONTWAIT, dest)
         except OSError:
             pass  # e.g. ECONNREFUSED from a previous send: UDP, try again next time
 
@@ -165,18 +177,29 @@ class OffboardShell:
 
     def poll(self, timeout_s: float) -> None:
         """Receive and handle everything readable, waiting at most timeout_s for the first."""
-        r, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
-        if not r:
-            return
-        sup, mav, fast = self.sup, self.mav, self.fast
-        while not sup.done:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except OSError:  # nothing left (BlockingIOError), or an earlier send's ICMP error
-                return
-            now = time.monotonic()
-            for e in decode(mav, data, addr, fast):
-                self.execute(sup.handle(e, now))
+        if self.receive_one(timeout_s):
+            while not self.sup.done and self.receive_one(0.0):
+                pass
+
+    def receive_one(self, timeout_s: float | None = None) -> bool:
+        """Receive and handle one datagram, waiting at most timeout_s (None: POLL_S, the
+        flight loop's wait); whether one came."""
+        sock = self.sock
+        try:
+            if timeout_s is None and self._rcvtimeo:
+                data, addr = sock.recvfrom(65535)  # blocks up to POLL_S: one syscall
+            else:
+                timeout_s = POLL_S if timeout_s is None else timeout_s
+                if timeout_s > 0.0 and not select.select([sock], [], [], timeout_s)[0]:
+                    return False
+                data, addr = sock.recvfrom(65535, _DONTWAIT)
+        except OSError:  # nothing there (BlockingIOError, a timeout), or an earlier send's ICMP
+            return False
+        now = time.monotonic()
+        sup = self.sup
+        for e in decode(self.mav, data, addr, self.fast):
+            self.execute(sup.handle(e, now))
+        return True
 
     def tick(self) -> None:
         """Timers, the stop flag, and the flight's wall/CPU time span."""
@@ -184,6 +207,10 @@ class OffboardShell:
             reason, self.stop_requested = self.stop_requested, None
             self.execute(self.sup.handle(ev.Stop(reason), time.monotonic()))
         self.execute(self.sup.handle(ev.Tick(), time.monotonic()))
+        self._flight_span()
+
+    def _flight_span(self) -> None:
+        """Perf and CPU time when the flying phase starts and ends (the summary's flight_*)."""
         flying = self.sup.phase in FLYING
         if flying != self._flying:
             self._flying = flying
@@ -194,10 +221,18 @@ class OffboardShell:
 
     def run(self) -> tuple[int, dict]:
         """Fly to the end; (exit code, summary)."""
-        self.execute(self.sup.begin(time.monotonic()))
-        while not self.sup.done:
-            self.tick()
-            self.poll(POLL_S)
+        sup = self.sup
+        self.execute(sup.begin(time.monotonic()))
+        last_tick_s = -1e18
+        while not sup.done:
+            now = time.monotonic()
+            if self.stop_requested or now - last_tick_s >= TICK_S:
+                last_tick_s = now
+                self.tick()
+            elif self.receive_one():
+                self._flight_span()
+            else:
+                last_tick_s = -1e18  # nothing for POLL_S: the timers at once
         self.tick()  # closes the flight's time span
         code, doc = self.sup.outcome()
         core, fw = self.sup.core, self.flight_wall
@@ -215,6 +250,24 @@ class OffboardShell:
         if self.runlog is not None:
             self.runlog.close()
         self.sock.close()
+
+
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
+
+
+def _set_receive_timeout(sock: socket.socket, timeout_s: float) -> bool:
+    """Blocking `sock` whose receives give up after timeout_s (SO_RCVTIMEO), if the platform
+    has it and MSG_DONTWAIT for the non-blocking calls; False: leave it to the caller."""
+    if not _DONTWAIT or not hasattr(socket, "SO_RCVTIMEO"):
+        return False
+    sec = int(timeout_s)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                        struct.pack("@ll", sec, int((timeout_s - sec) * 1e6)))
+    except OSError:
+        return False
+    sock.setblocking(True)
+    return True
 
 
 def warm_up(cfg: DaemonConfig) -> None:

@@ -131,7 +131,18 @@ class OffboardSupervisor:
         if self.phase is Phase.DONE:
             return []
         kind = type(event)
-        if kind is ev.Telemetry:
+        if kind is ev.TelemetryPair:  # the per-step event first
+            ms = event.time_boot_ms
+            if ms in self._lpos:  # a lone position of this time waits: pair as two halves
+                return self.handle(ev.Telemetry(event.sysid, True, ms, event.attitude, event.addr),
+                                   now_s) + self.handle(ev.Telemetry(
+                                       event.sysid, False, ms, event.position, event.addr), now_s)
+            if not self._from_target(event.sysid, event.addr):
+                self._from_target(event.sysid, event.addr)  # the second half counts too
+                return self._flush()
+            self._att = {}  # what the attitude half stored and the position half took
+            self._sample(ms, event.attitude, event.position, now_s)
+        elif kind is ev.Telemetry:
             if not self._telemetry(event, now_s):
                 return self._flush()  # half a sample: nothing to decide yet
         elif kind is ev.Sample:

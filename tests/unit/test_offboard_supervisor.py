@@ -327,3 +327,41 @@ def test_other_systems_and_unasked_values_leave_no_state():
     doc = d.sup.summary()
     assert doc["foreign_messages"] == 2  # sysid 1's heartbeat and telemetry
     assert d.sup.target == 7
+
+
+def _pair_vs_halves(script) -> None:
+    """Run `script(drive, step)` twice: step() sends one vehicle step as a TelemetryPair, then
+    as its two Telemetry halves; actions, summary and pending store must be the same."""
+    runs = []
+    for paired in (True, False):
+        d = Drive(duration_s=0.2, log_path="x.csv", estimates_rate_hz=100.0)
+
+        def step(ms, att=(0.01, -0.02, 0.3, NAN, NAN, NAN), pos=(0.1, 0.2, -0.3, NAN, NAN, NAN),
+                 sysid=1, dt_s=0.001, d=d, paired=paired):
+            if paired:
+                return d.send(ev.TelemetryPair(sysid, ms, att, pos, VEHICLE), dt_s)
+            d.send(ev.Telemetry(sysid, True, ms, att, VEHICLE), dt_s)
+            return d.send(ev.Telemetry(sysid, False, ms, pos, VEHICLE))
+        script(d, step)
+        runs.append((d.actions, d.sup.summary(), d.sup.store_sizes(), d.sup.phase))
+    assert repr(runs[0]) == repr(runs[1])  # repr: NaN == NaN in the estimates and log rows
+
+
+def test_a_telemetry_pair_is_exactly_its_two_halves():
+    def script(d, step):
+        d.heartbeat(armed=False)
+        d.parameters()
+        for ms in range(1, 21):
+            step(ms)
+        d.ack()
+        d.heartbeat(armed=True)
+        for ms in range(21, 150):
+            step(ms, att=(0.01 * ms % 0.3, 0.0, 0.1, NAN, NAN, NAN))
+        step(149)                                   # a re-sent step
+        step(150, sysid=7)                          # another system: counted twice
+        d.send(ev.Telemetry(1, False, 151, (0.0, 0.0, -0.1, NAN, NAN, NAN), VEHICLE))
+        step(151)                                   # a lone position of that time waited
+        step(152, att=(NAN,) * 6)                   # rejected
+        for ms in range(153, 260):
+            step(ms, dt_s=0.002)
+    _pair_vs_halves(script)
