@@ -15,6 +15,7 @@ Defaults: a 4S 5000 mAh pack, 10-inch rotors: about 150 W and 10 A in hover for 
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -84,8 +85,25 @@ def rotor_power_w(rotor_thrust_n, p: BatteryParams) -> float:
     return ideal / (p.figure_of_merit * p.drive_efficiency) + p.avionics_w
 
 
+_XP, _FP = SOC_POINTS.tolist(), CELL_OCV_V.tolist()
+
+
+def _interp(x: float) -> float:
+    """``np.interp(x, SOC_POINTS, CELL_OCV_V)`` for one x in [0, 1], in Python floats (every
+    control step): NumPy's own operations, slope = dy / dx, then slope * (x - x_j) + y_j
+    (tests/unit/test_battery.py checks the bits)."""
+    xp, fp = _XP, _FP
+    j = bisect.bisect_right(xp, x) - 1
+    if j >= len(xp) - 1:  # x at (or past) the last point
+        return fp[-1]
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
 def open_circuit_voltage_v(soc: float, p: BatteryParams) -> float:
-    return float(np.interp(min(max(soc, 0.0), 1.0), SOC_POINTS, CELL_OCV_V)) * p.cells
+    return _interp(min(max(soc, 0.0), 1.0)) * p.cells
 
 
 def pack_current_a(power_w: float, ocv_v: float, resistance_ohm: float) -> float:

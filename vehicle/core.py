@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -118,6 +119,7 @@ class CoreConfig:
 # measurement_array() indices sent (angles, body rates, position, velocity) and their signs
 _MEASURED = np.array([0, 1, 2, 6, 7, 8, 9, 10, 11, 12, 13, 14])
 _TO_NED = np.array([1.0, -1.0, -1.0] * 4)
+_F32x16 = struct.Struct("<16f")  # the 12 measured values and the quaternion, as float32
 
 
 class Telemetry(NamedTuple):
@@ -157,7 +159,8 @@ class VehicleCore:
         self.external = False  # a setpoint was accepted since arming: the loss timer runs
         self.loss_action: int | None = None  # hold/return after an offboard loss, for the process
         self.ground_since_us: int | None = None
-        self.applied_controls = np.zeros(8)
+        self._applied: tuple | None = None  # (applied wrench, scales) of the last step
+        self._applied_controls = np.zeros(8)
         self.applied_time_us = 0  # start of the step the applied controls were held over
         self._rng = np.random.default_rng(cfg.noise_seed)
         self._std = cfg.noise_std
@@ -187,6 +190,16 @@ class VehicleCore:
         return self._scales
 
     @property
+    def applied_controls(self) -> np.ndarray:
+        """The last step's applied wrench normalised like a setpoint, with the scales of that
+        step (computed when asked: the 10 Hz streams read it, not every step)."""
+        if self._applied is not None:
+            (applied, scales), self._applied = self._applied, None
+            self._applied_controls, _ = controls_from_wrench(float(applied[0]), applied[1:4],
+                                                             scales)
+        return self._applied_controls
+
+    @property
     def landed_state(self) -> int:
         if self.plant.on_ground:
             return LANDED_ON_GROUND
@@ -205,10 +218,32 @@ class VehicleCore:
         return self._telemetry
 
     def _measure(self) -> Telemetry:
+        # paper -> MAVLink: (phi, -theta, -psi), FLU -> FRD rates, NWU -> NED position and
+        # velocity (frames.euler_ned_from_paper, body_frd_from_flu, vec_ned_from_paper: the
+        # same products by +-1.0), yaw wrapped, + 0.0 (no -0.0 on the wire), noise, then
+        # float32 as MAVLink carries it. Python floats: the IEEE operations NumPy did on the
+        # gathered array (_measure_numpy, checked bit for bit in tests/unit/test_vehicle_core.py)
+        # at a third of the cost, every control step.
+        m = self.plant.measurement_array().tolist()
+        v = [m[0] + 0.0, m[1] * -1.0 + 0.0, frames.wrap_pi(m[2] * -1.0) + 0.0,
+             m[6] + 0.0, m[7] * -1.0 + 0.0, m[8] * -1.0 + 0.0,
+             m[9] + 0.0, m[10] * -1.0 + 0.0, m[11] * -1.0 + 0.0,
+             m[12] + 0.0, m[13] * -1.0 + 0.0, m[14] * -1.0 + 0.0]
+        if self._noisy:
+            v = [a + b for a, b in zip(v, self._noise.tolist())]
+            v[2] = frames.wrap_pi(v[2])
+        if self.cfg.sensors == "partial":
+            v[3] = v[4] = v[5] = v[9] = v[10] = v[11] = math.nan
+        q = frames.quaternion_from_euler(v[0], v[1], v[2])
+        try:
+            f32 = _F32x16.unpack(_F32x16.pack(*v, *q))
+        except OverflowError:  # beyond float32: NumPy's cast gives inf
+            return self._measure_numpy()
+        return Telemetry(self.time_boot_ms, self.time_us, f32[0:6], f32[6:12], f32[12:16])
+
+    def _measure_numpy(self) -> Telemetry:
+        """The measurement as NumPy computes it (the reference of _measure)."""
         m = self.plant.measurement_array()
-        # paper -> MAVLink in one gather: (phi, -theta, -psi), FLU -> FRD rates, NWU -> NED
-        # position and velocity (frames.euler_ned_from_paper, body_frd_from_flu,
-        # vec_ned_from_paper: the same sign changes), then yaw wrapped
         v = m[_MEASURED] * _TO_NED
         v[2] = frames.wrap_pi(v[2])
         v += 0.0  # no -0.0 on the wire
@@ -219,8 +254,9 @@ class VehicleCore:
             v[3:6] = np.nan
             v[9:12] = np.nan
         q = frames.quaternion_from_euler(v[0], v[1], v[2])
-        f32 = v.astype(np.float32).tolist()
-        qf = tuple(np.asarray(q, dtype=np.float32).tolist())
+        with np.errstate(over="ignore"):
+            f32 = v.astype(np.float32).tolist()
+            qf = tuple(np.asarray(q, dtype=np.float32).tolist())
         return Telemetry(self.time_boot_ms, self.time_us, tuple(f32[0:6]), tuple(f32[6:12]), qf)
 
     # ------------------------------------------------------------------ commands
@@ -288,9 +324,7 @@ class VehicleCore:
             thrust, torque = self.command_thrust_n, self.command_torque_nm
         else:
             thrust, torque = 0.0, (0.0, 0.0, 0.0)
-        applied = self.plant.set_command(thrust, torque)
-        self.applied_controls, _ = controls_from_wrench(float(applied[0]), applied[1:4],
-                                                        self.scales())
+        self._applied = (self.plant.set_command(thrust, torque), self.scales())
         self.applied_time_us = self.time_us
         self.plant.advance(cfg.control_ms / 1000.0, cfg.n_substeps,
                            t0_s=self.k * cfg.control_us / 1e6, table=table)

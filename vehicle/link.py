@@ -65,6 +65,8 @@ class Link:
                           f"({exc.strerror}; another vehicle instance or program holds it: "
                           f"give {opt} HOST:PORT, --instance N or port 0)") from None
         self.sock.setblocking(False)
+        self._rx_datagrams, self._rx_messages = f"{name}.rx_datagrams", f"{name}.rx_messages"
+        self._send_errors = f"{name}.send_errors"
         self.mav = new_parser(sysid, compid, signing_key, link_id, UNSIGNED_OK)
         self._att_packer = FramePacker(ATTITUDE, self.mav)
         self._lpos_packer = FramePacker(LOCAL_POSITION_NED, self.mav)
@@ -136,20 +138,21 @@ class Link:
         try:
             self.sock.sendto(buf, addr)
         except OSError:  # nobody listening yet (ICMP refused), buffer full: UDP, carry on
-            self.counters.count(f"{self.name}.send_errors")
+            self.counters.count(self._send_errors)
 
     # ---------------------------------------------------------------- receiving
     def receive(self) -> list[mavlink.MAVLink_message]:
         """Read up to rx_budget datagrams; return the messages the vehicle should act on."""
         out: list[mavlink.MAVLink_message] = []
+        recvfrom, counts, key = self.sock.recvfrom, self.counters.counts, self._rx_datagrams
         for _ in range(self.rx_budget):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr = recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return out
             except OSError:  # e.g. ECONNREFUSED reported for an earlier send
                 continue
-            self.counters.count(f"{self.name}.rx_datagrams")
+            counts[key] += 1
             self._rate_check()
             self._parse(data, addr, out)
         self.counters.note("flood", f"{self.name} link: more than {self.rx_budget} datagrams "
@@ -171,8 +174,18 @@ class Link:
         # parser; the same message object and the same checks below. A signing link always
         # parses with pymavlink (unsigned setpoints are refused there).
         fast = None if self.signed else setpoint_message(data)
-        if fast is not None:
-            self._accept([fast], addr, out)
+        if fast is not None:  # _accept for a CRC-checked MAVLink 2 frame of a known id
+            if self.tlog is not None:
+                self.tlog.write_frame(fast._msgbuf)
+            ts, tc = fast.target_system, fast.target_component
+            if ts not in (0, self.sysid) or (ts == self.sysid and tc not in (0, self.compid)):
+                self.counters.note("other_target",
+                                   f"{self.name}: {fast.get_type()} for {ts}:{tc}")
+            else:
+                out.append(fast)
+                if addr != self.last_sender:
+                    self.last_sender = (addr[0], addr[1])
+            self.counters.counts[self._rx_messages] += 1
             return
         m = self.mav
         try:
@@ -221,4 +234,4 @@ class Link:
             out.append(msg)
         if good:
             self.last_sender = (addr[0], addr[1])
-        self.counters.count(f"{self.name}.rx_messages", len(msgs))
+        self.counters.count(self._rx_messages, len(msgs))

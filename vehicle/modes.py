@@ -27,6 +27,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from .params_table import FS_LAND, FS_RETURN, FS_TERMINATE, FS_DISARM, ParamTable
 
@@ -111,9 +112,9 @@ class External:
 BRAKE = Velocity((0.0, 0.0, 0.0))
 
 
-@dataclass(frozen=True)
-class Sample:
-    """What the machine sees of the vehicle: sim time, arming, ground contact, NED state."""
+class Sample(NamedTuple):
+    """What the machine sees of the vehicle: sim time, arming, ground contact, NED state
+    (a NamedTuple: two are built every control step)."""
 
     time_s: float
     armed: bool

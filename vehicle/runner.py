@@ -325,7 +325,9 @@ class VehicleProcess:
     # ---------------------------------------------------------------- the loop
     def _loop(self) -> None:
         cfg = self.cfg
-        socks = [self.gcs.sock, self.offboard.sock]
+        poller = select.poll()  # registered once: cheaper per pass than select's lists
+        for link in self.links:
+            poller.register(link.sock, select.POLLIN)
         by_fd = {self.gcs.sock.fileno(): self.gcs, self.offboard.sock.fileno(): self.offboard}
         self._started_s = self.now()
         if self.realtime is not None:
@@ -366,11 +368,11 @@ class VehicleProcess:
                 break
             timeout = min(max(0.0, deadline - self.now()), MAX_POLL_S)
             try:
-                ready, _, _ = select.select(socks, [], [], timeout)
+                ready = poller.poll(timeout * 1000.0)  # ms, rounded up
             except InterruptedError:
                 continue
-            for s in ready:
-                link = by_fd[s.fileno()]
+            for fd, _ in ready:
+                link = by_fd[fd]
                 for msg in link.receive():
                     try:
                         result = self.dispatch(self, link, msg)

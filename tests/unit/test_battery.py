@@ -71,3 +71,19 @@ def test_empty_pack_stays_at_zero():
 def test_bad_params_rejected(kw):
     with pytest.raises(ValueError):
         BatteryParams(**kw)
+
+
+def test_the_per_step_interpolation_is_numpys_to_the_bit():
+    from hypothesis import given, settings, strategies as st
+
+    from quadsto_sitl.battery import CELL_OCV_V, SOC_POINTS, _interp
+
+    edges = [float(p) for p in SOC_POINTS] + [float(np.nextafter(p, 2.0)) for p in SOC_POINTS[:-1]] \
+        + [float(np.nextafter(p, -1.0)) for p in SOC_POINTS[1:]] + [5e-324]
+
+    @settings(max_examples=2000, deadline=None)
+    @given(st.one_of(st.floats(0.0, 1.0), st.sampled_from(edges)))
+    def check(x):
+        ref = np.interp(x, SOC_POINTS, CELL_OCV_V)
+        assert np.float64(_interp(x)).tobytes() == np.float64(ref).tobytes()
+    check()

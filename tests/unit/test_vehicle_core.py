@@ -136,3 +136,51 @@ def test_disarmed_on_ground_stays_put_and_standby():
     for _ in range(100):
         c.step()
     assert c.telemetry().local_ned[2] == 0.0 and c.system_status == MAV_STATE_STANDBY
+
+
+def _bits(t) -> tuple:
+    """A Telemetry as the bytes of its doubles (NaN signs and -0.0 included)."""
+    import struct
+    vals = (*t.attitude, *t.local_ned, *t.quaternion)
+    return (t.time_boot_ms, t.time_usec, len(t.attitude), len(t.local_ned), len(t.quaternion),
+            struct.pack(f"<{len(vals)}d", *vals))
+
+
+def _outcome(fn):
+    try:
+        return _bits(fn())
+    except ValueError as exc:  # an infinite angle: math.cos refuses it either way
+        return repr(exc)
+
+
+def test_the_per_step_measurement_is_numpys_to_the_bit():
+    """_measure (Python floats, every step) == _measure_numpy (the gathered-array form) on any
+    state, with and without noise and velocities, including NaN, -0.0, huge values and yaw at
+    the wrap."""
+    from hypothesis import example, given, settings, strategies as st
+
+    special = st.sampled_from([0.0, -0.0, math.pi, -math.pi, 3 * math.pi, 1e39, -1e39, 1e300,
+                               math.inf, -math.inf, math.nan, -math.nan, 5e-324])
+    x = st.one_of(st.floats(-10.0, 10.0), st.floats(allow_nan=True, allow_infinity=True), special)
+    cores = [make(sensors=s, noise_attitude_rad=n, noise_rate_radps=n, noise_position_m=n,
+                  noise_velocity_mps=n, noise_seed=3) for s in ("full", "partial") for n in (0.0, 0.1)]
+
+    @settings(max_examples=500, deadline=None)
+    @given(st.lists(x, min_size=15, max_size=15), st.integers(0, 3), st.booleans())
+    @example([-0.0] * 15, 0, False)
+    @example([-0.0] * 15, 2, False)
+    @example([math.nan] * 15, 0, False)
+    @example([-math.nan] * 15, 1, False)
+    @example([0.1, -0.2, 3.0 * math.pi, 1e39, -1e39] * 3, 0, False)
+    def check(meas, which, from_state):
+        c = cores[which]
+        if from_state:  # a plant state (the measurement computed from it)
+            c.plant.x[0:13] = meas[0:13]
+            c.plant.measurement_array = type(c.plant).measurement_array.__get__(c.plant)
+        else:  # any measurement at all
+            arr = np.array(meas)
+            c.plant.measurement_array = lambda: arr
+        c._begin_step()
+        assert _outcome(c._measure) == _outcome(c._measure_numpy)
+    with np.errstate(all="ignore"):
+        check()
