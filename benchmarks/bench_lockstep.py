@@ -9,11 +9,17 @@ The floor, measured in the same run: a bare two-process Python UDP ping-pong of 
 (two small datagrams out, one back: ATTITUDE + LOCAL_POSITION_NED sizes out, a setpoint's size
 back, blocking recvfrom on both sides); our loop is printed as a fraction of its round trips/s.
 
+With --baseline TREE (another checkout of the project, e.g. `git worktree add /tmp/base
+<commit>`), every repeat also flies the same flight with both processes imported from TREE, in
+alternating order, so the two are measured under the same load; the medians and their ratio are
+printed. Each process imports the tree under test through PYTHONPATH, from a neutral working
+directory.
+
 With --profile, one more flight runs both processes under cProfile and the time of each is
 split into: MAVLink parse, MAVLink pack, socket syscalls (select/recv/send), the numerics
 (cascade/plant kernels and their Python wrappers), and the rest of the loop.
 
-    python benchmarks/bench_lockstep.py [--repeats 3] [--duration-s 15] [--profile]
+    python benchmarks/bench_lockstep.py [--repeats 3] [--duration-s 15] [--baseline TREE] [--profile]
 """
 
 from __future__ import annotations
@@ -29,7 +35,8 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, ROOT)
 
 from quadsto_sitl.offboard_launch import launch_offboard  # noqa: E402
 from vehicle.launch import Peer, VehicleHandle, launch_vehicle  # noqa: E402
@@ -58,11 +65,17 @@ def _cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def flight(duration_s: float, control_ms: int, physics_hz: int) -> dict:
+def tree_env(tree: str) -> dict:
+    """The environment whose processes import the project from `tree`."""
+    return {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
+
+
+def flight(duration_s: float, control_ms: int, physics_hz: int, tree: str = ROOT) -> dict:
+    env = tree_env(tree)
     with Peer() as gcs, launch_offboard("--json", "--duration-s", str(duration_s),
-                                        "--estimates-rate-hz", "0") as d:
+                                        "--estimates-rate-hz", "0", env=env) as d:
         with launch_vehicle(*vehicle_args(control_ms, physics_hz), gcs_target=gcs.port,
-                            offboard_target=d.port) as v:
+                            offboard_target=d.port, env=env) as v:
             cpu0 = None
             while d.returncode is None and cpu0 is None:  # vehicle CPU from the arm onwards
                 if any("armed: flying" in line for line in d.err_lines):
@@ -84,7 +97,7 @@ def _profiled_vehicle(args: list[str], out_path: str, offboard_port: int, gcs_po
            "--no-zenoh", *args]
     err = tempfile.NamedTemporaryFile("w", delete=False, prefix="bench-vehicle-", suffix=".err")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
-                            text=True, bufsize=1, env={**os.environ, "MAVLINK20": "1"})
+                            text=True, bufsize=1, env={**tree_env(ROOT), "MAVLINK20": "1"})
     h = VehicleHandle(proc, err.name)
     h.wait_ready(60)
     return h
@@ -113,7 +126,8 @@ def profile_flight(duration_s: float, control_ms: int, physics_hz: int) -> None:
     tmp = tempfile.mkdtemp(prefix="bench-lockstep-")
     dprof, vprof = os.path.join(tmp, "offboard.prof"), os.path.join(tmp, "vehicle.prof")
     with Peer() as gcs, launch_offboard("--json", "--duration-s", str(duration_s),
-                                        "--estimates-rate-hz", "0", profile_to=dprof) as d:
+                                        "--estimates-rate-hz", "0", profile_to=dprof,
+                                        env=tree_env(ROOT)) as d:
         v = _profiled_vehicle(vehicle_args(control_ms, physics_hz), vprof, d.port, gcs.port)
         try:
             doc = d.wait_json(900)
@@ -172,28 +186,48 @@ def main() -> int:
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--pingpong-rounds", type=int, default=30_000)
+    ap.add_argument("--baseline", metavar="TREE",
+                    help="also fly a checkout of the project at TREE, interleaved (A/B)")
     a = ap.parse_args()
-    runs, floors = [], []
-    for _ in range(a.repeats):  # interleaved, so both see the same load
+    os.chdir(tempfile.gettempdir())  # python -m puts the working directory first on sys.path
+    trees = [("this tree", ROOT)] + ([("baseline", a.baseline)] if a.baseline else [])
+    runs: dict[str, list] = {name: [] for name, _ in trees}
+    floors = []
+    for i in range(a.repeats):  # interleaved, so all see the same load; baseline first every other
         floors.append(pingpong(a.pingpong_rounds))
-        runs.append(flight(a.duration_s, a.control_ms, a.physics_hz))
-    sps = [r["steps_per_s"] for r in runs]
-    rtf = [r["rtf"] for r in runs]
+        for name, tree in (trees if i % 2 == 0 else trees[::-1]):
+            runs[name].append(flight(a.duration_s, a.control_ms, a.physics_hz, tree))
     print(f"lockstep vehicle + daemon, UDP loopback, {a.control_ms} ms control, "
-          f"{a.physics_hz} Hz physics, {a.duration_s:g} s helix, {a.repeats} flights")
-    for i, r in enumerate(runs):
-        print(f"  flight {i + 1}: {r['steps']:.0f} steps in {r['wall_s']:.2f} s = "
-              f"{r['steps_per_s']:.0f} steps/s, real-time factor {r['rtf']:.2f}; CPU per step: "
-              f"daemon {r['daemon_cpu_us']:.0f} us, vehicle {r['vehicle_cpu_us']:.0f} us, "
-              f"step period {1e6 / r['steps_per_s']:.0f} us")
-    print(f"median: {statistics.median(sps):.0f} steps/s (target >= 2500), real-time factor "
-          f"{statistics.median(rtf):.2f}; load average {os.getloadavg()[0]:.2f}")
+          f"{a.physics_hz} Hz physics, {a.duration_s:g} s helix, {a.repeats} flights each")
     floor = statistics.median(floors)
+    medians = {}
+    for name, tree in trees:
+        rs = runs[name]
+        sps = [r["steps_per_s"] for r in rs]
+        med = medians[name] = {k: statistics.median(r[k] for r in rs) for k in (
+            "steps_per_s", "rtf", "daemon_cpu_us", "vehicle_cpu_us")}
+        print(f"{name} ({tree}):")
+        for j, r in enumerate(rs):
+            print(f"  flight {j + 1}: {r['steps']:.0f} steps in {r['wall_s']:.2f} s = "
+                  f"{r['steps_per_s']:.0f} steps/s, real-time factor {r['rtf']:.2f}; CPU per "
+                  f"step: daemon {r['daemon_cpu_us']:.0f} us, vehicle {r['vehicle_cpu_us']:.0f} "
+                  f"us, step period {1e6 / r['steps_per_s']:.0f} us")
+        print(f"  median: {med['steps_per_s']:.0f} steps/s, real-time factor {med['rtf']:.2f}; "
+              f"CPU per step: daemon {med['daemon_cpu_us']:.0f} us, vehicle "
+              f"{med['vehicle_cpu_us']:.0f} us; {100 * med['steps_per_s'] / floor:.1f} % of the "
+              f"floor")
+        if a.json:
+            print(json.dumps({"tree": name, "steps_per_s": sps, "runs": rs}))
     print(f"floor, bare two-process UDP ping-pong (2 datagrams out, 1 back), median of "
-          f"{len(floors)}: {floor:.0f} round trips/s ({', '.join(f'{f:.0f}' for f in floors)}); "
-          f"our loop is {100 * statistics.median(sps) / floor:.1f} % of it")
+          f"{len(floors)}: {floor:.0f} round trips/s ({', '.join(f'{f:.0f}' for f in floors)})")
+    if a.baseline:
+        m, b = medians["this tree"], medians["baseline"]
+        print(f"this tree / baseline: {m['steps_per_s'] / b['steps_per_s']:.2f}x steps/s; CPU "
+              f"per step daemon {b['daemon_cpu_us']:.0f} -> {m['daemon_cpu_us']:.0f} us, vehicle "
+              f"{b['vehicle_cpu_us']:.0f} -> {m['vehicle_cpu_us']:.0f} us")
+    print(f"load average {os.getloadavg()[0]:.2f}")
     if a.json:
-        print(json.dumps({"steps_per_s": sps, "rtf": rtf, "pingpong_round_trips_per_s": floors}))
+        print(json.dumps({"pingpong_round_trips_per_s": floors}))
     if a.profile:
         profile_flight(a.duration_s, a.control_ms, a.physics_hz)
     return 0

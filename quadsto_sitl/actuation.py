@@ -54,6 +54,14 @@ class Wrench(NamedTuple):
     n_clamped: int  # how many of controls[0..3] were out of range and clamped
 
 
+def _all_finite(values) -> bool:
+    isfinite = math.isfinite
+    for v in values:  # a loop: cheaper than all() over a generator for 4-8 values
+        if not isfinite(v):
+            return False
+    return True
+
+
 def _clamp(v: float, lo: float, hi: float) -> tuple[float, int]:
     if v < lo:
         return lo, 1
@@ -107,7 +115,7 @@ def wrench_from_controls(controls, scales: ActuationScales) -> Wrench:
             c = [float(v) for v in controls]
         except (TypeError, ValueError):
             c = None
-        if c is not None and all(math.isfinite(v) for v in c):
+        if c is not None and _all_finite(c):
             m = scales.max_torque_nm
             r, n0 = _clamp(c[0], -1.0, 1.0)
             p, n1 = _clamp(c[1], -1.0, 1.0)

@@ -151,6 +151,7 @@ class VehicleCore:
         _, _, psi = frames.euler_paper_from_ned(0.0, 0.0, cfg.initial_yaw_rad)
         self.plant.reset(position_m=(0.0, 0.0, cfg.initial_altitude_m), yaw_rad=psi)
         self.k = 0
+        self._control_us, self._control_ms = cfg.control_us, cfg.control_ms  # read every step
         self.armed = False
         self.failsafe: str | None = None  # None | "land" | "disarm"
         self.command_thrust_n = 0.0
@@ -169,24 +170,28 @@ class VehicleCore:
         self._telemetry: Telemetry | None = None
         self._scales_key: tuple | None = None
         self._scales: ActuationScales | None = None
+        self._scales_version = -1
         self._begin_step()
 
     # ------------------------------------------------------------------ queries
     @property
     def time_us(self) -> int:
-        return self.k * self.cfg.control_us
+        return self.k * self._control_us
 
     @property
     def time_boot_ms(self) -> int:
-        return self.k * self.cfg.control_ms
+        return self.k * self._control_ms
 
     def scales(self) -> ActuationScales:
         """The scales the parameters say now (built again only when one of them changed)."""
         p = self.params
+        if p.version == self._scales_version:  # no parameter changed since (twice a step)
+            return self._scales
         key = (p["QS_THR_MAX_N"], p["QS_TRQ_R_MAX"], p["QS_TRQ_P_MAX"], p["QS_TRQ_Y_MAX"])
         if key != self._scales_key:
             self._scales = ActuationScales(key[0], key[1:])
             self._scales_key = key
+        self._scales_version = p.version
         return self._scales
 
     @property

@@ -37,8 +37,12 @@ class MissionService:
     def poll(self, counters, now_s: float) -> tuple[dict[str, Result], list] | None:
         """Per link, what its transfer needs now; and the broadcasts for every link. None when
         there is nothing to do (no transfer, no broadcast): the loop calls this every pass."""
-        if not self.store.pending and not any(p.busy for p in self.protocols.values()):
-            return None
+        if not self.store.pending:
+            for p in self.protocols.values():  # a loop, not any(generator): every pass
+                if p.busy:
+                    break
+            else:
+                return None
         out = {n: _result(counters, p.poll(now_s)) for n, p in self.protocols.items()}
         return out, self.store.take_broadcasts()
 

@@ -108,6 +108,7 @@ class ParamTable:
         self.specs = list(specs)
         self._index = {s.name: i for i, s in enumerate(specs)}
         self._values = [float(s.default) for s in specs]
+        self.version = 0  # + 1 at every change: readers cache what they derive from the values
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -137,8 +138,10 @@ class ParamTable:
         if not s.minimum <= value <= s.maximum:
             return f"{name}: {value:g} outside [{s.minimum:g}, {s.maximum:g}]"
         self._values[i] = float(value)
+        self.version += 1
         return None
 
     def force(self, name: str, value: float) -> None:
         """Set without the writable check (the vehicle's own bookkeeping, e.g. stream rates)."""
         self._values[self._index[name]] = float(value)
+        self.version += 1

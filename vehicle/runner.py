@@ -329,6 +329,7 @@ class VehicleProcess:
         for link in self.links:
             poller.register(link.sock, select.POLLIN)
         by_fd = {self.gcs.sock.fileno(): self.gcs, self.offboard.sock.fileno(): self.offboard}
+        streams = [(link, self.streams[link.name]) for link in self.links]
         self._started_s = self.now()
         if self.realtime is not None:
             self.realtime.restart(self._started_s)
@@ -348,8 +349,7 @@ class VehicleProcess:
                     self.publish_step()
                 deadline = self.realtime.next_deadline()
             self.send_landed_change()
-            for name, sched in self.streams.items():
-                link = self.gcs if name == "gcs" else self.offboard
+            for link, sched in streams:
                 for mid in sched.due(now):
                     try:
                         link.send(self.build(mid))

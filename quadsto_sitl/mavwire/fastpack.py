@@ -100,11 +100,20 @@ def setpoint_message(data: bytes):
     if d is None:
         return None
     sysid, compid, seq, time_usec, controls, group, ts, tc = d
-    m = SET_ACTUATOR_CONTROL_TARGET(time_usec, group, ts, tc, controls)
     plen = data[1]
-    m._signed = False
-    m._msgbuf = bytearray(data)
-    m._payload = m._msgbuf[6:-2]  # pymavlink's slice, as MAVLink.decode takes it
-    m._crc = data[10 + plen] | (data[11 + plen] << 8)
-    m._header = mavlink.MAVLink_header(_SP_ID, 0, 0, plen, seq, sysid, compid)
+    buf = bytearray(data)
+    # The attributes the class's __init__ sets (a copy of one instance's), then the values:
+    # an object built every control step without __init__'s throw-away header and buffer.
+    m = _new(SET_ACTUATOR_CONTROL_TARGET)
+    attrs = m.__dict__
+    attrs.update(_SP_ATTRS)
+    attrs.update(time_usec=time_usec, group_mlx=group, target_system=ts, target_component=tc,
+                 controls=controls, _signed=False, _msgbuf=buf,
+                 _payload=buf[6:-2],  # pymavlink's slice, as MAVLink.decode takes it
+                 _crc=data[10 + plen] | (data[11 + plen] << 8),
+                 _header=mavlink.MAVLink_header(_SP_ID, 0, 0, plen, seq, sysid, compid))
     return m
+
+
+_new = object.__new__
+_SP_ATTRS = dict(vars(SET_ACTUATOR_CONTROL_TARGET(0, 0, 0, 0, [0.0] * 8)))

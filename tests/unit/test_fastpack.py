@@ -135,4 +135,8 @@ def test_setpoint_message_is_what_parse_buffer_makes(sysid, compid, seq, t_us, c
     assert (m.time_usec, m.group_mlx, m.target_system, m.target_component) == (
         ref.time_usec, ref.group_mlx, ref.target_system, ref.target_component)
     assert np.array(m.controls).tobytes() == np.array(ref.controls).tobytes()
+    assert vars(m).keys() == vars(ref).keys()  # no attribute missing or extra
+    for k in ("_type", "_fieldnames", "_link_id", "_instances", "_instance_field",
+              "_instance_offset"):
+        assert getattr(m, k) == getattr(ref, k), k
     assert setpoint_message(frame[:-1]) is None
