@@ -48,6 +48,9 @@ def _add_paper(sub) -> None:
 
 
 def cmd_simulate(args) -> int:
+    from .jit_target import init as init_jit_target
+    init_jit_target()  # before the first kernel: numba's target without SciPy up front
+
     from .metrics import metrics_from_sums
     from .scenario import load_scenario, run_scenario
 
@@ -124,6 +127,9 @@ def _print_metrics(name: str, doc: dict) -> None:
 
 
 def cmd_paper(args) -> int:
+    from .jit_target import init as init_jit_target
+    init_jit_target()
+
     from . import paper
 
     results = paper.run_all(overrides=args.overrides)
@@ -239,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
+    if first is not None and not {"-h", "--help"} & set(argv):  # every sub-command imports numpy
+        from .jit_target import import_numpy
+        import_numpy()  # before any module imports it: without BLAS threads
     args = build_parser(first if first in EXTERNAL else "").parse_args(argv)
     try:
         code = int(args.func(args) or 0)

@@ -157,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(config_file_text(parser, ns))
         return 0
     try:
+        from quadsto_sitl.jit_target import import_numpy
+        import_numpy()  # before any module imports it: without BLAS threads
         from quadsto_sitl.params import load_airframe
 
         cfg = config_from_args(ns)
@@ -164,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.disturbance_bounds_path is not None:
             from quadsto_sitl.disturbances import load_bounds
             load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
+        from quadsto_sitl.jit_target import init as init_jit_target
+        init_jit_target()  # numba's target without SciPy up front (see jit_target)
         from .runner import VehicleProcess  # after validation: imports numba kernels
         proc = VehicleProcess(cfg, airframe, out=sys.stdout)
     except ConfigError as exc:
