@@ -101,6 +101,7 @@ class OffboardCore:
         self.counters = Counters()
         self.y = np.zeros(6)
         self.vmeas = np.zeros(6)
+        self._vmeas_nan = False  # vmeas holds NaN (a sample without rates), so no refill
         self.controls = IDLE.copy()
         self.t_s = float("nan")
         self.start_ms: int | None = None
@@ -167,8 +168,10 @@ class OffboardCore:
             vm[0], vm[1], vm[2] = euler_rates_from_body_rates(
                 phi, theta, float(attitude[3]), -float(attitude[4]), -float(attitude[5]))
             vm[3], vm[4], vm[5] = float(position[3]), -float(position[4]), -float(position[5])
-        else:
+            self._vmeas_nan = False
+        elif not self._vmeas_nan:  # (the kernel only reads vmeas: NaN stays NaN)
             self.vmeas[:] = np.nan
+            self._vmeas_nan = True
         if self._start_pending:
             self._start_pending = False
             self.start_ms = time_boot_ms
@@ -194,8 +197,8 @@ class OffboardCore:
             t = t - self.duration_s
             if self.end == "land" and y[5] <= 0.02 and t > 0.5:
                 self.landed = True
-        wrench = self.ctrl.step(y, self.vmeas, t, h)
-        self.controls, _ = controls_from_wrench(wrench[0], wrench[1:4], self.scales)
+        thrust, t0, t1, t2 = self.ctrl.step(y, self.vmeas, t, h).tolist()  # floats: same values
+        self.controls, _ = controls_from_wrench(thrust, (t0, t1, t2), self.scales)
         return self.controls
 
     def _valid(self, attitude, position) -> bool:

@@ -147,7 +147,10 @@ def _actuator(v: Vehicle, link: Link, msg) -> Result:
         c.note("setpoint_stale", f"time_usec {msg.time_usec} while waiting for {core.time_us}")
         return Result()
     obey, decision = v.onboard.modes.actuator_setpoint(v.onboard.sample())
-    out = Result(advance=lockstep).say(v.onboard.apply(decision))
+    out = Result(advance=lockstep)
+    texts = v.onboard.apply(decision)
+    if texts:
+        out.say(texts)
     if not obey:  # the stamped reply still releases the lockstep step
         mode = v.onboard.modes.mode.label
         ign = _ignored(v, "SET_ACTUATOR_CONTROL_TARGET", f"in {mode}")

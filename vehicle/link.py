@@ -142,7 +142,8 @@ class Link:
 
     # ---------------------------------------------------------------- receiving
     def receive(self) -> list[mavlink.MAVLink_message]:
-        """Read up to rx_budget datagrams; return the messages the vehicle should act on."""
+        """Read up to rx_budget datagrams (up to the first fast-path setpoint); return the
+        messages the vehicle should act on."""
         out: list[mavlink.MAVLink_message] = []
         recvfrom, counts, key = self.sock.recvfrom, self.counters.counts, self._rx_datagrams
         for _ in range(self.rx_budget):
@@ -154,7 +155,10 @@ class Link:
                 continue
             counts[key] += 1
             self._rate_check()
-            self._parse(data, addr, out)
+            if self._parse(data, addr, out):
+                return out  # a lockstep setpoint: dispatched before reading on, so the step is
+                #             published without a recvfrom that finds nothing (the poll says
+                #             at once if more is waiting)
         self.counters.note("flood", f"{self.name} link: more than {self.rx_budget} datagrams "
                            "waiting in one poll")
         return out
@@ -169,7 +173,9 @@ class Link:
             self._window_s = now
             self._window_n = 0
 
-    def _parse(self, data: bytes, addr, out: list) -> None:
+    def _parse(self, data: bytes, addr, out: list) -> bool:
+        """Append the messages of one datagram to act on to `out`; whether it was one setpoint
+        frame of the fast path, accepted."""
         # The lockstep setpoint (one unsigned frame, good CRC) without pymavlink's per-byte
         # parser; the same message object and the same checks below. A signing link always
         # parses with pymavlink (unsigned setpoints are refused there).
@@ -185,17 +191,20 @@ class Link:
                 out.append(fast)
                 if addr != self.last_sender:
                     self.last_sender = (addr[0], addr[1])
+                self.counters.counts[self._rx_messages] += 1
+                return True
             self.counters.counts[self._rx_messages] += 1
-            return
+            return False
         m = self.mav
         try:
             msgs, left = parse_datagram(m, data)
         except Exception as exc:  # robust parsing should not raise; count it if it does
             self.counters.note("malformed", f"{self.name}: {exc}")
-            return
+            return False
         if left > 0:
             self.counters.note("malformed", f"{self.name}: truncated frame ({left} bytes)")
         self._accept(msgs, addr, out)
+        return False
 
     def _accept(self, msgs: list, addr, out: list) -> None:
         """Count and filter parsed messages; append those the vehicle acts on to `out`."""
