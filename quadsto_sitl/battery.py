@@ -70,6 +70,8 @@ def rotor_power_w(rotor_thrust_n, p: BatteryParams) -> float:
     # np.clip(np.nan_to_num(f, nan=0.0), 0, None) and np.sum(f ** 1.5) to the last bit or
     # two: NumPy's vector pow is not C's correctly rounded one).
     total = 0.0
+    if isinstance(rotor_thrust_n, np.ndarray):
+        rotor_thrust_n = rotor_thrust_n.tolist()  # the same doubles, without NumPy scalars
     for v in rotor_thrust_n:
         v = float(v)
         if v != v:

@@ -90,6 +90,7 @@ class VehicleProcess:
         self.dispatch = Dispatcher(handlers.TABLE, commands.TABLE, mission_handlers.TABLE)
         self.capabilities = tm.capabilities(self.dispatch.table)
         self.commands = merge(handlers.COMMANDS, commands.COMMANDS, mission_handlers.COMMANDS)
+        self._builders = self._message_builders()
         self._announced: dict[str, float] = {}
         self._waiting_said_s = now
         self._last_step_s = now
@@ -134,25 +135,29 @@ class VehicleProcess:
 
     def build(self, msgid: int):
         """The message `msgid` as the vehicle would send it now, or None if it has none."""
-        core, home = self.core, self.cfg.home
-        builders = {
-            HEARTBEAT: lambda: tm.heartbeat(core, self.onboard.custom_mode),
-            SYS_STATUS: lambda: tm.sys_status(core, self.errors_comm(), self.battery),
-            ATTITUDE: lambda: tm.attitude(core),
-            ATTITUDE_QUATERNION: lambda: tm.attitude_quaternion(core),
-            LOCAL_POSITION_NED: lambda: tm.local_position_ned(core),
-            GLOBAL_POSITION_INT: lambda: tm.global_position_int(core, home),
-            ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(core),
-            HOME_POSITION: lambda: tm.home_position(core, home, self.onboard.modes.home_ned),
-            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core, self.landed_state()),
-            AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),
-            GPS_RAW_INT: lambda: tm.gps_raw_int(core, home),
-            VFR_HUD: lambda: tm.vfr_hud(core, home),
-            BATTERY_STATUS: lambda: tm.battery_status(self.battery),
-            MISSION_CURRENT: self.mission.store.mission_current,
-        }
-        b = builders.get(msgid)
+        b = self._builders.get(msgid)
         return None if b is None else b()
+
+    def _message_builders(self) -> dict:
+        """msgid -> a function building that message from the state at the call (made once:
+        the streams build ~250 messages a second)."""
+        home = self.cfg.home
+        return {
+            HEARTBEAT: lambda: tm.heartbeat(self.core, self.onboard.custom_mode),
+            SYS_STATUS: lambda: tm.sys_status(self.core, self.errors_comm(), self.battery),
+            ATTITUDE: lambda: tm.attitude(self.core),
+            ATTITUDE_QUATERNION: lambda: tm.attitude_quaternion(self.core),
+            LOCAL_POSITION_NED: lambda: tm.local_position_ned(self.core),
+            GLOBAL_POSITION_INT: lambda: tm.global_position_int(self.core, home),
+            ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(self.core),
+            HOME_POSITION: lambda: tm.home_position(self.core, home, self.onboard.modes.home_ned),
+            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(self.core, self.landed_state()),
+            AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),
+            GPS_RAW_INT: lambda: tm.gps_raw_int(self.core, home),
+            VFR_HUD: lambda: tm.vfr_hud(self.core, home),
+            BATTERY_STATUS: lambda: tm.battery_status(self.battery),
+            MISSION_CURRENT: lambda: self.mission.store.mission_current(),
+        }
 
     def landed_state(self) -> int:
         """EXTENDED_SYS_STATE's landed state from the flight mode (and mission) phase."""
