@@ -91,6 +91,7 @@ class VehicleProcess:
         self.capabilities = tm.capabilities(self.dispatch.table)
         self.commands = merge(handlers.COMMANDS, commands.COMMANDS, mission_handlers.COMMANDS)
         self._builders = self._message_builders()
+        self._link_streams = [(link, self.streams[link.name]) for link in self.links]
         self._announced: dict[str, float] = {}
         self._waiting_said_s = now
         self._last_step_s = now
@@ -328,48 +329,76 @@ class VehicleProcess:
             self.tlog.close()
 
     # ---------------------------------------------------------------- the loop
-    def _loop(self) -> None:
+    # One pass of the loop is loop_pass (what is due now -> the next deadline) and on_readable
+    # (a socket has input), so that one event loop can drive one vehicle (_loop) or several in
+    # one process (vehicle.host).
+    def begin_loop(self, now_s: float) -> None:
+        """The loop starts now: wall-clock origin of the stats and of the real-time clock."""
+        self._started_s = now_s
+        if self.realtime is not None:
+            self.realtime.restart(now_s)
+
+    def link_by_fd(self) -> dict:
+        """{socket file descriptor: Link} of the sockets the loop waits on."""
+        return {link.sock.fileno(): link for link in self.links}
+
+    def loop_pass(self, now: float) -> float | None:
+        """Do what is due at `now` (step, publish, streams, mission, stats); the next deadline
+        (monotonic s), or None when --max-steps / --max-wall-s says the vehicle is done."""
         cfg = self.cfg
+        if self.lockstep is not None:
+            if self.lockstep.must_publish(self.core.k, now):
+                if self.lockstep.published(self.core.k, now):
+                    self.counters.count("resends")
+                self.publish_step()
+            deadline = self.lockstep.next_deadline()
+            self._say_waiting(now)
+        else:
+            if self.realtime.due(now):
+                self.advance()
+                self.realtime.stepped(now)
+                self.publish_step()
+            deadline = self.realtime.next_deadline()
+        self.send_landed_change()
+        for link, sched in self._link_streams:
+            for mid in sched.due(now):
+                try:
+                    link.send(self.build(mid))
+                except Exception as exc:  # a stream must never stop the vehicle
+                    self.counters.note("telemetry_error", f"message {mid}: {exc}")
+            deadline = min(deadline, sched.next_deadline())
+        self._mission_poll(now)
+        if now - self._last_stats_s >= 1.0:
+            self._last_stats_s = now
+            self.announce_security()
+            self.write_stats_file()
+            if self.tlog is not None:
+                self.tlog.flush()
+        if (cfg.max_steps is not None and self.core.k >= cfg.max_steps) or \
+                (cfg.max_wall_s is not None and now - self._started_s >= cfg.max_wall_s):
+            return None
+        return deadline
+
+    def on_readable(self, link: Link) -> None:
+        """Handle every datagram waiting on `link` (a lockstep setpoint steps the vehicle)."""
+        for msg in link.receive():
+            try:
+                result = self.dispatch(self, link, msg)
+            except Exception as exc:  # bad input must never stop the vehicle
+                self.counters.note("handler_error",
+                                   f"{msg.get_type()}: {type(exc).__name__}: {exc}")
+                continue
+            self.apply(link, result)
+
+    def _loop(self) -> None:
         poller = select.poll()  # registered once: cheaper per pass than select's lists
         for link in self.links:
             poller.register(link.sock, select.POLLIN)
-        by_fd = {self.gcs.sock.fileno(): self.gcs, self.offboard.sock.fileno(): self.offboard}
-        streams = [(link, self.streams[link.name]) for link in self.links]
-        self._started_s = self.now()
-        if self.realtime is not None:
-            self.realtime.restart(self._started_s)
+        by_fd = self.link_by_fd()
+        self.begin_loop(self.now())
         while not self._stop:
-            now = self.now()
-            if self.lockstep is not None:
-                if self.lockstep.must_publish(self.core.k, now):
-                    if self.lockstep.published(self.core.k, now):
-                        self.counters.count("resends")
-                    self.publish_step()
-                deadline = self.lockstep.next_deadline()
-                self._say_waiting(now)
-            else:
-                if self.realtime.due(now):
-                    self.advance()
-                    self.realtime.stepped(now)
-                    self.publish_step()
-                deadline = self.realtime.next_deadline()
-            self.send_landed_change()
-            for link, sched in streams:
-                for mid in sched.due(now):
-                    try:
-                        link.send(self.build(mid))
-                    except Exception as exc:  # a stream must never stop the vehicle
-                        self.counters.note("telemetry_error", f"message {mid}: {exc}")
-                deadline = min(deadline, sched.next_deadline())
-            self._mission_poll(now)
-            if now - self._last_stats_s >= 1.0:
-                self._last_stats_s = now
-                self.announce_security()
-                self.write_stats_file()
-                if self.tlog is not None:
-                    self.tlog.flush()
-            if (cfg.max_steps is not None and self.core.k >= cfg.max_steps) or \
-                    (cfg.max_wall_s is not None and now - self._started_s >= cfg.max_wall_s):
+            deadline = self.loop_pass(self.now())
+            if deadline is None:
                 break
             timeout = min(max(0.0, deadline - self.now()), MAX_POLL_S)
             try:
@@ -377,15 +406,7 @@ class VehicleProcess:
             except InterruptedError:
                 continue
             for fd, _ in ready:
-                link = by_fd[fd]
-                for msg in link.receive():
-                    try:
-                        result = self.dispatch(self, link, msg)
-                    except Exception as exc:  # bad input must never stop the vehicle
-                        self.counters.note("handler_error",
-                                           f"{msg.get_type()}: {type(exc).__name__}: {exc}")
-                        continue
-                    self.apply(link, result)
+                self.on_readable(by_fd[fd])
 
     def _say_waiting(self, now: float) -> None:
         """Lockstep: once a second without a step, say what the vehicle waits for."""
