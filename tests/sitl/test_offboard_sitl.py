@@ -5,6 +5,8 @@ Each flight is the paper's 15 s helix from rest on the ground; the figures are p
 
 import csv
 import math
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -38,13 +40,26 @@ def _common_checks(doc, stats):
 @pytest.fixture(scope="module")
 def sto_flight(tmp_path_factory):
     log = tmp_path_factory.mktemp("off") / "run.csv"
+    msgs: list = []
+    done = threading.Event()
+
+    def read_estimates():  # during the flight: a socket buffer alone may not hold 750 of them
+        while not done.is_set():
+            msgs.extend(est.collect(0.05, "DEBUG_FLOAT_ARRAY"))
+
     with Peer() as est:
-        with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"),
-                  ("--estimator", "sto", "--log", str(log), "--estimates-to",
-                   f"127.0.0.1:{est.port}")) as (d, v, _):
-            doc = d.wait_json(180)
-            stats = v.stop()
-        msgs = est.collect(0.5, "DEBUG_FLOAT_ARRAY")
+        reader = threading.Thread(target=read_estimates, daemon=True)
+        reader.start()
+        try:
+            with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"),
+                      ("--estimator", "sto", "--log", str(log), "--estimates-to",
+                       f"127.0.0.1:{est.port}")) as (d, v, _):
+                doc = d.wait_json(180)
+                stats = v.stop()
+            time.sleep(0.5)
+        finally:
+            done.set()
+            reader.join(5.0)
     return doc, stats, log, msgs
 
 

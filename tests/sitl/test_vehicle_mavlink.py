@@ -8,6 +8,7 @@ import sys
 import time
 from collections import Counter
 
+import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
@@ -141,8 +142,20 @@ def test_stream_rate_parameter_and_set_message_interval(sitl):
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     assert _read(v, gcs, "QS_SR_ATT").param_value == pytest.approx(5.0)
     gcs.drain()
-    n = Counter(m.get_type() for m in gcs.collect(2.0))
-    assert 6 <= n["ATTITUDE"] <= 14 and 30 <= n["GLOBAL_POSITION_INT"] <= 50, n
+    # the rates as median spacing of arrivals (robust to a stall of the loaded machine, which
+    # shifts a window count): ATTITUDE every 200 ms, GLOBAL_POSITION_INT every 50 ms
+    arrivals = {"ATTITUDE": [], "GLOBAL_POSITION_INT": []}
+    end = time.monotonic() + 2.5
+    while time.monotonic() < end:
+        got = gcs.collect(0.005, tuple(arrivals))
+        now = time.monotonic()
+        for m in got:
+            arrivals[m.get_type()].append(now)
+    n = {k: len(v) for k, v in arrivals.items()}
+    assert 7 <= n["ATTITUDE"] <= 18 and 30 <= n["GLOBAL_POSITION_INT"] <= 70, n
+    spacing_ms = {k: 1e3 * float(np.median(np.diff(v))) for k, v in arrivals.items()}
+    assert 160 <= spacing_ms["ATTITUDE"] <= 240, spacing_ms
+    assert 40 <= spacing_ms["GLOBAL_POSITION_INT"] <= 60, spacing_ms
     gcs.send_to(v.gcs_addr, cmd(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 30))
     mi = gcs.recv("MESSAGE_INTERVAL", 2.0)
     assert mi.message_id == 30 and mi.interval_us == 200_000
