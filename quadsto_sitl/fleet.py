@@ -20,6 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .errors import ConfigError
+from .formation import home_arg
 from .fleet_plan import FORMATIONS, PORT_MODES, Member, disturbed, plan, summary_rows
 
 EXIT_OK, EXIT_FAILED = 0, 1
@@ -34,6 +35,9 @@ def add_fleet_parser(subparsers) -> None:
     p.add_argument("--duration-s", type=float, default=15.0, help="trajectory length (s)")
     p.add_argument("--trajectory", default="helix", help="helix (default), hover or figure8")
     p.add_argument("--realtime", action="store_true", help="vehicles paced to the wall clock")
+    p.add_argument("--one-process", action="store_true",
+                   help="all N vehicles in one quadsto-vehicle --instances N process (one event "
+                   "loop; the same ports, sysids, Zenoh endpoints and offsets), not one each")
     p.add_argument("--control-ms", type=int, default=None, help="control step (vehicle default)")
     p.add_argument("--physics-hz", type=int, default=None, help="physics rate (vehicle default)")
     p.add_argument("--sensors", choices=("full", "partial"), default="partial")
@@ -63,21 +67,62 @@ def _document(spec: str | None) -> dict | None:
     return json.loads(Path(spec).read_text())
 
 
-def _vehicle_args(m: Member, args, zenoh_endpoint: str, daemon_port: int,
+def _vehicle_args(ms: list[Member], args, zenoh_endpoints: list[str], daemon_ports: list[int],
                   out: Path | None) -> list[str]:
-    a = ["--instance", str(m.instance), "--clock", "realtime" if args.realtime else "lockstep",
-         "--sensors", args.sensors, "--home", ",".join(f"{v:.9f}" for v in m.home),
-         "--gcs-bind", f"127.0.0.1:{m.gcs_bind_port}",
-         "--offboard-bind", f"127.0.0.1:{m.offboard_bind_port}",
-         "--offboard-target", f"127.0.0.1:{daemon_port}", "--gcs-target", args.gcs_target,
-         "--zenoh-endpoint", zenoh_endpoint, "--vehicle-name", m.name]
+    """The options of one vehicle process hosting `ms` (one member, or all with
+    --one-process: then per-vehicle values comma-separated, offsets from the formation)."""
+    each = lambda f: ",".join(f(i, m) for i, m in enumerate(ms))  # noqa: E731
+    a = ["--instance", str(ms[0].instance), "--clock", "realtime" if args.realtime else "lockstep",
+         "--sensors", args.sensors, "--home", home_arg(ms[0].home),
+         "--gcs-bind", each(lambda i, m: f"127.0.0.1:{m.gcs_bind_port}"),
+         "--offboard-bind", each(lambda i, m: f"127.0.0.1:{m.offboard_bind_port}"),
+         "--offboard-target", each(lambda i, m: f"127.0.0.1:{daemon_ports[i]}"),
+         "--gcs-target", args.gcs_target, "--zenoh-endpoint", each(lambda i, m: zenoh_endpoints[i]),
+         "--vehicle-name", each(lambda i, m: m.name)]
+    if args.one_process:
+        a += ["--instances", str(len(ms)), "--formation", args.formation,
+              "--spacing-m", repr(args.spacing_m)]
     if args.control_ms is not None:
         a += ["--control-ms", str(args.control_ms)]
     if args.physics_hz is not None:
         a += ["--physics-hz", str(args.physics_hz)]
     if out is not None:
-        a += ["--tlog", str(out / f"vehicle{m.instance}.tlog")]
+        a += ["--tlog", each(lambda i, m: str(out / f"vehicle{m.instance}.tlog"))]
     return a
+
+
+def _launch_vehicles(members: list[Member], args, zeps: list[str], dports: list[int],
+                     out: Path | None, pool) -> list:
+    """One vehicle handle per member (the same handle N times with --one-process)."""
+    from vehicle.launch import launch_vehicle
+
+    if args.one_process:
+        host = launch_vehicle(*_vehicle_args(members, args, zeps, dports, out), no_zenoh=False,
+                              instances=len(members))
+        return [host] * len(members)
+    futs = [pool.submit(launch_vehicle, *_vehicle_args([m], args, [zeps[i]], [dports[i]], out),
+                        no_zenoh=False) for i, m in enumerate(members)]
+    handles, error = [], None
+    for f in futs:
+        try:
+            handles.append(f.result())
+        except Exception as exc:  # stop the ones that did start, then say why
+            error = error or exc
+    if error is not None:
+        for h in handles:
+            h.stop()
+        raise error
+    return handles
+
+
+def _stop_vehicles(vehicles: list, members: list[Member]) -> list[dict | None]:
+    """Stop each vehicle process once (by PID); each member's stats line."""
+    stats: dict[int, dict] = {}
+    for v in dict.fromkeys(vehicles):  # the host once
+        v.stop()
+        for s in v.all_stats:
+            stats[s.get("instance")] = s
+    return [stats.get(m.instance) for m in members]
 
 
 def _disturb(m: Member, endpoint: str, doc: dict) -> dict:
@@ -93,7 +138,7 @@ def _disturb(m: Member, endpoint: str, doc: dict) -> dict:
 def fly_fleet(args) -> dict:
     """Start everything, fly, stop everything by PID; the summary (fleet_plan.summary_rows)."""
     from gcs_tools.sitl import free_tcp_port
-    from vehicle.launch import free_udp_port, launch_vehicle
+    from vehicle.launch import free_udp_port
 
     from .offboard_launch import launch_offboard
 
@@ -112,10 +157,7 @@ def fly_fleet(args) -> dict:
     t0 = time.monotonic()
     pool = ThreadPoolExecutor(max_workers=min(8, len(members)))
     try:
-        futs = [pool.submit(launch_vehicle, *_vehicle_args(m, args, zeps[i], dports[i], out),
-                            no_zenoh=False) for i, m in enumerate(members)]
-        for i, f in enumerate(futs):
-            vehicles[i] = f.result()
+        vehicles = _launch_vehicles(members, args, zeps, dports, out, pool)
         events = [None] * len(members)
         if doc is not None:
             futs = {m.instance: pool.submit(_disturb, m, zeps[m.instance], doc)
@@ -141,10 +183,10 @@ def fly_fleet(args) -> dict:
             except RuntimeError as exc:
                 summary = {"error": str(exc).splitlines()[0]}
             results.append({"exit": d.returncode, "summary": summary, "disturbance": events[i]})
-        for i, v in enumerate(vehicles):
-            results[i]["vehicle_stats"] = v.stop()
+        for i, st in enumerate(_stop_vehicles(vehicles, members)):
+            results[i]["vehicle_stats"] = st
     finally:
-        for h in (*daemons, *vehicles):
+        for h in dict.fromkeys((*daemons, *vehicles)):
             if h is not None:
                 h.stop()
         pool.shutdown(wait=True, cancel_futures=True)
@@ -152,6 +194,7 @@ def fly_fleet(args) -> dict:
     doc_out = summary_rows(members, results, control_ms, time.monotonic() - t0)
     doc_out["fleet"].update({"formation": args.formation, "realtime": args.realtime,
                              "ports": args.ports, "gcs_target": args.gcs_target,
+                             "one_process": args.one_process,
                              "control_ms": control_ms, "duration_s": args.duration_s,
                              "disturbed": sorted(targets)})
     if out is not None:

@@ -3,7 +3,9 @@
 Prints one JSON line ``{"event": "ready", ...}`` on stdout once its sockets are bound (with the
 ports really bound, so ``--gcs-bind 127.0.0.1:0`` works), logs rejected input on stderr
 (rate-limited), and on exit (SIGTERM/SIGINT, --max-steps, --max-wall-s) prints one JSON line
-``{"event": "stats", ...}`` with every counter.
+``{"event": "stats", ...}`` with every counter. With ``--instances N`` it hosts N vehicles
+(PX4 instances --instance .. --instance+N-1) in one process: a ready line and a stats line
+per vehicle.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import traceback
 
 from quadsto_sitl.cli_vocab import NoAbbrevParser, check_zenoh_endpoint
 from quadsto_sitl.errors import ConfigError
+
+from .instances import add_instance_options, check_addresses, split_instances
 
 # The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
 # so that ``quadsto-vehicle --help`` is quick.
@@ -33,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     a("--dump-config", action="store_true",
       help="print the options in force (file + flags) as a --config file and exit")
     a("--instance", type=int, default=0, help="instance i: sysid 1+i, PX4 SITL ports (+i)")
+    add_instance_options(a)
     a("--clock", choices=("lockstep", "realtime"), default="realtime",
       help="realtime (default): steps paced by the wall clock, as PX4 SITL appears to a ground "
       "station; lockstep: each step waits for the controller's stamped setpoint")
@@ -161,15 +166,22 @@ def main(argv: list[str] | None = None) -> int:
         import_numpy()  # before any module imports it: without BLAS threads
         from quadsto_sitl.params import load_airframe
 
-        cfg = config_from_args(ns)
+        from .telemetry import Home
+        cfgs = [config_from_args(x) for x in split_instances(ns, Home())]
+        check_addresses(cfgs)
+        cfg = cfgs[0]
         airframe = load_airframe(cfg.airframe_path)
         if cfg.disturbance_bounds_path is not None:
             from quadsto_sitl.disturbances import load_bounds
             load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
         from quadsto_sitl.jit_target import init as init_jit_target
         init_jit_target()  # numba's target without SciPy up front (see jit_target)
-        from .runner import VehicleProcess  # after validation: imports numba kernels
-        proc = VehicleProcess(cfg, airframe, out=sys.stdout)
+        if ns.instances is None:
+            from .runner import VehicleProcess  # after validation: imports numba kernels
+            proc = VehicleProcess(cfg, airframe, out=sys.stdout)
+        else:  # one process, one loop, N vehicles
+            from .host import build_host
+            proc = build_host(cfgs, airframe, out=sys.stdout)
     except ConfigError as exc:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2

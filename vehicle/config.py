@@ -74,6 +74,17 @@ class VehicleConfig:
     def sysid(self) -> int:
         return 1 + self.instance
 
+    @property
+    def zenoh_name(self) -> str:
+        """The vehicle's Zenoh key chunk: --vehicle-name, else quad<sysid>."""
+        return self.vehicle_name or f"quad{self.sysid}"
+
+    def zenoh_listen_endpoint(self) -> str | None:
+        """--zenoh-endpoint, else tcp/127.0.0.1:(7447 + instance) unless a config file rules."""
+        if self.zenoh_endpoint is not None or self.zenoh_config is not None:
+            return self.zenoh_endpoint
+        return f"tcp/127.0.0.1:{7447 + self.instance}"
+
     def resolved(self) -> tuple[Address, Address, Address, Address]:
         """(gcs_bind, gcs_target, offboard_bind, offboard_target) with the defaults filled in."""
         i = self.instance

@@ -22,7 +22,7 @@ __all__ = ["TABLES", "config_defaults", "dump_config", "options"]
 TABLES: dict[str, tuple[str, ...]] = {
     "clock": ("clock", "speed_factor", "control_ms", "physics_hz", "resend_s", "max_steps",
               "max_wall_s"),
-    "vehicle": ("instance", "airframe", "home", "initial_altitude_m", "initial_yaw_deg"),
+    "vehicle": ("instance", "instances", "formation", "spacing_m", "airframe", "home", "initial_altitude_m", "initial_yaw_deg"),
     "sensors": ("sensors", "seed", "noise_attitude_rad", "noise_rate_radps", "noise_position_m",
                 "noise_velocity_mps"),
     "links": ("gcs_bind", "gcs_target", "offboard_bind", "offboard_target", "bind_all",

@@ -37,13 +37,16 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
 class VehicleHandle:
     """A running vehicle process: its ready info, stdout lines, stderr text; stop() by PID."""
 
-    def __init__(self, proc: subprocess.Popen, err_path: str) -> None:
+    def __init__(self, proc: subprocess.Popen, err_path: str, instances: int = 1) -> None:
         self.proc = proc
         self.pid = proc.pid
         self.err_path = err_path
+        self.instances = instances  # vehicles hosted (--instances): ready once all have said so
         self.lines: list[str] = []
-        self.ready: dict | None = None
+        self.ready: dict | None = None      # the first vehicle's ready line
+        self.readies: list[dict] = []       # every hosted vehicle's, in instance order
         self.final_stats: dict | None = None
+        self.all_stats: list[dict] = []     # every stats line (one per hosted vehicle)
         self._ready_evt = threading.Event()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -56,15 +59,18 @@ class VehicleHandle:
                 d = json.loads(line)
             except ValueError:
                 continue
-            if isinstance(d, dict) and d.get("event") == "ready" and self.ready is None:
-                self.ready = d
-                self._ready_evt.set()
+            if isinstance(d, dict) and d.get("event") == "ready":
+                self.readies.append(d)
+                self.ready = self.ready or d
+                if len(self.readies) == self.instances:
+                    self._ready_evt.set()
             elif isinstance(d, dict) and d.get("event") == "stats":
                 self.final_stats = d
+                self.all_stats.append(d)
         self._ready_evt.set()
 
     def wait_ready(self, timeout_s: float) -> dict:
-        if not self._ready_evt.wait(timeout_s) or self.ready is None:
+        if not self._ready_evt.wait(timeout_s) or len(self.readies) < self.instances:
             rc = self.proc.poll()
             self.stop()
             why = f"exited with status {rc}" if rc is not None else \
@@ -109,14 +115,17 @@ class VehicleHandle:
             pass
 
 
-def launch_vehicle(*args: str, gcs_target: int | None = None, offboard_target: int | None = None,
-                   no_zenoh: bool = True, timeout_s: float = 60.0,
-                   env: dict | None = None, clock: str = "lockstep") -> VehicleHandle:
+def launch_vehicle(*args: str, gcs_target: int | None = None,
+                   offboard_target: int | list[int] | None = None, no_zenoh: bool = True,
+                   timeout_s: float = 60.0, env: dict | None = None, clock: str = "lockstep",
+                   instances: int | None = None) -> VehicleHandle:
     """Start ``python -m vehicle.cli`` on free loopback ports and wait for its ready line.
 
     ``gcs_target``/``offboard_target`` are the peers' UDP ports on 127.0.0.1; ``args`` are more
     CLI flags (they may override the binds and ``--clock``). The clock is lockstep unless asked
     otherwise (a bare ``quadsto-vehicle`` runs in real time; tests and tools want lockstep).
+    ``instances``: one process hosting that many vehicles (``--instances``; ``offboard_target``
+    then a list of ports, one per vehicle), ready once every vehicle's ready line is in.
     Raises RuntimeError if it does not get ready.
     """
     cmd = [sys.executable, "-m", "vehicle.cli", "--clock", clock, "--gcs-bind", "127.0.0.1:0",
@@ -124,7 +133,10 @@ def launch_vehicle(*args: str, gcs_target: int | None = None, offboard_target: i
     if gcs_target is not None:
         cmd += ["--gcs-target", f"127.0.0.1:{gcs_target}"]
     if offboard_target is not None:
-        cmd += ["--offboard-target", f"127.0.0.1:{offboard_target}"]
+        ports = offboard_target if isinstance(offboard_target, list) else [offboard_target]
+        cmd += ["--offboard-target", ",".join(f"127.0.0.1:{p}" for p in ports)]
+    if instances is not None:
+        cmd += ["--instances", str(instances)]
     if no_zenoh:
         cmd.append("--no-zenoh")
     cmd += list(args)
@@ -134,7 +146,7 @@ def launch_vehicle(*args: str, gcs_target: int | None = None, offboard_target: i
     with os.fdopen(fd, "w") as err:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
                                 text=True, bufsize=1, env=full_env)
-    handle = VehicleHandle(proc, err_path)
+    handle = VehicleHandle(proc, err_path, instances or 1)
     return wait_or_stop(handle, handle.wait_ready, timeout_s)
 
 

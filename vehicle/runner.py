@@ -243,18 +243,14 @@ class VehicleProcess:
             self.counters.note("zenoh_unavailable", str(exc))
             return
         from quadsto_sitl.disturbances import load_bounds
-        name = cfg.vehicle_name or f"quad{cfg.sysid}"
-        self.channel = DisturbanceChannel(name, endpoint=self._zenoh_endpoint(),
+        self.channel = DisturbanceChannel(cfg.zenoh_name, endpoint=self._zenoh_endpoint(),
                                           config_path=cfg.zenoh_config,
                                           bounds=load_bounds(cfg.disturbance_bounds_path))
         self.channel.start()
 
     def _zenoh_endpoint(self) -> str | None:
         """--zenoh-endpoint, else tcp/127.0.0.1:(7447 + instance) unless a config file rules."""
-        cfg = self.cfg
-        if cfg.zenoh_endpoint is not None or cfg.zenoh_config is not None:
-            return cfg.zenoh_endpoint
-        return f"tcp/127.0.0.1:{7447 + cfg.instance}"
+        return self.cfg.zenoh_listen_endpoint()
 
     def ready_info(self) -> dict:
         gb, gt, ob, ot = self.cfg.resolved()
@@ -269,7 +265,7 @@ class VehicleProcess:
                 "tlog": self.cfg.tlog_path}
 
     def stats(self) -> dict:
-        d = {"event": "stats", "steps": self.core.k, "sim_time_s": self.core.time_us / 1e6,
+        d = {"event": "stats", "instance": self.cfg.instance, "steps": self.core.k, "sim_time_s": self.core.time_us / 1e6,
              "wall_s": self.now() - self._started_s, "armed": self.core.armed,
              "failsafe": self.core.failsafe, "counters": self.counters.as_dict(),
              "kernel_drops": {link.name: link.kernel_drops() for link in self.links}}

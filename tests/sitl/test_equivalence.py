@@ -26,15 +26,18 @@ def _digits(a: float, b: float) -> str:
     return f"rel diff {abs(a - b) / max(abs(a), abs(b)):.1e}"
 
 
-@pytest.mark.parametrize("control_ms, physics_hz, sensors, extra", [
-    (1, 4000, "partial", ()),
-    (4, 1000, "full", ("--estimator", "measured", "--controller", "stc")),
-    (4, 4000, "partial", ("--observer", "explicit")),
+# host: the vehicle as one of a multi-vehicle process's (quadsto-vehicle --instances, its loop)
+@pytest.mark.parametrize("control_ms, physics_hz, sensors, extra, host", [
+    (1, 4000, "partial", (), ()),
+    (4, 1000, "full", ("--estimator", "measured", "--controller", "stc"), ()),
+    (4, 4000, "partial", ("--observer", "explicit"), ()),
+    (1, 4000, "partial", (), ("--instances", "1")),
 ])
-def test_sitl_flight_equals_offline_mirror(control_ms, physics_hz, sensors, extra):
+def test_sitl_flight_equals_offline_mirror(control_ms, physics_hz, sensors, extra, host):
     duration = 15.0 if control_ms == 1 else 10.0
     doc, _, _, code = fly_daemon(("--control-ms", str(control_ms), "--physics-hz", str(physics_hz),
-                                  "--sensors", sensors), ("--duration-s", str(duration), *extra))
+                                  "--sensors", sensors, *host),
+                                 ("--duration-s", str(duration), *extra))
     assert code == 0 and doc["start_ms"] is not None
     cfg = CascadeConfig(estimator="measured" if "measured" in extra else "sto",
                         controller="stc" if "stc" in extra else "bsmc",

@@ -11,6 +11,7 @@ import sys
 import pytest
 
 from quadsto_sitl.errors import ConfigError
+from quadsto_sitl.formation import home_arg
 from quadsto_sitl.fleet_plan import (FleetHome, disturbed, home_at, offsets, plan,
                                      summary_rows)
 
@@ -98,14 +99,16 @@ def _fleet(*args: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.sitl
-def test_fleet_of_two_one_gcs_sees_both_and_one_is_disturbed(tmp_path):
+@pytest.mark.parametrize("n, mode", [(2, ()), (3, ("--one-process",))],
+                         ids=["process-per-vehicle", "one-process"])
+def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode):
     from gcs_tools.sitl import GcsRecorder
 
     gcs = GcsRecorder()
     try:
-        r = _fleet("--vehicles", "2", "--duration-s", "2", "--ports", "free", "--gcs-target",
+        r = _fleet("--vehicles", str(n), "--duration-s", "2", "--ports", "free", "--gcs-target",
                    f"127.0.0.1:{gcs.port}", "--disturbance", "case3", "--disturb-vehicle", "1",
-                   "--out", str(tmp_path), "--json")
+                   "--out", str(tmp_path), "--json", *mode)
         assert r.returncode == 0, r.stderr
         doc = json.loads(r.stdout.strip().splitlines()[-1])
         hb = {m.get_srcSystem() for m in gcs.of("HEARTBEAT") if m.get_srcComponent() == 1}
@@ -113,29 +116,40 @@ def test_fleet_of_two_one_gcs_sees_both_and_one_is_disturbed(tmp_path):
         homes = {m.get_srcSystem(): m for m in gcs.of("GLOBAL_POSITION_INT") if m.time_boot_ms == 0}
     finally:
         gcs.close()
-    assert hb == {1, 2}                                  # one ground station, both systems
+    sysids = set(range(1, n + 1))
+    assert hb == sysids                                  # one ground station, every system
     rows = doc["vehicles"]
-    assert [(v["instance"], v["sysid"], v["ok"]) for v in rows] == [(0, 1, True), (1, 2, True)]
-    assert [v["disturbance"] for v in rows] == [None, "accepted"]
+    assert [(v["instance"], v["sysid"], v["ok"]) for v in rows] == [(i, i + 1, True)
+                                                                    for i in range(n)]
+    assert [v["disturbance"] for v in rows] == [None, "accepted"] + [None] * (n - 2)
     assert doc["fleet"]["disturbed"] == [1] and doc["fleet"]["all_ok"]
+    assert doc["fleet"]["one_process"] == bool(mode)
     for v in rows:  # 2 s at the vehicle's 4 ms steps (the daemon's shutdown may fly a few more)
         assert 490 <= v["steps"] <= 600 and v["steps_per_s"] > 0
     assert doc["fleet"]["steps"] == sum(v["steps"] for v in rows)
-    # only the disturbed copy tracks differently (lockstep: the other is unchanged)
+    # only the disturbed copy tracks differently (lockstep: the others fly the same numbers)
     assert rows[0]["iae"] != rows[1]["iae"]
+    assert all(v["iae"] == rows[0]["iae"] for v in rows[2:])
     # spawn offset: vehicle 2's home is 5 m east of vehicle 1's, as the GCS sees it
-    assert set(homes) == {1, 2}
+    assert set(homes) == sysids
     dlon_deg = (homes[2].lon - homes[1].lon) / 1e7
     east_m = math.radians(dlon_deg) * 6378137.0 * math.cos(math.radians(homes[1].lat / 1e7))
     assert east_m == pytest.approx(5.0, abs=0.02)
     assert homes[2].lat == homes[1].lat
-    assert {p.name for p in tmp_path.iterdir()} >= {"fleet.json", "vehicle0.tlog", "vehicle1.tlog"}
+    if n > 2:  # the line: vehicle 3 is 10 m east, at the home the fleet's plan gives it
+        lat, lon, _ = (float(v) for v in home_arg(plan(n, ports="free")[2].home).split(","))
+        assert (homes[3].lat, homes[3].lon) == (round(lat * 1e7), round(lon * 1e7))
+    assert {p.name for p in tmp_path.iterdir()} >= {"fleet.json"} | {
+        f"vehicle{i}.tlog" for i in range(n)}
+    saved = json.loads((tmp_path / "fleet.json").read_text())
+    assert saved["vehicles"] == rows
 
 
 @pytest.mark.parametrize("args, message", [
     (("--vehicles", "0"), "--vehicles must be"),
     (("--vehicles", "2", "--disturbance", "case3", "--disturb-vehicle", "2"), "instances 0..1"),
     (("--vehicles", "2", "--duration-s", "0"), "--duration-s"),
+    (("--vehicles", "0", "--one-process"), "--vehicles must be"),
 ])
 def test_fleet_bad_options_exit_2_before_starting_anything(args, message):
     r = _fleet(*args, "--ports", "free", timeout_s=60)
