@@ -114,7 +114,7 @@ def test_jit_target_defers_scipy_until_a_kernel_needs_blas():
                    "after": True, "equal": True}, doc
 
 
-def test_vehicle_loads_no_scipy_linalg():
+def test_vehicle_loads_no_scipy_linalg_nor_the_tlog_readers_dialect():
     doc = _probe("vehicle.cli", "--no-zenoh", "--max-steps", "3", "--gcs-bind", "127.0.0.1:0",
                  "--offboard-bind", "127.0.0.1:0", "--gcs-target", "127.0.0.1:9",
                  "--offboard-target", "127.0.0.1:9")
@@ -123,3 +123,24 @@ def test_vehicle_loads_no_scipy_linalg():
     assert lines[-1]["event"] == "stats" and lines[-1]["steps"] == 3
     assert "numba.np.arraymath" in doc["modules"] and "scipy.linalg" not in doc["modules"]
     assert not doc["blas_env"]
+    # the tlog reader's dialect (ardupilotmega) is not the vehicle's: it writes, in common
+    assert "pymavlink.dialects.v20.ardupilotmega" not in doc["modules"]
+
+
+SWEEP_WORKER = r"""
+import json, sys
+from quadsto_sitl.sweep.batch import run_chunk
+task = {"chunk": 0, "base": "case3", "engine": "paper", "settle_s": 5.0,
+        "diverge_abs_error": 10.0, "criteria": [], "vary_keys": [],
+        "runs": [(0, 0, 0, [], ["sim.duration_s=0.2"])]}
+cols = run_chunk(task)  # as a pool or Dask worker runs it
+print(json.dumps({"runs": cols["columns"]["run"], "target": "numba.np.arraymath" in sys.modules,
+                  "scipy_linalg": "scipy.linalg" in sys.modules}))
+"""
+
+
+def test_a_sweep_worker_loads_no_scipy_linalg():
+    out = subprocess.run([sys.executable, "-c", SWEEP_WORKER], capture_output=True, text=True,
+                         timeout=300, check=True)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc == {"runs": [0], "target": True, "scipy_linalg": False}, doc
