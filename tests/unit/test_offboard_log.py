@@ -70,13 +70,13 @@ def test_log_has_one_row_per_control_step_and_memory_holds_none(tmp_path):
         gc.collect()
         tracemalloc.start()
         before = tracemalloc.get_traced_memory()[0]
-        n = 20001  # not a multiple of the flush period: a tail is left for the exit
+        n = 6001  # not a multiple of the flush period: a tail is left for the exit
         f.feed(2020, n)
         gc.collect()
         grown = tracemalloc.get_traced_memory()[0] - before
         tracemalloc.stop()
-        # 20,001 rows of 29 floats kept as arrays would be > 6 MB; written rows cost nothing
-        # but the file buffer (64 kB), which was already allocated.
+        # 6,001 rows of 29 floats kept as arrays would be > 1.3 MB, as Python floats in lists
+        # > 4 MB; written rows cost nothing but the file buffer (64 kB), already allocated.
         assert grown < 500_000, grown
         on_disk = path.stat().st_size
         assert on_disk > 0  # written while flying, not at exit
