@@ -54,6 +54,14 @@ class Wrench(NamedTuple):
     n_clamped: int  # how many of controls[0..3] were out of range and clamped
 
 
+def _all_finite(values) -> bool:
+    isfinite = math.isfinite
+    for v in values:  # a loop: cheaper than all() over a generator for 4-8 values
+        if not isfinite(v):
+            return False
+    return True
+
+
 def _clamp(v: float, lo: float, hi: float) -> tuple[float, int]:
     if v < lo:
         return lo, 1
@@ -73,7 +81,7 @@ def controls_from_wrench(thrust_n: float, torque_flu_nm, scales: ActuationScales
     Raises NonFiniteSetpoint on NaN/inf input.
     """
     if len(torque_flu_nm) == 3:
-        t0, t1, t2 = (float(v) for v in torque_flu_nm)
+        t0, t1, t2 = float(torque_flu_nm[0]), float(torque_flu_nm[1]), float(torque_flu_nm[2])
         if math.isfinite(thrust_n) and math.isfinite(t0) and math.isfinite(t1) \
                 and math.isfinite(t2):
             m = scales.max_torque_nm
@@ -107,7 +115,7 @@ def wrench_from_controls(controls, scales: ActuationScales) -> Wrench:
             c = [float(v) for v in controls]
         except (TypeError, ValueError):
             c = None
-        if c is not None and all(math.isfinite(v) for v in c):
+        if c is not None and _all_finite(c):
             m = scales.max_torque_nm
             r, n0 = _clamp(c[0], -1.0, 1.0)
             p, n1 = _clamp(c[1], -1.0, 1.0)

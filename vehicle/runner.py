@@ -90,6 +90,8 @@ class VehicleProcess:
         self.dispatch = Dispatcher(handlers.TABLE, commands.TABLE, mission_handlers.TABLE)
         self.capabilities = tm.capabilities(self.dispatch.table)
         self.commands = merge(handlers.COMMANDS, commands.COMMANDS, mission_handlers.COMMANDS)
+        self._builders = self._message_builders()
+        self._link_streams = [(link, self.streams[link.name]) for link in self.links]
         self._announced: dict[str, float] = {}
         self._waiting_said_s = now
         self._last_step_s = now
@@ -134,25 +136,29 @@ class VehicleProcess:
 
     def build(self, msgid: int):
         """The message `msgid` as the vehicle would send it now, or None if it has none."""
-        core, home = self.core, self.cfg.home
-        builders = {
-            HEARTBEAT: lambda: tm.heartbeat(core, self.onboard.custom_mode),
-            SYS_STATUS: lambda: tm.sys_status(core, self.errors_comm(), self.battery),
-            ATTITUDE: lambda: tm.attitude(core),
-            ATTITUDE_QUATERNION: lambda: tm.attitude_quaternion(core),
-            LOCAL_POSITION_NED: lambda: tm.local_position_ned(core),
-            GLOBAL_POSITION_INT: lambda: tm.global_position_int(core, home),
-            ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(core),
-            HOME_POSITION: lambda: tm.home_position(core, home, self.onboard.modes.home_ned),
-            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(core, self.landed_state()),
-            AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),
-            GPS_RAW_INT: lambda: tm.gps_raw_int(core, home),
-            VFR_HUD: lambda: tm.vfr_hud(core, home),
-            BATTERY_STATUS: lambda: tm.battery_status(self.battery),
-            MISSION_CURRENT: self.mission.store.mission_current,
-        }
-        b = builders.get(msgid)
+        b = self._builders.get(msgid)
         return None if b is None else b()
+
+    def _message_builders(self) -> dict:
+        """msgid -> a function building that message from the state at the call (made once:
+        the streams build ~250 messages a second)."""
+        home = self.cfg.home
+        return {
+            HEARTBEAT: lambda: tm.heartbeat(self.core, self.onboard.custom_mode),
+            SYS_STATUS: lambda: tm.sys_status(self.core, self.errors_comm(), self.battery),
+            ATTITUDE: lambda: tm.attitude(self.core),
+            ATTITUDE_QUATERNION: lambda: tm.attitude_quaternion(self.core),
+            LOCAL_POSITION_NED: lambda: tm.local_position_ned(self.core),
+            GLOBAL_POSITION_INT: lambda: tm.global_position_int(self.core, home),
+            ACTUATOR_CONTROL_TARGET: lambda: tm.actuator_control_target(self.core),
+            HOME_POSITION: lambda: tm.home_position(self.core, home, self.onboard.modes.home_ned),
+            EXTENDED_SYS_STATE: lambda: tm.extended_sys_state(self.core, self.landed_state()),
+            AUTOPILOT_VERSION: lambda: tm.autopilot_version(self.cfg.sysid, self.capabilities),
+            GPS_RAW_INT: lambda: tm.gps_raw_int(self.core, home),
+            VFR_HUD: lambda: tm.vfr_hud(self.core, home),
+            BATTERY_STATUS: lambda: tm.battery_status(self.battery),
+            MISSION_CURRENT: lambda: self.mission.store.mission_current(),
+        }
 
     def landed_state(self) -> int:
         """EXTENDED_SYS_STATE's landed state from the flight mode (and mission) phase."""
@@ -243,18 +249,14 @@ class VehicleProcess:
             self.counters.note("zenoh_unavailable", str(exc))
             return
         from quadsto_sitl.disturbances import load_bounds
-        name = cfg.vehicle_name or f"quad{cfg.sysid}"
-        self.channel = DisturbanceChannel(name, endpoint=self._zenoh_endpoint(),
+        self.channel = DisturbanceChannel(cfg.zenoh_name, endpoint=self._zenoh_endpoint(),
                                           config_path=cfg.zenoh_config,
                                           bounds=load_bounds(cfg.disturbance_bounds_path))
         self.channel.start()
 
     def _zenoh_endpoint(self) -> str | None:
         """--zenoh-endpoint, else tcp/127.0.0.1:(7447 + instance) unless a config file rules."""
-        cfg = self.cfg
-        if cfg.zenoh_endpoint is not None or cfg.zenoh_config is not None:
-            return cfg.zenoh_endpoint
-        return f"tcp/127.0.0.1:{7447 + cfg.instance}"
+        return self.cfg.zenoh_listen_endpoint()
 
     def ready_info(self) -> dict:
         gb, gt, ob, ot = self.cfg.resolved()
@@ -269,7 +271,7 @@ class VehicleProcess:
                 "tlog": self.cfg.tlog_path}
 
     def stats(self) -> dict:
-        d = {"event": "stats", "steps": self.core.k, "sim_time_s": self.core.time_us / 1e6,
+        d = {"event": "stats", "instance": self.cfg.instance, "steps": self.core.k, "sim_time_s": self.core.time_us / 1e6,
              "wall_s": self.now() - self._started_s, "armed": self.core.armed,
              "failsafe": self.core.failsafe, "counters": self.counters.as_dict(),
              "kernel_drops": {link.name: link.kernel_drops() for link in self.links}}
@@ -354,8 +356,7 @@ class VehicleProcess:
                 self.publish_step()
             deadline = self.realtime.next_deadline()
         self.send_landed_change()
-        for name, sched in self.streams.items():
-            link = self.gcs if name == "gcs" else self.offboard
+        for link, sched in self._link_streams:
             for mid in sched.due(now):
                 try:
                     link.send(self.build(mid))
@@ -386,7 +387,9 @@ class VehicleProcess:
             self.apply(link, result)
 
     def _loop(self) -> None:
-        socks = [self.gcs.sock, self.offboard.sock]
+        poller = select.poll()  # registered once: cheaper per pass than select's lists
+        for link in self.links:
+            poller.register(link.sock, select.POLLIN)
         by_fd = self.link_by_fd()
         self.begin_loop(self.now())
         while not self._stop:
@@ -395,11 +398,11 @@ class VehicleProcess:
                 break
             timeout = min(max(0.0, deadline - self.now()), MAX_POLL_S)
             try:
-                ready, _, _ = select.select(socks, [], [], timeout)
+                ready = poller.poll(timeout * 1000.0)  # ms, rounded up
             except InterruptedError:
                 continue
-            for s in ready:
-                self.on_readable(by_fd[s.fileno()])
+            for fd, _ in ready:
+                self.on_readable(by_fd[fd])
 
     def _say_waiting(self, now: float) -> None:
         """Lockstep: once a second without a step, say what the vehicle waits for."""
