@@ -35,7 +35,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .compensation import KP, NONE, OB, CompensationConfig, compensated_counted, \
     config_of as compensation_config_of, observe_after_law, observe_before_law, start_observers

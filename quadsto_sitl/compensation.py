@@ -49,7 +49,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .kernel_util import clamp, packed_layout, sign
 from .model import known_accel

@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .kernel_util import sign
 from .params import P_A1, P_A2, P_A3, P_B1, P_B2, P_B3, P_G, P_M, ConfigError

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 __all__ = ["build_table", "evaluate", "noise_components", "NCOL", "NOISE_COMPONENTS"]
 

@@ -28,7 +28,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .compensation import KP, NONE, OB, OFF, compensated, observe_after_law, observe_before_law, \
     start_observers

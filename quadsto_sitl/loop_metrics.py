@@ -9,7 +9,7 @@ fraction of control steps whose rotor forces saturate, divergence and compensati
 
 from __future__ import annotations
 
-from numba import njit
+from .kernel_cache import njit
 
 from .kernel_util import packed_layout
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .params import P_A1, P_A2, P_A3, P_B1, P_B2, P_B3, P_G, P_M
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from .kernel_cache import njit
 
 from .kernel_util import sign
 

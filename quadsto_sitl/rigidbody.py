@@ -35,7 +35,7 @@ import math
 from typing import Callable, NamedTuple
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .disturbance_table import evaluate as evaluate_disturbance
 from .params import (Airframe, P_G, P_IXX, P_IYY, P_IZZ, P_L, P_M)

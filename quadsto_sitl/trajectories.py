@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 HELIX, HOVER, FIGURE8 = 0, 1, 2
 KINDS = {"helix": HELIX, "hover": HOVER, "figure8": FIGURE8}

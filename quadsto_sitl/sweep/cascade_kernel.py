@@ -22,7 +22,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from numba import njit
+from ..kernel_cache import njit
 
 from ..cascade import ST, CascadeConfig, cascade_step
 from ..controllers import BsmcGains, StcGains
