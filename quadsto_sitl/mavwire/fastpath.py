@@ -23,8 +23,16 @@ _CRC_EXTRA = {ID_ATTITUDE: bytes([mavlink.MAVLink_attitude_message.crc_extra]),
 _PAD = b"\0" * _BODY.size
 
 
+_FULL = 12 + _BODY.size  # a frame whose payload kept all its bytes (no trailing zeros)
+_HEAD = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sys comp msgid(24 bit)
+
+
 def decode_telemetry(data: bytes) -> list[tuple[int, int, int, int, tuple]] | None:
     """[(msgid, sysid, compid, time_boot_ms, six values), ...], or None: use parse_buffer."""
+    if len(data) == 2 * _FULL:  # the vehicle's step datagram, both payloads whole: no slicing
+        pair = _decode_two_full(data)
+        if pair is not None:
+            return pair
     out = []
     i = 0
     n = len(data)
@@ -45,3 +53,22 @@ def decode_telemetry(data: bytes) -> list[tuple[int, int, int, int, tuple]] | No
         out.append((mid, data[i + 5], data[i + 6], v[0], v[1:]))
         i = end + 2
     return out or None
+
+
+def _decode_two_full(data: bytes) -> list | None:
+    """decode_telemetry of two frames with whole payloads (what the loop below gives for
+    them), or None to let the loop decide."""
+    out = []
+    for i in (0, _FULL):
+        stx, plen, incompat, _compat, _seq, sysid, compid, mid_lo, mid_hi = _HEAD.unpack_from(
+            data, i)
+        mid = mid_lo | (mid_hi << 16)
+        extra = _CRC_EXTRA.get(mid)
+        if stx != 0xFD or plen != _BODY.size or incompat != 0 or extra is None:
+            return None
+        end = i + 10 + plen
+        if crc16(data[i + 1:end] + extra) != data[end] | (data[end + 1] << 8):
+            return None
+        v = _BODY.unpack_from(data, i + 10)
+        out.append((mid, sysid, compid, v[0], v[1:]))
+    return out

@@ -54,6 +54,14 @@ def test_declines_everything_else():
     signed = mavlink.MAVLink_attitude_message(5, *(0.1,) * 6).pack(signer)
     v1 = mavlink.MAVLink(None, 1, 1)
     v1.WIRE_PROTOCOL_VERSION = "1.0"
+    # two whole frames (the 80-byte step datagram's own path): one bad CRC, a flag, another id
+    fa, fb = _pair(tx, 7, (0.1,) * 3 + (float("nan"),) * 3, (0.2,) * 3 + (float("nan"),) * 3)
+    assert len(fa + fb) == 80 and decode_telemetry(fa + fb) is not None
+    crc2, flag2, id2 = bytearray(fa + fb), bytearray(fa + fb), bytearray(fa + fb)
+    crc2[-2] ^= 0x10
+    flag2[42] = 0x01
+    id2[47] = 31
     for data in (hb, a + hb, bytes(bad_crc), bytes(flipped), signed, a[:-1], a + b[:5], b"",
-                 os.urandom(40), struct.pack("<B", 0xFD) * 30):
+                 os.urandom(40), struct.pack("<B", 0xFD) * 30, bytes(crc2), bytes(flag2),
+                 bytes(id2), os.urandom(80)):
         assert decode_telemetry(data) is None
