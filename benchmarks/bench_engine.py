@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -121,15 +122,30 @@ PROCESSES = (("python -c pass (baseline)", ["-c", "pass"]),
               ["-m", "quadsto_sitl.cli", "simulate", "--scenario", "case2", "--json"]))
 
 
-def _wall(argv: list[str], tree: str | None) -> float:
+def _wall(argv: list[str], tree: str | None) -> tuple[float, float]:
+    """(wall s, CPU s) of one whole process; CPU (user + system) is what other jobs on the
+    machine disturb least."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, *argv], capture_output=True, check=True, timeout=600,
                    env=_env(tree), cwd=tree)  # cwd too: -m puts it first on sys.path
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
-def vehicle_ready_s(zenoh: bool, tree: str | None = None) -> float:
-    """Seconds from starting `quadsto-vehicle` (free ports) to its JSON ready line."""
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a running process so far (Linux /proc; NaN elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def vehicle_ready_s(zenoh: bool, tree: str | None = None) -> tuple[float, float]:
+    """(wall s, CPU s) from starting `quadsto-vehicle` (free ports) to its JSON ready line."""
     cmd = [sys.executable, "-m", "vehicle.cli", *VEHICLE_ARGS]
     cmd += ["--zenoh-endpoint", "tcp/127.0.0.1:0"] if zenoh else ["--no-zenoh"]
     t0 = time.perf_counter()
@@ -138,15 +154,17 @@ def vehicle_ready_s(zenoh: bool, tree: str | None = None) -> float:
     try:
         line = p.stdout.readline()
         dt = time.perf_counter() - t0
+        cpu = _cpu_s(p.pid)
         if '"ready"' not in line:
             raise RuntimeError(f"no ready line: {line!r}")
-        return dt
+        return dt, cpu
     finally:
         stop_process(p, 10.0)
 
 
 def whole_processes(repeats: int, trees: dict[str, str | None]) -> dict:
-    """{(tree label, process name): [wall s]}: every process of every tree once per round."""
+    """{(tree label, process name): [(wall s, CPU s)]}: every process of every tree once per
+    round."""
     for label, tree in trees.items():  # each tree's processes import that tree's packages
         where = subprocess.run([sys.executable, "-c", "import quadsto_sitl; print(quadsto_sitl.__file__)"],
                                capture_output=True, text=True, check=True, env=_env(tree),
@@ -185,7 +203,7 @@ def main() -> None:
         base_med = statistics.median(base["walls"])
         jit_sps = jit["steps"] / jit_med
         base_sps = base["steps"] / base_med
-        walls = [_wall(["-m", "quadsto_sitl.cli", "paper", "--json"], None) for _ in range(3)]
+        walls = [_wall(["-m", "quadsto_sitl.cli", "paper", "--json"], None)[0] for _ in range(3)]
         print(f"paper scenario (case 2, {jit['steps']} steps, observer on), median of "
               f"{len(jit['walls'])}:")
         print(f"  compiled loop         {jit_med * 1e3:8.1f} ms   {jit_sps:12,.0f} steps/s")
@@ -222,13 +240,13 @@ def main() -> None:
           f"{os.getloadavg()[0]:.2f}):")
     names = [n for n, _ in PROCESSES] + [k[1] for k in walls if "ready" in k[1]][:2]
     for label in trees:
-        base = statistics.median(walls[(label, PROCESSES[0][0])])
-        print(f"  {label}:")
+        base, base_cpu = (statistics.median(v) for v in zip(*walls[(label, PROCESSES[0][0])]))
+        print(f"  {label}:{'wall, median':>59s}   {'CPU (user + sys), median':>28s}")
         for name in names:
-            w = walls[(label, name)]
-            print(f"    {name:52s} {statistics.median(w):6.2f} s  ({statistics.median(w) / base:4.1f}x"
-                  f" the bare interpreter; {min(w):.2f}-{max(w):.2f})")
-
+            w, c = zip(*walls[(label, name)])
+            wm, cm = statistics.median(w), statistics.median(c)
+            print(f"    {name:52s} {wm:6.2f} s ({wm / base:4.1f}x; {min(w):.2f}-{max(w):.2f})  "
+                  f"{cm:6.2f} s ({cm / base_cpu:4.1f}x python -c pass)")
 
 if __name__ == "__main__":
     main()

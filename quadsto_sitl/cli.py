@@ -49,12 +49,14 @@ def _add_paper(sub) -> None:
 
 def cmd_simulate(args) -> int:
     from .jit_target import init as init_jit_target
+    from .jit_target import release_gc
     init_jit_target()  # before the first kernel: numba's target without SciPy up front
 
     from .metrics import metrics_from_sums
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
+    release_gc()  # the start-up's imports are done (main held the collector)
     if args.sweep_metrics is not None and args.disturbance:
         raise ConfigError("--sweep-metrics takes the disturbance from the scenario, not --disturbance")
     if args.engine != "paper" and args.sweep_metrics is None:
@@ -128,9 +130,11 @@ def _print_metrics(name: str, doc: dict) -> None:
 
 def cmd_paper(args) -> int:
     from .jit_target import init as init_jit_target
+    from .jit_target import release_gc
     init_jit_target()
 
     from . import paper
+    release_gc()
 
     results = paper.run_all(overrides=args.overrides)
     tables = {c: paper.comparison_rows(c, results[c][1]) for c in ("case1", "case2", "case3")}
@@ -226,6 +230,10 @@ EXTERNAL: dict[str, tuple[str, str, str]] = {
 }
 
 
+# Sub-commands that call jit_target.release_gc themselves, once their kernels are loaded.
+OWN_START_UP = ("simulate", "paper", "offboard")
+
+
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; of EXTERNAL, only `selected`'s module is imported (all of them when None)."""
     parser = NoAbbrevParser(prog="quadsto-sitl",
@@ -245,10 +253,15 @@ def main(argv: list[str] | None = None) -> int:
     as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
-    if first is not None and not {"-h", "--help"} & set(argv):  # every sub-command imports numpy
-        from .jit_target import import_numpy
-        import_numpy()  # before any module imports it: without BLAS threads
+    start_up = first is not None and not {"-h", "--help"} & set(argv)
+    if start_up:  # every sub-command imports numpy
+        from . import jit_target
+        if as_program:
+            jit_target.hold_gc()  # until the start-up ends (OWN_START_UP: where they say)
+        jit_target.import_numpy()  # before any module imports it: without BLAS threads
     args = build_parser(first if first in EXTERNAL else "").parse_args(argv)
+    if start_up and args.command not in OWN_START_UP:
+        jit_target.release_gc()
     try:
         code = int(args.func(args) or 0)
         if as_program:

@@ -1,10 +1,18 @@
-"""A numerics process's start-up: numpy without BLAS threads, numba's CPU target without SciPy.
+"""A numerics process's start-up: numpy without BLAS threads, the garbage collector held, and
+numba's CPU target without SciPy.
 
 `import_numpy()`: numpy's OpenBLAS starts one thread per core when numpy is imported (40-60 ms
 here, more on a loaded machine). Our processes use BLAS only on tiny arrays, which OpenBLAS
 runs on the calling thread anyway, so the CLIs import numpy with ``OPENBLAS_NUM_THREADS=1``
 (unless the user set a BLAS thread count) and take the variable out again at once, so the
 processes they start see the environment they were given.
+
+`hold_gc()` ... `release_gc()`: during a process's start-up (imports, numba's target, kernel
+loads) the cyclic garbage collector walks the growing heap of numba's objects a few hundred
+times (40 ms of ``simulate``, 80-95 ms of the vehicle up to its ready line) and finds almost
+nothing (~1,300 objects). The CLIs, run as programs, hold it over the start-up; the release
+freezes what exists then (``gc.freeze``: kept for the process's life, skipped by later
+collections, so the loop's collections stay small) and lets it run again.
 
 numba initialises its CPU target on the first compile or cache load of a kernel. On the way it
 imports ``numba.np.arraymath``, which imports ``scipy.linalg`` only to learn whether BLAS is
@@ -24,6 +32,7 @@ by numba as usual.
 
 from __future__ import annotations
 
+import gc
 import importlib.abc
 import importlib.util
 import os
@@ -31,6 +40,26 @@ import sys
 
 HELD_BACK = "scipy.linalg"
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+_held = False
+
+
+def hold_gc() -> None:
+    """Pause the cyclic collector for the start-up (if it runs); `release_gc` ends that."""
+    global _held
+    if gc.isenabled():
+        gc.disable()
+        _held = True
+
+
+def release_gc() -> None:
+    """End of start-up: freeze what exists and let the collector run again (if held)."""
+    global _held
+    if _held:
+        _held = False
+        gc.freeze()
+        gc.enable()
 
 
 def import_numpy() -> bool:

@@ -149,6 +149,7 @@ def config_from_args(ns: argparse.Namespace):
 
 
 def main(argv: list[str] | None = None) -> int:
+    as_program = argv is None
     if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries the JSON lines
         from .zenoh_channel import route_zenoh_log_to_stderr
         route_zenoh_log_to_stderr()
@@ -161,9 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     if ns.dump_config:
         sys.stdout.write(config_file_text(parser, ns))
         return 0
+    from quadsto_sitl import jit_target
+    if as_program:
+        jit_target.hold_gc()  # until every kernel is loaded, before the ready line
     try:
-        from quadsto_sitl.jit_target import import_numpy
-        import_numpy()  # before any module imports it: without BLAS threads
+        jit_target.import_numpy()  # before any module imports it: without BLAS threads
         from quadsto_sitl.params import load_airframe
 
         from .telemetry import Home
@@ -174,14 +177,14 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.disturbance_bounds_path is not None:
             from quadsto_sitl.disturbances import load_bounds
             load_bounds(cfg.disturbance_bounds_path)  # fail early with a clear message
-        from quadsto_sitl.jit_target import init as init_jit_target
-        init_jit_target()  # numba's target without SciPy up front (see jit_target)
+        jit_target.init()  # numba's target without SciPy up front (see jit_target)
         if ns.instances is None:
             from .runner import VehicleProcess  # after validation: imports numba kernels
             proc = VehicleProcess(cfg, airframe, out=sys.stdout)
         else:  # one process, one loop, N vehicles
             from .host import build_host
             proc = build_host(cfgs, airframe, out=sys.stdout)
+        jit_target.release_gc()  # every kernel loaded: the start-up is over
     except ConfigError as exc:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ from ..mavwire.fastpack import SET_ACTUATOR_CONTROL_TARGET, FramePacker
 from ..mavwire.fastpath import ID_ATTITUDE, ID_LPOS, decode_telemetry
 from ..mavwire.parser import new_parser, parse_datagram
 from ..jit_target import init as init_jit_target
+from ..jit_target import release_gc
 from ..params import ConfigError
 from ..trajectories import by_name
 from . import events as ev
@@ -292,6 +293,7 @@ def run_offboard(args) -> int:
     load_config(cfg)  # a bad --config is a usage error before anything compiles
     init_jit_target()  # numba's target without SciPy up front (see jit_target)
     warm_up(cfg)
+    release_gc()  # start-up done (quadsto-sitl's main held the collector)
     shell = OffboardShell(cfg)
 
     def on_signal(signum, _frame):

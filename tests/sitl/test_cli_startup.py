@@ -144,3 +144,29 @@ def test_a_sweep_worker_loads_no_scipy_linalg():
                          timeout=300, check=True)
     doc = json.loads(out.stdout.strip().splitlines()[-1])
     assert doc == {"runs": [0], "target": True, "scipy_linalg": False}, doc
+
+
+RUN_AS_PROGRAM = r"""
+import contextlib, gc, io, json, sys
+module, sys.argv = sys.argv[1], ["prog", *sys.argv[2:]]
+mod = __import__(module, fromlist=["main"])
+out = io.StringIO()
+with contextlib.redirect_stdout(out):
+    code = mod.main()  # argv None: as the console scripts call it
+print(json.dumps({"code": code, "out": out.getvalue(), "gc_enabled": gc.isenabled(),
+                  "frozen": gc.get_freeze_count()}))
+"""
+
+
+@pytest.mark.parametrize("module, argv", [
+    ("quadsto_sitl.cli", SIMULATE),
+    ("vehicle.cli", ("--no-zenoh", "--max-steps", "3", "--gcs-bind", "127.0.0.1:0",
+                     "--offboard-bind", "127.0.0.1:0", "--gcs-target", "127.0.0.1:9",
+                     "--offboard-target", "127.0.0.1:9")),
+])
+def test_as_a_program_the_collector_is_held_over_the_start_up_only(module, argv):
+    out = subprocess.run([sys.executable, "-c", RUN_AS_PROGRAM, module, *argv],
+                         capture_output=True, text=True, timeout=120, check=True)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc["code"] == 0 and doc["out"]
+    assert doc["gc_enabled"] and doc["frozen"] > 10_000  # released, start-up objects frozen
