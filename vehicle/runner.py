@@ -32,7 +32,7 @@ from quadsto_sitl.battery import Battery
 from . import commands, handlers, mission_handlers
 from .autopilot import Onboard
 from .handlers import Dispatcher, Result, merge
-from .modes import GoTo
+from .modes import GoTo, Mode
 from .link import Link
 from .params_table import DEFAULT_GCS_RATES_HZ, FS_BY_NAME, STREAM_PARAMS, ParamTable, default_specs
 from .mission_handlers import MissionService
@@ -163,8 +163,9 @@ class VehicleProcess:
     def landed_state(self) -> int:
         """EXTENDED_SYS_STATE's landed state from the flight mode (and mission) phase."""
         modes = self.onboard.modes
-        if modes.mode.name != "MISSION" or modes.mission is None:
-            return tm.landed_state(self.core, modes.mode.name, modes.phase)
+        mode = modes.mode
+        if mode is not Mode.MISSION or modes.mission is None:  # (every pass: one enum lookup)
+            return tm.landed_state(self.core, mode.name, modes.phase)
         ex = modes.mission
         items = ex.store.items
         cmd = items[ex.seq].command if 0 <= ex.seq < len(items) else None

@@ -88,7 +88,9 @@ def decode_setpoint(data: bytes) -> tuple | None:
         return None
     if crc16(data[1:10 + plen] + _SP_EXTRA) != data[10 + plen] | (data[11 + plen] << 8):
         return None
-    v = _SP_BODY.unpack((data[10:10 + plen] + _SP_PAD)[:_SP_SIZE])
+    # whole payload (the daemon's: target_component 1 ends it): no slice and padding
+    v = _SP_BODY.unpack_from(data, 10) if plen == _SP_SIZE else \
+        _SP_BODY.unpack((data[10:10 + plen] + _SP_PAD)[:_SP_SIZE])
     return (data[5], data[6], data[4], v[0], list(v[1:9]), v[9], v[10], v[11])
 
 
