@@ -42,8 +42,9 @@ from quadsto_sitl.offboard_launch import launch_offboard  # noqa: E402
 from vehicle.launch import Peer, VehicleHandle, launch_vehicle  # noqa: E402
 
 # (category, substrings of the profiler's function label "file:line(func)"), first match wins.
+WAIT = "waiting for the peer (poll, blocking recv)"
 CATEGORIES = (
-    ("waiting in select (the peer's turn)", ("select.select", "select.poll")),
+    (WAIT, ("select.select", "select.poll")),
     ("socket send/recv syscalls", ("'sendto'", "'recvfrom'", "'recv'", "'send'")),
     ("mavlink parse", ("parse_buffer", "parse_char", "decode", "__callbacks", "check_signature",
                        "link.py", "unpack", "mavwire")),
@@ -103,15 +104,18 @@ def _profiled_vehicle(args: list[str], out_path: str, offboard_port: int, gcs_po
     return h
 
 
-def breakdown(path: str) -> tuple[float, dict, str]:
-    """Profiled time split by CATEGORIES (own time of each function, so no double counting)."""
+def breakdown(path: str, blocking_recv: bool = False) -> tuple[float, dict, str]:
+    """Profiled time split by CATEGORIES (own time of each function, so no double counting).
+    `blocking_recv`: the process waits in recvfrom (the daemon: SO_RCVTIMEO), so that is
+    waiting too."""
     st = pstats.Stats(path)
     total = st.total_tt
     cats = {name: 0.0 for name, _ in CATEGORIES}
     cats[REST] = 0.0
+    categories = (((WAIT, ("'recvfrom'",)),) if blocking_recv else ()) + CATEGORIES
     for (fname, line, func), (_cc, _nc, tt, _ct, _callers) in st.stats.items():
         label = f"{fname}:{line}({func})"
-        for name, keys in CATEGORIES:
+        for name, keys in categories:
             if any(k in label for k in keys):
                 cats[name] += tt
                 break
@@ -136,10 +140,10 @@ def profile_flight(duration_s: float, control_ms: int, physics_hz: int) -> None:
     steps = doc["flight_sim_s"] * 1000.0 / control_ms
     print(f"\nprofiled flight (cProfile slows both sides): {steps / doc['flight_wall_s']:.0f} steps/s")
     for name, path in (("daemon", dprof), ("vehicle", vprof)):
-        total, cats, top = breakdown(path)
+        total, cats, top = breakdown(path, blocking_recv=name == "daemon")
         print(f"\n{name}: {total:.2f} s profiled (wall), per step {total / steps * 1e6:.0f} us")
         for cat, t in sorted(cats.items(), key=lambda kv: -kv[1]):
-            print(f"  {cat:38s} {t:7.2f} s  {100 * t / total:5.1f} %  {t / steps * 1e6:6.1f} us/step")
+            print(f"  {cat:42s} {t:7.2f} s  {100 * t / total:5.1f} %  {t / steps * 1e6:6.1f} us/step")
         print("\n".join(top.splitlines()[:30]))
 
 

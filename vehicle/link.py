@@ -6,7 +6,8 @@ truncated frame, unknown id), ``mavlink1`` (a v1 frame), ``unsigned_rejected`` /
 timestamp not newer than that stream's last one, i.e. a captured frame sent again),
 ``other_target`` (addressed to another system or
 component), ``flood`` (a receive call hit its datagram budget, the rest waiting for the next
-call, or more than ``flood_rate`` datagrams arrived within one second).
+call, or more than ``flood_rate`` datagrams arrived within one second; 50,000 by default:
+a lockstep flight alone sends ~10,000 setpoints a second on this machine).
 The link answers its configured target and, if a peer talks to it from another address
 (e.g. a ``udpout`` client), that latest sender too.
 """
@@ -37,7 +38,7 @@ class Link:
     def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int], sysid: int,
                  compid: int, counters: Counters, tlog: RotatingTlogWriter | None = None,
                  signing_key: bytes | None = None, link_id: int = 0,
-                 rx_budget: int = 256, flood_rate: int = 10_000) -> None:
+                 rx_budget: int = 256, flood_rate: int = 50_000) -> None:
         self.name = name
         self.sysid = sysid
         self.compid = compid
