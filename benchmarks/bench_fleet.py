@@ -1,15 +1,18 @@
-"""Fleet cost: aggregate lockstep control steps/s of N vehicle + daemon pairs, and the largest N
-that holds real time on this machine.
+"""Fleet cost, both vehicle hostings in the same run: one `quadsto-vehicle` process per vehicle
+(the default) and one process hosting all N (`quadsto-sitl fleet --one-process`).
 
-Each fleet is `quadsto-sitl fleet` (one process per vehicle and per daemon, free ports, the GCS
-link to a sink socket), the helix at 1 ms control. Lockstep: N = 1, 2, 4, 8 with 4 kHz physics
-(bench_lockstep's settings); the aggregate is every vehicle's steps over the longest flight,
-and each N is also given as a multiple of N = 1 measured in the same run. Real time: 1 kHz
-physics at 1 ms control, N = 1, 2, 4, ... while every vehicle flies with no overrun (the
-vehicle's real-time clock counts a step that started a whole period late) and every daemon
-succeeds.
+Each fleet is `quadsto-sitl fleet` (one offboard daemon per vehicle in both modes, free ports,
+the GCS link to a sink socket), the helix at 1 ms control. Lockstep: N = 1, 2, 4, 8 with 4 kHz
+physics (bench_lockstep's settings), the modes alternating flight by flight; the aggregate is
+every vehicle's steps over the longest flight, the median over the repeats, each mode also as a
+multiple of its own N = 1 and one-process as a ratio to process-per-vehicle at the same N.
+Real time: 1 kHz physics at 1 ms control, N growing while every vehicle flies with 0 overruns
+(the vehicle's real-time clock counts a step more than 0.1 s late) and every daemon succeeds;
+the p99 step-period deviation is printed too. Last, the compiled physics of one vehicle step
+in-process: what a batched compiled step over N plants could save at most.
 
-    python benchmarks/bench_fleet.py [--sizes 1,2,4,8] [--duration-s 6] [--realtime-max 8]
+    python benchmarks/bench_fleet.py [--sizes 1,2,4,8] [--duration-s 6] [--repeats 3]
+                                     [--realtime-sizes 1,2,3,4,6,8]
 """
 
 from __future__ import annotations
@@ -19,64 +22,106 @@ import os
 import socket
 import statistics
 import sys
+import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from quadsto_sitl.cli import build_parser  # noqa: E402
 from quadsto_sitl.fleet import fly_fleet  # noqa: E402
 
+MODES = {"per-vehicle": (), "one-process": ("--one-process",)}
 
-def fleet(n: int, duration_s: float, realtime: bool, gcs_port: int) -> dict:
+
+def fleet(n: int, duration_s: float, realtime: bool, gcs_port: int, mode: tuple) -> dict:
     argv = ["fleet", "--vehicles", str(n), "--duration-s", str(duration_s), "--ports", "free",
             "--gcs-target", f"127.0.0.1:{gcs_port}", "--control-ms", "1",
             "--physics-hz", "1000" if realtime else "4000",
-            "--timeout-s", str(duration_s * 10 + 120)]
+            "--timeout-s", str(duration_s * 10 + 120), *mode]
     if realtime:
         argv.append("--realtime")
     return fly_fleet(build_parser("fleet").parse_args(argv))
+
+
+def physics_us_per_step(physics_hz: int, n: int = 20000) -> float:
+    """Wall time of the vehicle's compiled plant step (1 ms of flight), in-process."""
+    from quadsto_sitl.params import load_airframe
+    from vehicle.core import CoreConfig, VehicleCore
+    from vehicle.params_table import ParamTable, default_specs
+
+    af = load_airframe()
+    cfg = CoreConfig(control_ms=1, physics_hz=physics_hz, sensors="partial")
+    core = VehicleCore(af, cfg, ParamTable(default_specs(af, 1, 1, physics_hz)))
+    core.arm()
+    core.submit_setpoint([0.0, 0.0, 0.0, 0.5])
+    core.step(None)
+    t = time.perf_counter()
+    for _ in range(n):
+        core.plant.advance(0.001, cfg.n_substeps, t0_s=0.0, table=None)
+    return (time.perf_counter() - t) / n * 1e6
+
+
+def lockstep(sizes: list[int], a, port: int) -> None:
+    print(f"lockstep, 1 ms control, 4 kHz physics, {a.duration_s:g} s helix, median of "
+          f"{a.repeats}, {os.cpu_count()} cores; aggregate steps/s of the fleet")
+    print(f"  {'N':>3} {'per-vehicle':>12} {'(x N=1)':>8} {'one-process':>12} {'(x N=1)':>8} "
+          f"{'one/per':>8}  all ok   load")
+    base: dict[str, float] = {}
+    for n in sizes:
+        rates: dict[str, list[float]] = {m: [] for m in MODES}
+        ok = True
+        for _ in range(a.repeats):
+            for mode, flags in MODES.items():  # alternating: both see the same load
+                f = fleet(n, a.duration_s, False, port, flags)["fleet"]
+                rates[mode].append(f["aggregate_steps_per_s"] or 0.0)
+                ok = ok and f["all_ok"]
+        med = {m: statistics.median(r) for m, r in rates.items()}
+        for m in MODES:
+            base.setdefault(m, med[m])
+        per, one = med["per-vehicle"], med["one-process"]
+        print(f"  {n:3d} {per:12.0f} {per / base['per-vehicle']:7.2f}x {one:12.0f} "
+              f"{one / base['one-process']:7.2f}x {one / per:7.2f}x  {str(ok):6s} "
+              f"{os.getloadavg()[0]:5.2f}")
+
+
+def realtime(sizes: list[int], a, port: int) -> None:
+    print(f"real time, 1 ms control, 1 kHz physics, {a.duration_s:g} s helix:")
+    held = {m: 0 for m in MODES}
+    for mode, flags in MODES.items():
+        for n in sizes:
+            f = fleet(n, a.duration_s, True, port, flags)["fleet"]
+            good = f["all_ok"] and f["overruns"] == 0
+            dev = f.get("period_dev_p99_us_max")
+            print(f"  {mode:11s} N = {n}: {f['ok']}/{n} daemons ok, overruns {f['overruns']}, "
+                  f"step period |dev| p99 max {dev if dev is None else round(dev)} us, position "
+                  f"RMS max {(f['position_rms_m_max'] or float('nan')) * 100:.2f} cm -> "
+                  f"{'holds' if good else 'does not hold'}; load {os.getloadavg()[0]:.2f}")
+            if not good:
+                break
+            held[mode] = n
+    for mode, n in held.items():
+        more = " (or more: not tried)" if n == sizes[-1] else ""
+        print(f"largest N holding real time, {mode}: {n}{more}")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", default="1,2,4,8", help="lockstep fleet sizes")
     ap.add_argument("--duration-s", type=float, default=6.0)
-    ap.add_argument("--repeats", type=int, default=1, help="lockstep flights per size")
-    ap.add_argument("--realtime-max", type=int, default=8, help="largest real-time N tried")
+    ap.add_argument("--repeats", type=int, default=3, help="lockstep flights per size and mode")
+    ap.add_argument("--realtime-sizes", default="1,2,3,4,6,8", help="real-time N tried, in order")
     a = ap.parse_args()
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the GCS: receives, never reads
     sink.bind(("127.0.0.1", 0))
     port = sink.getsockname()[1]
-    print(f"fleet, lockstep, 1 ms control, 4 kHz physics, {a.duration_s:g} s helix, "
-          f"{os.cpu_count()} cores")
-    base = None
-    for n in (int(v) for v in a.sizes.split(",")):
-        rates, per = [], []
-        for _ in range(a.repeats):
-            f = fleet(n, a.duration_s, False, port)
-            rates.append(f["fleet"]["aggregate_steps_per_s"] or 0.0)
-            per += [r["steps_per_s"] or 0.0 for r in f["vehicles"]]
-            ok = f["fleet"]["all_ok"]
-        agg = statistics.median(rates)
-        base = base or agg
-        print(f"  N = {n}: aggregate {agg:8.0f} steps/s ({agg / base:4.2f}x N = 1), per vehicle "
-              f"median {statistics.median(per):6.0f} steps/s, all ok: {ok}; load "
-              f"{os.getloadavg()[0]:.2f}")
-    print(f"real time, 1 ms control, 1 kHz physics, {a.duration_s:g} s helix:")
-    held = 0
-    n = 1
-    while n <= a.realtime_max:
-        f = fleet(n, a.duration_s, True, port)["fleet"]
-        good = f["all_ok"] and f["overruns"] == 0
-        print(f"  N = {n}: {f['ok']}/{n} daemons ok, overruns {f['overruns']}, position RMS max "
-              f"{(f['position_rms_m_max'] or float('nan')) * 100:.2f} cm -> "
-              f"{'holds' if good else 'does not hold'} real time; load {os.getloadavg()[0]:.2f}")
-        if not good:
-            break
-        held = n
-        n *= 2
-    print(f"largest N holding real time: {held}" + (" (or more: not tried)" if n > a.realtime_max
-                                                   else ""))
-    sink.close()
+    try:
+        lockstep([int(v) for v in a.sizes.split(",")], a, port)
+        realtime([int(v) for v in a.realtime_sizes.split(",")], a, port)
+    finally:
+        sink.close()
+    p1, p4 = physics_us_per_step(1000), physics_us_per_step(4000)
+    print(f"compiled physics of one vehicle step (1 ms), in-process: {p1:.1f} us at 1 kHz, "
+          f"{p4:.1f} us at 4 kHz: the most a batched compiled step over the N plants could "
+          f"save per vehicle step")
     return 0
 
 

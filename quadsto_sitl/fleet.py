@@ -14,6 +14,7 @@ row (aggregate control steps/s). Every process is started here and stopped by it
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -125,6 +126,21 @@ def _stop_vehicles(vehicles: list, members: list[Member]) -> list[dict | None]:
     return [stats.get(m.instance) for m in members]
 
 
+def _cpu_rss(pids) -> tuple[float | None, float | None]:
+    """CPU seconds (user + system) and resident MB summed over `pids` (Linux /proc; None
+    elsewhere or if a process is gone)."""
+    try:
+        cpu = rss = 0.0
+        for pid in pids:
+            with open(f"/proc/{pid}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+            cpu += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            rss += int(fields[21]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+        return cpu, rss
+    except (OSError, ValueError, IndexError):
+        return None, None
+
+
 def _disturb(m: Member, endpoint: str, doc: dict) -> dict:
     from gcs_tools.disturb import DisturbClient
 
@@ -158,6 +174,8 @@ def fly_fleet(args) -> dict:
     pool = ThreadPoolExecutor(max_workers=min(8, len(members)))
     try:
         vehicles = _launch_vehicles(members, args, zeps, dports, out, pool)
+        ready_s = time.monotonic() - t0
+        pids = list(dict.fromkeys(v.pid for v in vehicles))
         events = [None] * len(members)
         if doc is not None:
             futs = {m.instance: pool.submit(_disturb, m, zeps[m.instance], doc)
@@ -175,6 +193,7 @@ def fly_fleet(args) -> dict:
                 for i, m in enumerate(members)]
         for i, f in enumerate(futs):
             daemons[i] = f.result()
+        cpu0, _ = _cpu_rss(pids)
         results = []
         deadline = time.monotonic() + timeout_s
         for i, d in enumerate(daemons):
@@ -183,6 +202,7 @@ def fly_fleet(args) -> dict:
             except RuntimeError as exc:
                 summary = {"error": str(exc).splitlines()[0]}
             results.append({"exit": d.returncode, "summary": summary, "disturbance": events[i]})
+        cpu1, rss_mb = _cpu_rss(pids)
         for i, st in enumerate(_stop_vehicles(vehicles, members)):
             results[i]["vehicle_stats"] = st
     finally:
@@ -196,7 +216,11 @@ def fly_fleet(args) -> dict:
                              "ports": args.ports, "gcs_target": args.gcs_target,
                              "one_process": args.one_process,
                              "control_ms": control_ms, "duration_s": args.duration_s,
-                             "disturbed": sorted(targets)})
+                             "disturbed": sorted(targets), "vehicle_processes": len(pids),
+                             "vehicles_ready_s": ready_s, "vehicle_rss_mb": rss_mb})
+    steps = doc_out["fleet"]["steps"]
+    doc_out["fleet"]["vehicle_cpu_us_per_step"] = (  # the vehicle side, while the daemons flew
+        (cpu1 - cpu0) / steps * 1e6 if None not in (cpu0, cpu1) and steps else None)
     if out is not None:
         (out / "fleet.json").write_text(json.dumps(doc_out, indent=2))
     return doc_out
@@ -241,6 +265,11 @@ def _print(doc: dict) -> None:
     Console().print(t)
     print("fleet row: vehicles ok, the largest RMS, steps of all, aggregate steps/s over the "
           "longest flight, overruns of all, disturbed instances")
+    cpu = f.get("vehicle_cpu_us_per_step")
+    print(f"vehicle processes {f['vehicle_processes']}, all ready {f['vehicles_ready_s']:.2f} s "
+          f"after start, {_fmt(f.get('vehicle_rss_mb'), '.0f')} MB resident; CPU per step: "
+          f"vehicle side {_fmt(cpu, '.0f')} us, daemon "
+          f"{_fmt(f.get('daemon_cpu_us_per_step'), '.0f')} us")
     for r in doc["vehicles"]:
         if r["error"]:
             print(f"vehicle {r['instance']}: {r['error']}", file=sys.stderr)

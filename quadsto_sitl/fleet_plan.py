@@ -94,10 +94,11 @@ def summary_rows(members: list[Member], results: list[dict], control_ms: int,
             "east_m": round(m.east_m, 3), "exit": r.get("exit"),
             "ok": r.get("exit") == 0 and "position_rms_m" in s,
             "position_rms_m": s.get("position_rms_m"), "iae": s.get("iae"),
-            "steps": steps, "flight_wall_s": wall_s,
+            "steps": steps, "flight_wall_s": wall_s, "flight_cpu_s": s.get("flight_cpu_s"),
             "steps_per_s": (steps / wall_s) if steps and wall_s else None,
             "real_time_factor": s.get("real_time_factor"),
             "overruns": rt.get("overruns"),
+            "period_dev_p99_us": rt.get("abs_dev_p99_us"),
             "disturbance": (r.get("disturbance") or {}).get("event"),
             "error": s.get("error"),
         })
@@ -106,6 +107,7 @@ def summary_rows(members: list[Member], results: list[dict], control_ms: int,
     rms = [r["position_rms_m"] for r in rows
            if r["position_rms_m"] is not None and math.isfinite(r["position_rms_m"])]
     overruns = [r["overruns"] for r in rows if r["overruns"] is not None]
+    cpus = [r["flight_cpu_s"] for r in rows if r["flight_cpu_s"] is not None]
     fleet = {"vehicles": len(rows), "ok": sum(r["ok"] for r in rows),
              "all_ok": all(r["ok"] for r in rows),
              "steps": sum(steps), "longest_flight_wall_s": max(walls) if walls else None,
@@ -113,5 +115,9 @@ def summary_rows(members: list[Member], results: list[dict], control_ms: int,
              "position_rms_m_max": max(rms) if rms else None,
              "position_rms_m_mean": (sum(rms) / len(rms)) if rms else None,
              "overruns": sum(overruns) if overruns else None,
+             "daemon_cpu_us_per_step": (sum(cpus) / sum(steps) * 1e6
+                                        if steps and len(cpus) == len(rows) else None),
+             "period_dev_p99_us_max": max((r["period_dev_p99_us"] for r in rows
+                                           if r["period_dev_p99_us"] is not None), default=None),
              "wall_s": fleet_wall_s}
     return {"vehicles": rows, "fleet": fleet}

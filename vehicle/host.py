@@ -7,14 +7,14 @@ every vehicle's ``loop_pass`` (what is due now, the next deadline), then one ``s
 on every socket until the earliest deadline, and each readable socket goes to its vehicle's
 ``on_readable``. Lockstep: a vehicle steps when its own controller's setpoint arrives, as
 alone. Real time: every clock starts at the same instant (one schedule for all) and a pass
-steps every vehicle that is due. A vehicle that reaches --max-steps/--max-wall-s is closed (its
+steps every vehicle that is due. A vehicle's pass runs when it would alone (its input, its
+deadline, MAX_POLL_S since its last), so a datagram costs one vehicle's pass, not N. A vehicle that reaches --max-steps/--max-wall-s is closed (its
 stats line) while the others fly on; SIGTERM/SIGINT stops and closes them all.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import select
 import signal
 import sys
@@ -62,25 +62,32 @@ class VehicleHost:
         for i, v in enumerate(self.vehicles):
             for fd, link in v.link_by_fd().items():
                 owner[fd] = (i, link)
-        active = list(range(len(self.vehicles)))
-        socks = [fd for fd in owner]
+        n = len(self.vehicles)
+        active = list(range(n))
+        socks = list(owner)
         start_s = time.monotonic()
         for v in self.vehicles:
             v.begin_loop(start_s)  # one clock origin for all
+        # A vehicle's pass runs when it would run alone: after its own input, at its own
+        # deadline, or MAX_POLL_S after its last pass (not on every other vehicle's datagram).
+        due_s = [start_s] * n
+        dirty = [True] * n
         while active and not self._stop:
             now = time.monotonic()
-            deadline = math.inf
             for i in tuple(active):
+                if not (dirty[i] or now >= due_s[i]):
+                    continue
+                dirty[i] = False
                 d = self.vehicles[i].loop_pass(now)
                 if d is None:  # this one is done: close it, fly the others on
                     active.remove(i)
                     self._close(i)
                     socks = [fd for fd, (j, _) in owner.items() if j in active]
-                elif d < deadline:
-                    deadline = d
+                else:
+                    due_s[i] = min(d, now + MAX_POLL_S)
             if not active:
                 break
-            timeout = min(max(0.0, deadline - time.monotonic()), MAX_POLL_S)
+            timeout = max(0.0, min(due_s[i] for i in active) - time.monotonic())
             try:
                 ready, _, _ = select.select(socks, [], [], timeout)
             except InterruptedError:
@@ -88,6 +95,7 @@ class VehicleHost:
             for fd in ready:
                 i, link = owner[fd]
                 self.vehicles[i].on_readable(link)
+                dirty[i] = True
 
 
 def build_host(cfgs: list, airframe, out: TextIO = sys.stdout) -> VehicleHost:

@@ -78,7 +78,7 @@ def test_disturbance_targets():
 def test_summary_rows_and_the_fleet_row():
     m = plan(2)
     ok = {"position_rms_m": 0.01, "flight_sim_s": 2.0, "flight_wall_s": 1.0,
-          "real_time_factor": 2.0, "iae": {"x": 1.0}}
+          "flight_cpu_s": 0.1, "real_time_factor": 2.0, "iae": {"x": 1.0}}
     slow = dict(ok, flight_wall_s=2.0, position_rms_m=0.03, real_time_factor=1.0)
     doc = summary_rows(m, [{"exit": 0, "summary": ok}, {"exit": 0, "summary": slow}], 4, 3.0)
     assert [r["steps"] for r in doc["vehicles"]] == [500.0, 500.0]
@@ -87,6 +87,13 @@ def test_summary_rows_and_the_fleet_row():
     assert f["all_ok"] and f["ok"] == 2 and f["steps"] == 1000.0
     assert f["aggregate_steps_per_s"] == 500.0  # all steps over the longest flight
     assert f["position_rms_m_max"] == 0.03
+    assert f["daemon_cpu_us_per_step"] == pytest.approx(200.0)  # 0.2 s CPU over 1000 steps
+    assert f["overruns"] is None and f["period_dev_p99_us_max"] is None  # lockstep: no clock
+    rt = [{"exit": 0, "summary": ok,
+           "vehicle_stats": {"realtime": {"overruns": n, "abs_dev_p99_us": d}}}
+          for n, d in ((0, 12.0), (2, 30.0))]
+    f = summary_rows(m, rt, 4, 3.0)["fleet"]
+    assert (f["overruns"], f["period_dev_p99_us_max"]) == (2, 30.0)
     failed = summary_rows(m, [{"exit": 0, "summary": ok},
                               {"exit": 1, "summary": {"error": "no heartbeat"}}], 4, 3.0)
     assert not failed["fleet"]["all_ok"] and failed["fleet"]["ok"] == 1
