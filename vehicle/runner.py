@@ -391,6 +391,7 @@ class VehicleProcess:
         poller = select.poll()  # registered once: cheaper per pass than select's lists
         for link in self.links:
             poller.register(link.sock, select.POLLIN)
+        socks = [link.sock for link in self.links]
         by_fd = self.link_by_fd()
         self.begin_loop(self.now())
         while not self._stop:
@@ -399,7 +400,12 @@ class VehicleProcess:
                 break
             timeout = min(max(0.0, deadline - self.now()), MAX_POLL_S)
             try:
-                ready = poller.poll(timeout * 1000.0)  # ms, rounded up
+                if self.realtime is not None and timeout > 0.0:
+                    # poll() rounds its timeout up to whole milliseconds: a step due in
+                    # 0.3 ms would start 0.7 ms late; select waits to the microsecond
+                    ready = [(s.fileno(), 0) for s in select.select(socks, [], [], timeout)[0]]
+                else:
+                    ready = poller.poll(timeout * 1000.0)  # lockstep: a datagram wakes it
             except InterruptedError:
                 continue
             for fd, _ in ready:
