@@ -32,7 +32,7 @@ from quadsto_sitl.battery import Battery
 from . import commands, handlers, mission_handlers
 from .autopilot import Onboard
 from .handlers import Dispatcher, Result, merge
-from .modes import GoTo
+from .modes import GoTo, Mode
 from .link import Link
 from .params_table import DEFAULT_GCS_RATES_HZ, FS_BY_NAME, STREAM_PARAMS, ParamTable, default_specs
 from .mission_handlers import MissionService
@@ -163,8 +163,9 @@ class VehicleProcess:
     def landed_state(self) -> int:
         """EXTENDED_SYS_STATE's landed state from the flight mode (and mission) phase."""
         modes = self.onboard.modes
-        if modes.mode.name != "MISSION" or modes.mission is None:
-            return tm.landed_state(self.core, modes.mode.name, modes.phase)
+        mode = modes.mode
+        if mode is not Mode.MISSION or modes.mission is None:  # (every pass: one enum lookup)
+            return tm.landed_state(self.core, mode.name, modes.phase)
         ex = modes.mission
         items = ex.store.items
         cmd = items[ex.seq].command if 0 <= ex.seq < len(items) else None
@@ -390,6 +391,7 @@ class VehicleProcess:
         poller = select.poll()  # registered once: cheaper per pass than select's lists
         for link in self.links:
             poller.register(link.sock, select.POLLIN)
+        socks = [link.sock for link in self.links]
         by_fd = self.link_by_fd()
         self.begin_loop(self.now())
         while not self._stop:
@@ -398,7 +400,12 @@ class VehicleProcess:
                 break
             timeout = min(max(0.0, deadline - self.now()), MAX_POLL_S)
             try:
-                ready = poller.poll(timeout * 1000.0)  # ms, rounded up
+                if self.realtime is not None and timeout > 0.0:
+                    # poll() rounds its timeout up to whole milliseconds: a step due in
+                    # 0.3 ms would start 0.7 ms late; select waits to the microsecond
+                    ready = [(s.fileno(), 0) for s in select.select(socks, [], [], timeout)[0]]
+                else:
+                    ready = poller.poll(timeout * 1000.0)  # lockstep: a datagram wakes it
             except InterruptedError:
                 continue
             for fd, _ in ready:
