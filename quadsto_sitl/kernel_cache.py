@@ -48,7 +48,7 @@ def _direct_imports(path: str) -> tuple[str, ...]:
     if root is None:
         return ()
     with open(path, encoding="utf-8") as fh:
-        text = fh.read()
+        text = fh.read().replace("\\\n", " ")  # join backslash-continued lines
     here = os.path.relpath(os.path.dirname(path), root)
     pkg = [] if here == os.curdir else here.split(os.sep)
     top = os.path.basename(root)

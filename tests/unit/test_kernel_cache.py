@@ -44,7 +44,7 @@ def toy(tmp_path, monkeypatch):
     (pkg / "sub").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
     (pkg / "sub" / "__init__.py").write_text("")
-    (pkg / "a.py").write_text("from .b import g\nfrom . import c\n")
+    (pkg / "a.py").write_text("from .b import g\nfrom . import other as o, \\\n    c\n")
     (pkg / "b.py").write_text("import toy.sub.d\nfrom .sub import (\n    e,\n)\nK = 1.0\n")
     (pkg / "c.py").write_text("X = 1\n")
     (pkg / "sub" / "d.py").write_text("from ..c import X\n")
@@ -69,14 +69,15 @@ def _stamp(pkg: Path) -> str:
 
 def test_stamp_follows_relative_absolute_parenthesised_and_submodule_imports(toy):
     deps = {os.path.relpath(p, toy) for p in kernel_cache._direct_imports(str(toy / "a.py"))}
-    assert deps == {"b.py", "c.py", "__init__.py"}
+    assert deps == {"b.py", "c.py", "other.py", "__init__.py"}  # c: after a backslash
     deps = {os.path.relpath(p, toy) for p in kernel_cache._direct_imports(str(toy / "b.py"))}
     assert deps == {"sub/d.py", "sub/__init__.py", "sub/e.py"}
     before = _stamp(toy)
     assert _stamp(toy) == before  # deterministic
-    (toy / "other.py").write_text("Z = 4\n")  # nothing a.py reaches
+    (toy / "sub" / "unused.py").write_text("Z = 4\n")  # nothing a.py reaches
     assert _stamp(toy) == before
-    for f in ("b.py", "sub/d.py", "sub/e.py", "c.py"):  # direct, transitive, parenthesised
+    for f in ("b.py", "sub/d.py", "sub/e.py", "c.py", "other.py"):  # direct, transitive,
+        # parenthesised, continued
         stamp = _stamp(toy)
         (toy / f).write_text((toy / f).read_text() + "# changed\n")
         assert _stamp(toy) != stamp, f
