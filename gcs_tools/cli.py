@@ -25,6 +25,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
                                        "heartbeats)"),
 }
 
+# The tools whose modules import numpy (all but `vehicles`).
+NUMPY_COMMANDS = ("disturb", "monitor", "report", "qgc-check", "export")
+
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; only `selected`'s module is imported (all of them when None)."""
@@ -46,13 +49,22 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     if os.environ.get("RUST_LOG"):  # Zenoh's log to stderr: stdout carries JSON output
         from vehicle.zenoh_channel import route_zenoh_log_to_stderr
         route_zenoh_log_to_stderr()
     first = next((a for a in argv if not a.startswith("-")), None)
+    start_up = first in NUMPY_COMMANDS and not {"-h", "--help"} & set(argv)
+    if start_up:  # as quadsto-sitl's: numpy without BLAS threads, the collector held
+        from quadsto_sitl import jit_target
+        if as_program:
+            jit_target.hold_gc()
+        jit_target.import_numpy()
     # No (or an unknown) command: stubs only, so `quadsto-gcs --help` imports no tool.
     args = build_parser(first if first in COMMANDS else "").parse_args(argv)
+    if start_up:
+        jit_target.release_gc()  # the tool's modules are imported
     try:
         return int(args._run(args))
     except KeyboardInterrupt:

@@ -147,26 +147,29 @@ def test_a_sweep_worker_loads_no_scipy_linalg():
 
 
 RUN_AS_PROGRAM = r"""
-import contextlib, gc, io, json, sys
+import contextlib, gc, io, json, os, sys
 module, sys.argv = sys.argv[1], ["prog", *sys.argv[2:]]
 mod = __import__(module, fromlist=["main"])
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
     code = mod.main()  # argv None: as the console scripts call it
 print(json.dumps({"code": code, "out": out.getvalue(), "gc_enabled": gc.isenabled(),
-                  "frozen": gc.get_freeze_count()}))
+                  "frozen": gc.get_freeze_count(), "threads": len(os.listdir("/proc/self/task")),
+                  "blas_env": "OPENBLAS_NUM_THREADS" in os.environ}))
 """
 
 
-@pytest.mark.parametrize("module, argv", [
-    ("quadsto_sitl.cli", SIMULATE),
+@pytest.mark.parametrize("module, argv, code", [
+    ("quadsto_sitl.cli", SIMULATE, 0),
     ("vehicle.cli", ("--no-zenoh", "--max-steps", "3", "--gcs-bind", "127.0.0.1:0",
                      "--offboard-bind", "127.0.0.1:0", "--gcs-target", "127.0.0.1:9",
-                     "--offboard-target", "127.0.0.1:9")),
+                     "--offboard-target", "127.0.0.1:9"), 0),
+    ("gcs_tools.cli", ("report", "/nonexistent/flight.tlog"), 2),  # a tool's error path too
 ])
-def test_as_a_program_the_collector_is_held_over_the_start_up_only(module, argv):
+def test_as_a_program_the_collector_is_held_over_the_start_up_only(module, argv, code):
     out = subprocess.run([sys.executable, "-c", RUN_AS_PROGRAM, module, *argv],
                          capture_output=True, text=True, timeout=120, check=True)
     doc = json.loads(out.stdout.strip().splitlines()[-1])
-    assert doc["code"] == 0 and doc["out"]
+    assert doc["code"] == code and (doc["out"] or code)
     assert doc["gc_enabled"] and doc["frozen"] > 10_000  # released, start-up objects frozen
+    assert doc["threads"] == 1 and not doc["blas_env"]  # no BLAS threads, env as given
