@@ -62,25 +62,33 @@ def physics_us_per_step(physics_hz: int, n: int = 20000) -> float:
 
 def lockstep(sizes: list[int], a, port: int) -> None:
     print(f"lockstep, 1 ms control, 4 kHz physics, {a.duration_s:g} s helix, median of "
-          f"{a.repeats}, {os.cpu_count()} cores; aggregate steps/s of the fleet")
+          f"{a.repeats}, {os.cpu_count()} cores: aggregate steps/s of the fleet, and per mode "
+          f"(per-vehicle / one-process) the vehicle side's CPU per step, its resident MB and "
+          f"the seconds to all vehicles ready")
     print(f"  {'N':>3} {'per-vehicle':>12} {'(x N=1)':>8} {'one-process':>12} {'(x N=1)':>8} "
-          f"{'one/per':>8}  all ok   load")
+          f"{'one/per':>8} {'veh. CPU us/step':>17} {'RSS MB':>11} {'ready s':>11}  ok   load")
     base: dict[str, float] = {}
+    keys = ("aggregate_steps_per_s", "vehicle_cpu_us_per_step", "vehicle_rss_mb",
+            "vehicles_ready_s")
     for n in sizes:
-        rates: dict[str, list[float]] = {m: [] for m in MODES}
+        got: dict[str, dict[str, list[float]]] = {m: {k: [] for k in keys} for m in MODES}
         ok = True
         for _ in range(a.repeats):
             for mode, flags in MODES.items():  # alternating: both see the same load
                 f = fleet(n, a.duration_s, False, port, flags)["fleet"]
-                rates[mode].append(f["aggregate_steps_per_s"] or 0.0)
+                for k in keys:
+                    got[mode][k].append(f[k] or 0.0)
                 ok = ok and f["all_ok"]
-        med = {m: statistics.median(r) for m, r in rates.items()}
+        med = {m: {k: statistics.median(v) for k, v in d.items()} for m, d in got.items()}
         for m in MODES:
-            base.setdefault(m, med[m])
+            base.setdefault(m, med[m][keys[0]])
         per, one = med["per-vehicle"], med["one-process"]
-        print(f"  {n:3d} {per:12.0f} {per / base['per-vehicle']:7.2f}x {one:12.0f} "
-              f"{one / base['one-process']:7.2f}x {one / per:7.2f}x  {str(ok):6s} "
-              f"{os.getloadavg()[0]:5.2f}")
+        pair = lambda k, spec: f"{per[k]:{spec}}/{one[k]:{spec}}"  # noqa: E731
+        print(f"  {n:3d} {per[keys[0]]:12.0f} {per[keys[0]] / base['per-vehicle']:7.2f}x "
+              f"{one[keys[0]]:12.0f} {one[keys[0]] / base['one-process']:7.2f}x "
+              f"{one[keys[0]] / per[keys[0]]:7.2f}x {pair(keys[1], '.0f'):>17} "
+              f"{pair(keys[2], '.0f'):>11} {pair(keys[3], '.2f'):>11}  {str(ok):5s} "
+              f"{os.getloadavg()[0]:5.2f}", flush=True)
 
 
 def realtime(sizes: list[int], a, port: int) -> None:
@@ -94,7 +102,8 @@ def realtime(sizes: list[int], a, port: int) -> None:
             print(f"  {mode:11s} N = {n}: {f['ok']}/{n} daemons ok, overruns {f['overruns']}, "
                   f"step period |dev| p99 max {dev if dev is None else round(dev)} us, position "
                   f"RMS max {(f['position_rms_m_max'] or float('nan')) * 100:.2f} cm -> "
-                  f"{'holds' if good else 'does not hold'}; load {os.getloadavg()[0]:.2f}")
+                  f"{'holds' if good else 'does not hold'}; load {os.getloadavg()[0]:.2f}",
+                  flush=True)
             if not good:
                 break
             held[mode] = n
