@@ -1,11 +1,13 @@
-"""Fleet cost, both vehicle hostings in the same run: one `quadsto-vehicle` process per vehicle
-(the default) and one process hosting all N (`quadsto-sitl fleet --one-process`).
+"""Fleet cost, three vehicle hostings in the same run: one `quadsto-vehicle` process per vehicle
+(the default), one process hosting all N (`quadsto-sitl fleet --one-process`), and two hosts of
+N/2 (`--vehicles-per-process ceil(N/2)`: one per core here).
 
-Each fleet is `quadsto-sitl fleet` (one offboard daemon per vehicle in both modes, free ports,
+Each fleet is `quadsto-sitl fleet` (one offboard daemon per vehicle in every mode, free ports,
 the GCS link to a sink socket), the helix at 1 ms control. Lockstep: N = 1, 2, 4, 8 with 4 kHz
 physics (bench_lockstep's settings), the modes alternating flight by flight; the aggregate is
 every vehicle's steps over the longest flight, the median over the repeats, each mode also as a
-multiple of its own N = 1 and one-process as a ratio to process-per-vehicle at the same N.
+multiple of its own N = 1 and as a ratio to process-per-vehicle at the same N, with the
+vehicle side's CPU per step, resident MB and seconds to all vehicles ready.
 Real time: 1 kHz physics at 1 ms control, N growing while every vehicle flies with 0 overruns
 (the vehicle's real-time clock counts a step more than 0.1 s late) and every daemon succeeds;
 the p99 step-period deviation is printed too. Last, the compiled physics of one vehicle step
@@ -29,7 +31,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from quadsto_sitl.cli import build_parser  # noqa: E402
 from quadsto_sitl.fleet import fly_fleet  # noqa: E402
 
-MODES = {"per-vehicle": (), "one-process": ("--one-process",)}
+# how the N vehicles are hosted: the fleet's options for a fleet of n
+MODES = {"per-vehicle": lambda n: (), "one-process": lambda n: ("--one-process",),
+         "two hosts": lambda n: ("--vehicles-per-process", str(-(-n // 2)))}
 
 
 def fleet(n: int, duration_s: float, realtime: bool, gcs_port: int, mode: tuple) -> dict:
@@ -62,33 +66,30 @@ def physics_us_per_step(physics_hz: int, n: int = 20000) -> float:
 
 def lockstep(sizes: list[int], a, port: int) -> None:
     print(f"lockstep, 1 ms control, 4 kHz physics, {a.duration_s:g} s helix, median of "
-          f"{a.repeats}, {os.cpu_count()} cores: aggregate steps/s of the fleet, and per mode "
-          f"(per-vehicle / one-process) the vehicle side's CPU per step, its resident MB and "
-          f"the seconds to all vehicles ready")
-    print(f"  {'N':>3} {'per-vehicle':>12} {'(x N=1)':>8} {'one-process':>12} {'(x N=1)':>8} "
-          f"{'one/per':>8} {'veh. CPU us/step':>17} {'RSS MB':>11} {'ready s':>11}  ok   load")
+          f"{a.repeats}, {os.cpu_count()} cores; the modes alternate flight by flight")
+    print(f"  {'N':>3} {'hosting':12s} {'aggregate steps/s':>17} {'x N=1':>6} "
+          f"{'x per-vehicle':>13} {'vehicle CPU us/step':>19} {'RSS MB':>7} {'ready s':>7}  ok"
+          f"    load")
     base: dict[str, float] = {}
     keys = ("aggregate_steps_per_s", "vehicle_cpu_us_per_step", "vehicle_rss_mb",
             "vehicles_ready_s")
     for n in sizes:
-        got: dict[str, dict[str, list[float]]] = {m: {k: [] for k in keys} for m in MODES}
-        ok = True
+        got = {m: {k: [] for k in keys} for m in MODES}
+        ok = {m: True for m in MODES}
         for _ in range(a.repeats):
-            for mode, flags in MODES.items():  # alternating: both see the same load
-                f = fleet(n, a.duration_s, False, port, flags)["fleet"]
+            for mode, flags in MODES.items():  # alternating: all see the same load
+                f = fleet(n, a.duration_s, False, port, flags(n))["fleet"]
                 for k in keys:
                     got[mode][k].append(f[k] or 0.0)
-                ok = ok and f["all_ok"]
+                ok[mode] = ok[mode] and f["all_ok"]
         med = {m: {k: statistics.median(v) for k, v in d.items()} for m, d in got.items()}
-        for m in MODES:
-            base.setdefault(m, med[m][keys[0]])
-        per, one = med["per-vehicle"], med["one-process"]
-        pair = lambda k, spec: f"{per[k]:{spec}}/{one[k]:{spec}}"  # noqa: E731
-        print(f"  {n:3d} {per[keys[0]]:12.0f} {per[keys[0]] / base['per-vehicle']:7.2f}x "
-              f"{one[keys[0]]:12.0f} {one[keys[0]] / base['one-process']:7.2f}x "
-              f"{one[keys[0]] / per[keys[0]]:7.2f}x {pair(keys[1], '.0f'):>17} "
-              f"{pair(keys[2], '.0f'):>11} {pair(keys[3], '.2f'):>11}  {str(ok):5s} "
-              f"{os.getloadavg()[0]:5.2f}", flush=True)
+        for mode, m in med.items():
+            rate = m[keys[0]]
+            base.setdefault(mode, rate)
+            print(f"  {n:3d} {mode:12s} {rate:17.0f} {rate / base[mode]:5.2f}x "
+                  f"{rate / med['per-vehicle'][keys[0]]:12.2f}x {m[keys[1]]:19.0f} "
+                  f"{m[keys[2]]:7.0f} {m[keys[3]]:7.2f}  {str(ok[mode]):5s} "
+                  f"{os.getloadavg()[0]:5.2f}", flush=True)
 
 
 def realtime(sizes: list[int], a, port: int) -> None:
@@ -96,12 +97,11 @@ def realtime(sizes: list[int], a, port: int) -> None:
     held = {m: 0 for m in MODES}
     for mode, flags in MODES.items():
         for n in sizes:
-            f = fleet(n, a.duration_s, True, port, flags)["fleet"]
+            f = fleet(n, a.duration_s, True, port, flags(n))["fleet"]
             good = f["all_ok"] and f["overruns"] == 0
             dev = f.get("period_dev_p99_us_max")
-            print(f"  {mode:11s} N = {n}: {f['ok']}/{n} daemons ok, overruns {f['overruns']}, "
-                  f"step period |dev| p99 max {dev if dev is None else round(dev)} us, position "
-                  f"RMS max {(f['position_rms_m_max'] or float('nan')) * 100:.2f} cm -> "
+            print(f"  {mode:12s} N = {n}: {f['ok']}/{n} daemons ok, overruns {f['overruns']}, "
+                  f"step period |dev| p99 max {dev if dev is None else round(dev)} us -> "
                   f"{'holds' if good else 'does not hold'}; load {os.getloadavg()[0]:.2f}",
                   flush=True)
             if not good:

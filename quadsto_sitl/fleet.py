@@ -39,6 +39,9 @@ def add_fleet_parser(subparsers) -> None:
     p.add_argument("--one-process", action="store_true",
                    help="all N vehicles in one quadsto-vehicle --instances N process (one event "
                    "loop; the same ports, sysids, Zenoh endpoints and offsets), not one each")
+    p.add_argument("--vehicles-per-process", type=int, metavar="K",
+                   help="K vehicles in each quadsto-vehicle --instances process (instances "
+                   "0..K-1 in the first, ...): e.g. N / cores; --one-process is K = N")
     p.add_argument("--control-ms", type=int, default=None, help="control step (vehicle default)")
     p.add_argument("--physics-hz", type=int, default=None, help="physics rate (vehicle default)")
     p.add_argument("--sensors", choices=("full", "partial"), default="partial")
@@ -70,19 +73,18 @@ def _document(spec: str | None) -> dict | None:
 
 def _vehicle_args(ms: list[Member], args, zenoh_endpoints: list[str], daemon_ports: list[int],
                   out: Path | None) -> list[str]:
-    """The options of one vehicle process hosting `ms` (one member, or all with
-    --one-process: then per-vehicle values comma-separated, offsets from the formation)."""
+    """The options of one vehicle process hosting `ms` (one member, or several: then the
+    per-vehicle values comma-separated, the homes of the fleet's plan separated by ';')."""
     each = lambda f: ",".join(f(i, m) for i, m in enumerate(ms))  # noqa: E731
     a = ["--instance", str(ms[0].instance), "--clock", "realtime" if args.realtime else "lockstep",
-         "--sensors", args.sensors, "--home", home_arg(ms[0].home),
+         "--sensors", args.sensors, "--home", ";".join(home_arg(m.home) for m in ms),
          "--gcs-bind", each(lambda i, m: f"127.0.0.1:{m.gcs_bind_port}"),
          "--offboard-bind", each(lambda i, m: f"127.0.0.1:{m.offboard_bind_port}"),
          "--offboard-target", each(lambda i, m: f"127.0.0.1:{daemon_ports[i]}"),
          "--gcs-target", args.gcs_target, "--zenoh-endpoint", each(lambda i, m: zenoh_endpoints[i]),
          "--vehicle-name", each(lambda i, m: m.name)]
-    if args.one_process:
-        a += ["--instances", str(len(ms)), "--formation", args.formation,
-              "--spacing-m", repr(args.spacing_m)]
+    if _per_process(args) is not None:
+        a += ["--instances", str(len(ms))]
     if args.control_ms is not None:
         a += ["--control-ms", str(args.control_ms)]
     if args.physics_hz is not None:
@@ -94,26 +96,38 @@ def _vehicle_args(ms: list[Member], args, zenoh_endpoints: list[str], daemon_por
 
 def _launch_vehicles(members: list[Member], args, zeps: list[str], dports: list[int],
                      out: Path | None, pool) -> list:
-    """One vehicle handle per member (the same handle N times with --one-process)."""
+    """One vehicle handle per member (a host's handle once for each vehicle it hosts)."""
     from vehicle.launch import launch_vehicle
 
-    if args.one_process:
-        host = launch_vehicle(*_vehicle_args(members, args, zeps, dports, out), no_zenoh=False,
-                              instances=len(members))
-        return [host] * len(members)
-    futs = [pool.submit(launch_vehicle, *_vehicle_args([m], args, [zeps[i]], [dports[i]], out),
-                        no_zenoh=False) for i, m in enumerate(members)]
+    k = _per_process(args)
+    size = 1 if k is None else k
+    groups = [list(range(i, min(i + size, len(members)))) for i in range(0, len(members), size)]
+    futs = [pool.submit(launch_vehicle, *_vehicle_args([members[i] for i in g], args,
+                                                       [zeps[i] for i in g], [dports[i] for i in g],
+                                                       out),
+                        no_zenoh=False, instances=None if k is None else len(g)) for g in groups]
     handles, error = [], None
-    for f in futs:
+    for g, f in zip(groups, futs):
         try:
-            handles.append(f.result())
+            handles += [f.result()] * len(g)
         except Exception as exc:  # stop the ones that did start, then say why
             error = error or exc
     if error is not None:
-        for h in handles:
+        for h in dict.fromkeys(handles):
             h.stop()
         raise error
     return handles
+
+
+def _per_process(args) -> int | None:
+    """Vehicles per vehicle process (None: one process each, without --instances)."""
+    if args.one_process and args.vehicles_per_process is not None:
+        raise ConfigError("conflicting options: --one-process and --vehicles-per-process")
+    if args.one_process:
+        return args.vehicles
+    if args.vehicles_per_process is not None and args.vehicles_per_process < 1:
+        raise ConfigError(f"--vehicles-per-process must be >= 1, got {args.vehicles_per_process}")
+    return args.vehicles_per_process
 
 
 def _stop_vehicles(vehicles: list, members: list[Member]) -> list[dict | None]:
@@ -215,6 +229,7 @@ def fly_fleet(args) -> dict:
     doc_out["fleet"].update({"formation": args.formation, "realtime": args.realtime,
                              "ports": args.ports, "gcs_target": args.gcs_target,
                              "one_process": args.one_process,
+                             "vehicles_per_process": _per_process(args) or 1,
                              "control_ms": control_ms, "duration_s": args.duration_s,
                              "disturbed": sorted(targets), "vehicle_processes": len(pids),
                              "vehicles_ready_s": ready_s, "vehicle_rss_mb": rss_mb})
@@ -229,6 +244,7 @@ def fly_fleet(args) -> dict:
 def run_fleet(args) -> int:
     if not (0 < args.duration_s <= 600):
         raise ConfigError("--duration-s must be in (0, 600] s")
+    _per_process(args)  # conflicting options: one line before anything starts
     doc = fly_fleet(args)
     if args.json:
         print(json.dumps(doc))

@@ -62,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--offboard-target", metavar="HOST:PORT", help="controller (default 127.0.0.1:14540+i)")
     a("--bind-all", action="store_true",
       help="bind the default local ports on all interfaces (0.0.0.0), for a GCS on another host")
-    a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL)")
+    a("--home", metavar="LAT,LON,ALT", help="flat-earth home (deg, deg, m AMSL); with "
+      "--instances N: the first vehicle's (the others' from --formation), or N separated by ';'")
     a("--setpoint-timeout-s", type=float, default=1.0, help="setpoint loss timeout (sim time)")
     a("--failsafe", choices=("hold", "land", "return", "disarm"), default="hold",
       help="action on offboard setpoint loss (COM_OBL_RC_ACT; default hold, as PX4 without RC)")

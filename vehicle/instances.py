@@ -3,9 +3,10 @@
 Instance j of the host is PX4 SITL instance ``--instance + j``: sysid, default ports, Zenoh
 endpoint and name exactly as N separate ``quadsto-vehicle --instance i`` would have them, and a
 spawn offset from ``--formation``/``--spacing-m`` (as ``quadsto-sitl fleet``: the home is
-``--home`` moved by the offset, quadsto_sitl.formation). An option each vehicle needs its own
-value of takes one value per instance, comma-separated; one value alone is refused where the
-vehicles would share it (a port, a controller, a file), except port 0 (each binds a free one).
+``--home`` moved by the offset, quadsto_sitl.formation; or N homes separated by ';'). An
+option each vehicle needs its own value of takes one value per instance, comma-separated; one
+value alone is refused where the vehicles would share it (a port, a controller, a file),
+except port 0 (each binds a free one).
 """
 
 from __future__ import annotations
@@ -80,17 +81,29 @@ def split_instances(ns: argparse.Namespace, default_home) -> list[argparse.Names
     if last > MAX_INSTANCE:
         raise ConfigError(f"--instances {n} from --instance {ns.instance}: instances up to "
                           f"{last} exceed {MAX_INSTANCE} (sysid 1..255)")
+    values = {name: _values(name, getattr(ns, name), n) for name in PER_INSTANCE + SHARED}
+    values["home"] = _homes(ns, n, default_home)
+    return [argparse.Namespace(**dict(vars(ns), instance=ns.instance + j,
+                                      **{k: v[j] for k, v in values.items()}))
+            for j in range(n)]
+
+
+def _homes(ns: argparse.Namespace, n: int, default_home) -> list[str | None]:
+    """Each instance's --home: N given, separated by ';' (the fleet's own plan), or --home
+    moved by each spawn offset of --formation/--spacing-m."""
+    if ns.home is not None and ";" in ns.home:
+        if ns.formation is not None or ns.spacing_m is not None:
+            raise ConfigError("conflicting options: --home with one home per instance and "
+                              "--formation/--spacing-m")
+        homes = [h.strip() for h in ns.home.split(";")]
+        if len(homes) != n:
+            raise ConfigError(f"--home: {len(homes)} homes for {n} instances")
+        return homes
     offs = offsets(n, ns.formation or DEFAULT_FORMATION,
                    DEFAULT_SPACING_M if ns.spacing_m is None else ns.spacing_m, "--instances")
     base = _home(ns.home) or (default_home.lat_deg, default_home.lon_deg, default_home.alt_m)
-    values = {name: _values(name, getattr(ns, name), n) for name in PER_INSTANCE + SHARED}
-    out = []
-    for j, (north_m, east_m) in enumerate(offs):
-        d = dict(vars(ns), instance=ns.instance + j, **{k: v[j] for k, v in values.items()})
-        if (north_m, east_m) != (0.0, 0.0):  # the origin vehicle keeps --home as given
-            d["home"] = home_arg(home_at(FleetHome(*base), north_m, east_m))
-        out.append(argparse.Namespace(**d))
-    return out
+    return [ns.home if (north_m, east_m) == (0.0, 0.0)  # the origin keeps --home as given
+            else home_arg(home_at(FleetHome(*base), north_m, east_m)) for north_m, east_m in offs]
 
 
 def check_addresses(cfgs: list) -> None:

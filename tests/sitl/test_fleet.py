@@ -106,9 +106,10 @@ def _fleet(*args: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.sitl
-@pytest.mark.parametrize("n, mode", [(2, ()), (3, ("--one-process",))],
-                         ids=["process-per-vehicle", "one-process"])
-def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode):
+@pytest.mark.parametrize("n, mode, processes", [
+    (2, (), 2), (3, ("--one-process",), 1), (3, ("--vehicles-per-process", "2"), 2)],
+    ids=["process-per-vehicle", "one-process", "two-per-process"])
+def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode, processes):
     from gcs_tools.sitl import GcsRecorder
 
     gcs = GcsRecorder()
@@ -130,7 +131,8 @@ def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode):
                                                                     for i in range(n)]
     assert [v["disturbance"] for v in rows] == [None, "accepted"] + [None] * (n - 2)
     assert doc["fleet"]["disturbed"] == [1] and doc["fleet"]["all_ok"]
-    assert doc["fleet"]["one_process"] == bool(mode)
+    assert doc["fleet"]["one_process"] == ("--one-process" in mode)
+    assert doc["fleet"]["vehicle_processes"] == processes
     for v in rows:  # 2 s at the vehicle's 4 ms steps (the daemon's shutdown may fly a few more)
         assert 490 <= v["steps"] <= 600 and v["steps_per_s"] > 0
     assert doc["fleet"]["steps"] == sum(v["steps"] for v in rows)
@@ -157,6 +159,9 @@ def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode):
     (("--vehicles", "2", "--disturbance", "case3", "--disturb-vehicle", "2"), "instances 0..1"),
     (("--vehicles", "2", "--duration-s", "0"), "--duration-s"),
     (("--vehicles", "0", "--one-process"), "--vehicles must be"),
+    (("--vehicles", "2", "--one-process", "--vehicles-per-process", "2"),
+     "conflicting options: --one-process and --vehicles-per-process"),
+    (("--vehicles", "2", "--vehicles-per-process", "0"), "--vehicles-per-process must be >= 1"),
 ])
 def test_fleet_bad_options_exit_2_before_starting_anything(args, message):
     r = _fleet(*args, "--ports", "free", timeout_s=60)

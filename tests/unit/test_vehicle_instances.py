@@ -47,6 +47,15 @@ def test_spawn_homes_are_the_fleets(formation):
     assert [ns.home for ns in nss] == [home_arg(m.home) for m in members]
 
 
+def test_one_home_per_instance():
+    homes = "47.1,8.5,400;47.2,8.6,401;47.3,8.7,402"
+    assert [ns.home for ns in _split("--instances", "3", "--home", homes)] == homes.split(";")
+    with pytest.raises(ConfigError, match="--home: 3 homes for 2 instances"):
+        _split("--instances", "2", "--home", homes)
+    with pytest.raises(ConfigError, match="conflicting options: --home with one home per"):
+        _split("--instances", "3", "--home", homes, "--formation", "grid")
+
+
 def test_the_origin_vehicle_keeps_its_home_as_given():
     assert _split("--instances", "2", "--home", "47.1234567891234,8.5,400")[0].home == \
         "47.1234567891234,8.5,400"
