@@ -104,26 +104,36 @@ def controls_from_wrench(thrust_n: float, torque_flu_nm, scales: ActuationScales
     return out, n + c
 
 
+def wrench_floats(controls, scales: ActuationScales) -> tuple | None:
+    """wrench_from_controls of a list or tuple of >= 4 finite numbers as Python floats
+    (thrust_n, tau_x, tau_y, tau_z FLU, n_clamped); None for anything else (then
+    wrench_from_controls decodes it or says why not). The vehicle's per-step decode."""
+    if type(controls) not in (list, tuple) or len(controls) < 4:
+        return None
+    try:
+        c = [float(v) for v in controls]
+    except (TypeError, ValueError):
+        return None
+    if not _all_finite(c):
+        return None
+    m = scales.max_torque_nm
+    r, n0 = _clamp(c[0], -1.0, 1.0)
+    p, n1 = _clamp(c[1], -1.0, 1.0)
+    y, n2 = _clamp(c[2], -1.0, 1.0)
+    u, n3 = _clamp(c[3], 0.0, 1.0)
+    # FRD -> FLU: the same products and sign changes as body_flu_from_frd
+    return u * scales.max_thrust_n, r * m[0], -(p * m[1]), -(y * m[2]), n0 + n1 + n2 + n3
+
+
 def wrench_from_controls(controls, scales: ActuationScales) -> Wrench:
     """Decode group-0 controls (4 or 8 values) into thrust (N) and FLU torque (N m).
 
     Every value given is checked: any NaN/inf rejects the whole setpoint (NonFiniteSetpoint).
     controls[0..2] are clamped to [-1, 1] and controls[3] to [0, 1]; clamps are counted.
     """
-    if type(controls) in (list, tuple) and len(controls) >= 4:
-        try:
-            c = [float(v) for v in controls]
-        except (TypeError, ValueError):
-            c = None
-        if c is not None and _all_finite(c):
-            m = scales.max_torque_nm
-            r, n0 = _clamp(c[0], -1.0, 1.0)
-            p, n1 = _clamp(c[1], -1.0, 1.0)
-            y, n2 = _clamp(c[2], -1.0, 1.0)
-            u, n3 = _clamp(c[3], 0.0, 1.0)
-            # FRD -> FLU: the same products and sign changes as body_flu_from_frd
-            return Wrench(u * scales.max_thrust_n,
-                          np.array([r * m[0], -(p * m[1]), -(y * m[2])]), n0 + n1 + n2 + n3)
+    w = wrench_floats(controls, scales)
+    if w is not None:
+        return Wrench(w[0], np.array(w[1:4]), w[4])
     c = np.asarray(controls, dtype=np.float64)
     if c.ndim != 1 or c.shape[0] < 4:
         raise ValueError(f"need at least 4 controls, got shape {c.shape}")

@@ -66,6 +66,18 @@ _FLOAT_MAX = float(np.finfo(float).max)
 
 def rotor_power_w(rotor_thrust_n, p: BatteryParams) -> float:
     """Electrical power (W) the four rotors draw at these thrusts (N), plus the avionics."""
+    return _power_w(rotor_thrust_n, *_power_constants(p))
+
+
+def _power_constants(p: BatteryParams) -> tuple[float, float, float]:
+    """sqrt(2 rho A), figure of merit x drive efficiency, avionics W: rotor_power_w's
+    constants (a Battery computes them once, not every control step)."""
+    area = math.pi * p.rotor_radius_m ** 2
+    return (math.sqrt(2.0 * p.air_density_kgpm3 * area), p.figure_of_merit * p.drive_efficiency,
+            p.avionics_w)
+
+
+def _power_w(rotor_thrust_n, root_w: float, efficiency: float, avionics_w: float) -> float:
     # Every control step: four Python floats, not NumPy temporaries (the values of
     # np.clip(np.nan_to_num(f, nan=0.0), 0, None) and np.sum(f ** 1.5) to the last bit or
     # two: NumPy's vector pow is not C's correctly rounded one).
@@ -82,9 +94,7 @@ def rotor_power_w(rotor_thrust_n, p: BatteryParams) -> float:
             total += max(v, 0.0) ** 1.5
         except OverflowError:  # NumPy gives inf there
             total = math.inf
-    area = math.pi * p.rotor_radius_m ** 2
-    ideal = total / math.sqrt(2.0 * p.air_density_kgpm3 * area)
-    return ideal / (p.figure_of_merit * p.drive_efficiency) + p.avionics_w
+    return total / root_w / efficiency + avionics_w
 
 
 _XP, _FP = SOC_POINTS.tolist(), CELL_OCV_V.tolist()
@@ -127,6 +137,7 @@ class Battery:
         self.current_a = 0.0
         self.power_w = 0.0
         self.voltage_v = open_circuit_voltage_v(1.0, self.params)
+        self._constants: tuple | None = None  # (params, *_power_constants(params))
 
     @property
     def soc(self) -> float:
@@ -146,9 +157,15 @@ class Battery:
 
     def step(self, rotor_thrust_n, dt_s: float) -> None:
         p = self.params
-        ocv = open_circuit_voltage_v(self.soc, p)
-        self.power_w = rotor_power_w(rotor_thrust_n, p)
-        self.current_a = pack_current_a(self.power_w, ocv, p.internal_resistance_ohm)
-        self.voltage_v = ocv - self.current_a * p.internal_resistance_ohm
-        self.consumed_mah += self.current_a * dt_s / 3.6
-        self.energy_j += self.voltage_v * self.current_a * dt_s
+        k = self._constants
+        if k is None or k[0] is not p:
+            k = self._constants = (p, *_power_constants(p))
+        # open_circuit_voltage_v(self.soc, p) and rotor_power_w(rotor_thrust_n, p), inline
+        soc = max(0.0, 1.0 - self.consumed_mah / p.capacity_mah)
+        ocv = _interp(min(max(soc, 0.0), 1.0)) * p.cells
+        power = self.power_w = _power_w(rotor_thrust_n, k[1], k[2], k[3])
+        r = p.internal_resistance_ohm
+        current = self.current_a = pack_current_a(power, ocv, r)
+        voltage = self.voltage_v = ocv - current * r
+        self.consumed_mah += current * dt_s / 3.6
+        self.energy_j += voltage * current * dt_s

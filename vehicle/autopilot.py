@@ -168,8 +168,19 @@ class Onboard:
         if w is not None:
             c.pilot(w[0], w[1:4])
 
+    def actuator_setpoint(self) -> tuple[bool, list]:
+        """A SET_ACTUATOR_CONTROL_TARGET arrived: (obeyed, STATUSTEXT events of what the modes
+        decided). The per-step case (FlightModes.actuator_as_is) builds no Sample."""
+        c = self.core
+        if self.modes.actuator_as_is(c.time_us / 1e6, c.armed):
+            return True, []
+        obey, decision = self.modes.actuator_setpoint(self.sample())
+        return obey, self.apply(decision)
+
     def after_step(self) -> list:
         """Mode logic after a physics step (offboard loss, takeoff done, landing, RTL phases)."""
+        if self.core.loss_action is None and self.modes.quiet(self.core.armed):
+            return []  # what step() and apply() would give, without the Sample and Decision
         texts = []
         s = self.sample()
         if self.core.loss_action is not None:

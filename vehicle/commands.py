@@ -146,9 +146,8 @@ def _actuator(v: Vehicle, link: Link, msg) -> Result:
     if lockstep and msg.time_usec != core.time_us:
         c.note("setpoint_stale", f"time_usec {msg.time_usec} while waiting for {core.time_us}")
         return Result()
-    obey, decision = v.onboard.modes.actuator_setpoint(v.onboard.sample())
+    obey, texts = v.onboard.actuator_setpoint()
     out = Result(advance=lockstep)
-    texts = v.onboard.apply(decision)
     if texts:
         out.say(texts)
     if not obey:  # the stamped reply still releases the lockstep step

@@ -55,7 +55,7 @@ import numpy as np
 
 from quadsto_sitl import frames
 from quadsto_sitl.actuation import (ActuationScales, NonFiniteSetpoint, controls_from_wrench,
-                                    wrench_from_controls)
+                                    wrench_floats, wrench_from_controls)
 from quadsto_sitl.params import Airframe, ConfigError
 from quadsto_sitl.rigidbody import RigidBodyPlant
 
@@ -152,6 +152,8 @@ class VehicleCore:
         self.plant.reset(position_m=(0.0, 0.0, cfg.initial_altitude_m), yaw_rad=psi)
         self.k = 0
         self._control_us, self._control_ms = cfg.control_us, cfg.control_ms  # read every step
+        self._control_s, self._n_substeps = cfg.control_ms / 1000.0, cfg.n_substeps
+        self._loss_timeout_us, self._loss_version = 0, -1  # COM_OF_LOSS_T in us, at version
         self.armed = False
         self.failsafe: str | None = None  # None | "land" | "disarm"
         self.command_thrust_n = 0.0
@@ -296,19 +298,25 @@ class VehicleCore:
 
         Returns (status, n_clamped). ``time_usec`` is informational (the runner matches it).
         """
-        try:
-            w = wrench_from_controls(controls, self.scales())
-        except NonFiniteSetpoint:
-            return SetpointStatus.NONFINITE, 0
+        scales = self.scales()
+        w = wrench_floats(controls, scales)  # the per-step case, in Python floats
+        if w is None:
+            try:
+                wr = wrench_from_controls(controls, scales)
+            except NonFiniteSetpoint:
+                return SetpointStatus.NONFINITE, 0
+            thrust, torque, n_clamped = wr.thrust_n, wr.torque_flu_nm, wr.n_clamped
+        else:
+            thrust, torque, n_clamped = w[0], w[1:4], w[4]
         if not self.armed:
-            return SetpointStatus.IGNORED_DISARMED, w.n_clamped
+            return SetpointStatus.IGNORED_DISARMED, n_clamped
         if self.failsafe is not None:
-            return SetpointStatus.IGNORED_FAILSAFE, w.n_clamped
-        self.command_thrust_n = w.thrust_n
-        self.command_torque_nm[:] = w.torque_flu_nm
-        self.last_setpoint_us = self.time_us
+            return SetpointStatus.IGNORED_FAILSAFE, n_clamped
+        self.command_thrust_n = thrust
+        self.command_torque_nm[:] = torque
+        self.last_setpoint_us = self.k * self._control_us
         self.external = True
-        return (SetpointStatus.CLAMPED if w.n_clamped else SetpointStatus.ACCEPTED), w.n_clamped
+        return (SetpointStatus.CLAMPED if n_clamped else SetpointStatus.ACCEPTED), n_clamped
 
     def pilot(self, thrust_n: float, torque_flu_nm) -> None:
         """Hold the onboard autopilot's wrench (armed, no failsafe); ends external control."""
@@ -321,7 +329,6 @@ class VehicleCore:
     # ------------------------------------------------------------------ the step
     def step(self, table: np.ndarray | None = None) -> list[tuple[str, str]]:
         """Integrate step k -> k+1 (see module docstring). Returns STATUSTEXT events."""
-        cfg = self.cfg
         if self.armed and self.failsafe == "land":
             thrust, torque = land_command(self.plant.measurement_array(), self.airframe,
                                           self.params["QS_LAND_SPEED"])
@@ -330,18 +337,21 @@ class VehicleCore:
         else:
             thrust, torque = 0.0, (0.0, 0.0, 0.0)
         self._applied = (self.plant.set_command(thrust, torque), self.scales())
-        self.applied_time_us = self.time_us
-        self.plant.advance(cfg.control_ms / 1000.0, cfg.n_substeps,
-                           t0_s=self.k * cfg.control_us / 1e6, table=table)
+        t_us = self.applied_time_us = self.k * self._control_us
+        self.plant.advance(self._control_s, self._n_substeps, t0_s=t_us / 1e6, table=table)
         self.k += 1
         events = self._rules()
         self._begin_step()
         return events
 
     def _rules(self) -> list[tuple[str, str]]:
-        now = self.time_us
+        now = self.k * self._control_us
         if self.armed and self.failsafe is None and self.external:
-            timeout_us = int(round(self.params["COM_OF_LOSS_T"] * 1e6))
+            p = self.params
+            if p.version != self._loss_version:  # no parameter changed: the timeout is known
+                self._loss_timeout_us = int(round(p["COM_OF_LOSS_T"] * 1e6))
+                self._loss_version = p.version
+            timeout_us = self._loss_timeout_us
             if now - self.last_setpoint_us > timeout_us:
                 lost = (now - self.last_setpoint_us) / 1e6
                 action = int(self.params["COM_OBL_RC_ACT"])

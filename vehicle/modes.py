@@ -302,11 +302,17 @@ class FlightModes:
         return d
 
     # ---------------------------------------------------------------- setpoints
+    def actuator_as_is(self, time_s: float, armed: bool) -> bool:
+        """Note a SET_ACTUATOR_CONTROL_TARGET at `time_s`; True when it is obeyed with nothing
+        to decide: disarmed (the core ignores it) or armed in OFFBOARD on actuator setpoints
+        (the lockstep control step: no Sample, no Decision). Else actuator_setpoint decides."""
+        self.setpoint_s, self.setpoint_kind = time_s, "actuator"
+        return not armed or (self.mode is Mode.OFFBOARD and isinstance(self.goal, External))
+
     def actuator_setpoint(self, s: Sample) -> tuple[bool, Decision]:
         """Whether a SET_ACTUATOR_CONTROL_TARGET is obeyed now (the core checks arming)."""
-        self.setpoint_s, self.setpoint_kind = s.time_s, "actuator"
         d = Decision()
-        if not s.armed or (self.mode is Mode.OFFBOARD and isinstance(self.goal, External)):
+        if self.actuator_as_is(s.time_s, s.armed):
             return True, d
         if self.mode is Mode.OFFBOARD:  # OFFBOARD on another setpoint kind: switch to actuators
             self._enter(Mode.OFFBOARD, External(), d)
@@ -335,6 +341,13 @@ class FlightModes:
             if d.result == ACCEPTED:
                 return d
         return self._hold(s, Decision())
+
+    def quiet(self, armed: bool) -> bool:
+        """step() decides nothing now whatever the Sample: armed in OFFBOARD on actuator
+        setpoints (External: no loss timer here, the core's runs; no phase to follow). The
+        Onboard skips the Sample and the Decision of such a step (every lockstep step)."""
+        return armed and self.mode is Mode.OFFBOARD and isinstance(self.goal, External) \
+            and self.phase != "landed"
 
     def step(self, s: Sample, reached: bool) -> Decision:
         """After a physics step; `reached` = the autopilot's reference has arrived at its goal."""

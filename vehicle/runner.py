@@ -77,6 +77,7 @@ class VehicleProcess:
         self.streams = {"gcs": StreamScheduler(gcs_rates, now),
                         "offboard": StreamScheduler(API_RATES_HZ, now)}
         self.battery = Battery()
+        self._control_s = cfg.core.control_ms / 1000.0  # the battery's step
 
         self.lockstep = LockstepClock(cfg.resend_s) if cfg.clock == "lockstep" else None
         self.realtime = None if self.lockstep else RealtimeClock(cfg.core.control_ms / 1000.0,
@@ -227,17 +228,19 @@ class VehicleProcess:
         if self.channel is not None:
             events += self.channel.poll(self.core.time_us / 1e6)
             table = self.channel.table
-        self.onboard.before_step()
-        events += self.core.step(table)
-        self.battery.step(self.rotor_thrust_n(), self.cfg.core.control_ms / 1000.0)
-        events += self.onboard.after_step()
+        onboard, core = self.onboard, self.core
+        onboard.before_step()
+        events += core.step(table)
+        self.battery.step(self.rotor_thrust_n(), self._control_s)
+        events += onboard.after_step()
         if events:
             self.statustext(events)
+        now = self.now()
         if self.lockstep is not None:
             self.publish_step()
-            self.lockstep.published(self.core.k, self.now())
-        self.counters.count("steps")
-        self._last_step_s = self.now()
+            self.lockstep.published(core.k, now)
+        self.counters.counts["steps"] += 1
+        self._last_step_s = now
 
     # ---------------------------------------------------------------- lifecycle
     def start_channel(self) -> None:

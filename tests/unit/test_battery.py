@@ -87,3 +87,40 @@ def test_the_per_step_interpolation_is_numpys_to_the_bit():
         ref = np.interp(x, SOC_POINTS, CELL_OCV_V)
         assert np.float64(_interp(x)).tobytes() == np.float64(ref).tobytes()
     check()
+
+
+def _rotor_power_as_written(thrusts, p):
+    """rotor_power_w as it was written before its constants were computed once."""
+    total = 0.0
+    for v in thrusts.tolist():
+        v = 0.0 if v != v else v
+        total += max(v, 0.0) ** 1.5
+    area = math.pi * p.rotor_radius_m ** 2
+    ideal = total / math.sqrt(2.0 * p.air_density_kgpm3 * area)
+    return ideal / (p.figure_of_merit * p.drive_efficiency) + p.avionics_w
+
+
+def test_step_equals_the_public_functions_to_the_bit():
+    """Battery.step (its constants computed once, the calls inlined) gives the bits of the
+    formula as written with the module's functions, also after its params change."""
+    rng = np.random.default_rng(3)
+    b = Battery()
+    ref = dict(consumed_mah=0.0, energy_j=0.0)
+    for k in range(3000):
+        if k == 1500:
+            b.params = BatteryParams(cells=6, rotor_radius_m=0.1, avionics_w=2.0)
+        p = b.params
+        f = rng.uniform(0.0, 9.0, 4)
+        if k % 97 == 0:
+            f[k % 4] = np.nan
+        b.step(f, 0.001)
+        soc = max(0.0, 1.0 - ref["consumed_mah"] / p.capacity_mah)
+        ocv = open_circuit_voltage_v(soc, p)
+        power = _rotor_power_as_written(f, p)
+        assert rotor_power_w(f, p) == power
+        current = pack_current_a(power, ocv, p.internal_resistance_ohm)
+        voltage = ocv - current * p.internal_resistance_ohm
+        ref["consumed_mah"] += current * 0.001 / 3.6
+        ref["energy_j"] += voltage * current * 0.001
+        assert (b.power_w, b.current_a, b.voltage_v) == (power, current, voltage)
+        assert (b.consumed_mah, b.energy_j) == (ref["consumed_mah"], ref["energy_j"])

@@ -306,3 +306,109 @@ def test_offboard_attitude_and_body_rate_setpoints_fly_the_stabiliser():
     assert not f.ob.autopilot.engaged and m.mode is Mode.OFFBOARD  # the cascade is off
     stream(Attitude(hover, body_rates_frd=(0.0, 0.0, 0.4)), 1.0)
     assert f.core.telemetry().attitude[5] == pytest.approx(0.4, abs=0.02)
+
+
+def _modes_state(m: FlightModes) -> tuple:
+    return (m.mode, m.phase, m.goal, m.setpoint_s, m.setpoint_kind, m.offboard_goal,
+            m.speed_mps, m.home_ned, m._landed_s)
+
+
+def _mode_states():
+    """FlightModes in the states a flight reaches (fresh each), with what led there."""
+    def fresh():
+        return FlightModes(_params())
+    out = []
+    m = fresh()
+    out.append(("boot", m))
+    m = fresh()
+    m.arm(GROUND)
+    m.actuator_setpoint(GROUND)
+    out.append(("offboard actuators", m))
+    m = fresh()
+    m.arm(GROUND)
+    m.actuator_setpoint(GROUND)
+    m.offboard_setpoint(GROUND, "local", BRAKE)
+    m.set_mode(Mode.OFFBOARD, GROUND)
+    out.append(("offboard position after actuators", m))
+    m = fresh()
+    m.takeoff(AIR, math.nan)
+    out.append(("takeoff", m))
+    m = fresh()
+    m.rtl(AIR)
+    out.append(("rtl", m))
+    m = fresh()
+    m.land(AIR)
+    out.append(("land", m))
+    m = fresh()
+    m.land(GROUND)
+    out.append(("landed", m))
+    return out
+
+
+@pytest.mark.parametrize("armed", [True, False])
+@pytest.mark.parametrize("on_ground", [True, False])
+def test_quiet_means_step_decides_nothing(armed, on_ground):
+    """Onboard.after_step skips step() when FlightModes.quiet: in every state where it says
+    so, step() returns an empty Decision and changes nothing, whatever the Sample."""
+    seen_quiet = 0
+    for name, m in _mode_states():
+        if not m.quiet(armed):
+            continue
+        seen_quiet += 1
+        for t, reached in ((0.0, False), (50.0, True), (1e6, False)):  # far past the loss time
+            before = _modes_state(m)
+            d = m.step(Sample(t, armed, on_ground, (1.0, 2.0, -3.0), 0.1), reached)
+            assert (d.result, d.goal, d.arm, d.reason, d.texts) == (None, None, None, "", []), name
+            assert _modes_state(m) == before, name
+    assert seen_quiet == (1 if armed else 0)  # armed in OFFBOARD on actuators only
+
+
+def test_actuator_as_is_notes_the_setpoint_as_actuator_setpoint_does():
+    for name, m in _mode_states():
+        for s in (GROUND, AIR, Sample(7.0, armed=False, on_ground=True)):
+            ref = FlightModes(_params())
+            ref.__dict__.update({k: v for k, v in m.__dict__.items()})
+            fast = m.actuator_as_is(s.time_s, s.armed)
+            if fast:  # obeyed, nothing decided: what actuator_setpoint returns there
+                ok, d = ref.actuator_setpoint(s)
+                assert ok and (d.goal, d.arm, d.texts) == (None, None, [])
+                assert _modes_state(ref) == _modes_state(m), name
+            assert (m.setpoint_s, m.setpoint_kind) == (s.time_s, "actuator"), name
+
+
+def _onboard_flight(fast: bool, n_steps: int = 300):
+    """Actuator setpoints to a core as the vehicle's handler gives them: through
+    Onboard.actuator_setpoint (fast) or the Sample + Decision path it shortens."""
+    core = VehicleCore(AF, CoreConfig(), _params())
+    ob = Onboard(AF, core)
+    log = []
+    for k in range(n_steps):
+        if k == 20:
+            log.append(ob.apply(ob.modes.arm(ob.sample())))
+        if k == 150:  # a takeoff: the setpoints are then refused
+            log.append(ob.apply(ob.modes.takeoff(ob.sample(), math.nan)))
+        if fast:
+            obey, texts = ob.actuator_setpoint()
+        else:
+            obey, d = ob.modes.actuator_setpoint(ob.sample())
+            texts = ob.apply(d)
+        log.append((obey, texts, ob.modes.mode))
+        if obey:
+            core.submit_setpoint([0.0, 0.0, 0.0, 0.6])
+        ob.before_step()
+        log.append(core.step(None))
+        if fast:
+            log.append(ob.after_step())
+        else:  # after_step's general path, as it was
+            s = ob.sample()
+            reached = ob.autopilot.engaged and ob.autopilot.reached(
+                core.telemetry(), core.params["NAV_ACC_RAD"])
+            log.append(ob.apply(ob.modes.step(s, reached)))
+    return log, core.plant.x.tobytes(), _modes_state(ob.modes)
+
+
+def test_onboard_fast_paths_fly_as_the_general_path():
+    fast, slow = _onboard_flight(True), _onboard_flight(False)
+    assert fast == slow
+    modes = [e[2] for e in fast[0] if isinstance(e, tuple) and len(e) == 3]
+    assert Mode.OFFBOARD in modes and Mode.TAKEOFF in modes  # both paths were exercised
