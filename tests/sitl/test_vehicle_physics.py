@@ -210,7 +210,10 @@ def test_setpoint_with_wrong_stamp_does_not_advance(peers):
         for stamp in (0, 4000, 123, 80_000):  # stale, stale, odd, future
             ctl.send_to(v.offboard_addr, setpoint_message(stamp, (0, 0, 0, 0)))
         ctl.drain()
-        att = ctl.recv("ATTITUDE", 2.0)  # the re-send of the waiting step
-        assert att.time_boot_ms == 40
+        # the re-sends of the waiting step; the vehicle reads one setpoint per loop pass, so a
+        # re-send can come between two of the four: the second one is surely after them
+        for _ in range(2):
+            att = ctl.recv("ATTITUDE", 2.0)
+            assert att.time_boot_ms == 40
         stats = v.stop()
         assert stats["counters"]["setpoint_stale"] == 4 and stats["steps"] == 10
