@@ -8,18 +8,19 @@ physics (bench_lockstep's settings), the modes alternating flight by flight; the
 every vehicle's steps over the longest flight, the median over the repeats, each mode also as a
 multiple of its own N = 1 and as a ratio to process-per-vehicle at the same N, with the
 vehicle side's CPU per step, resident MB and seconds to all vehicles ready.
-Real time: 1 kHz physics at 1 ms control, N growing while every vehicle flies with 0 overruns
-(the vehicle's real-time clock counts a step more than 0.1 s late) and every daemon succeeds;
-the p99 step-period deviation is printed too. Last, the compiled physics of one vehicle step
+Real time: 1 kHz physics at 1 ms control, N growing while the median of --realtime-repeats
+flights has every daemon ok and 0 overruns (the vehicle's real-time clock counts a step more
+than 0.1 s late); the p99 step-period deviation is printed too. Last, the compiled physics of one vehicle step
 in-process: what a batched compiled step over N plants could save at most.
 
     python benchmarks/bench_fleet.py [--sizes 1,2,4,8] [--duration-s 6] [--repeats 3]
-                                     [--realtime-sizes 1,2,3,4,6,8]
+                                     [--realtime-sizes 1,2,3,4,6,8] [--realtime-repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import socket
 import statistics
@@ -29,6 +30,7 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from quadsto_sitl.cli import build_parser  # noqa: E402
+from quadsto_sitl.errors import ConfigError  # noqa: E402
 from quadsto_sitl.fleet import fly_fleet  # noqa: E402
 
 # how the N vehicles are hosted: the fleet's options for a fleet of n
@@ -37,6 +39,18 @@ MODES = {"per-vehicle": lambda n: (), "one-process": lambda n: ("--one-process",
 
 
 def fleet(n: int, duration_s: float, realtime: bool, gcs_port: int, mode: tuple) -> dict:
+    """One fleet's summary; a fleet that could not start (e.g. a just-freed port taken by
+    another program meanwhile) is a failed flight, said on stderr, not the end of the run."""
+    try:
+        return _fleet(n, duration_s, realtime, gcs_port, mode)
+    except (RuntimeError, ConfigError) as exc:
+        print(f"  (N = {n} {' '.join(mode)}: {str(exc).splitlines()[-1]})", file=sys.stderr)
+        return {"fleet": {"aggregate_steps_per_s": None, "vehicle_cpu_us_per_step": None,
+                          "vehicle_rss_mb": None, "vehicles_ready_s": None, "all_ok": False,
+                          "ok": 0, "overruns": None, "period_dev_p99_us_max": None}}
+
+
+def _fleet(n: int, duration_s: float, realtime: bool, gcs_port: int, mode: tuple) -> dict:
     argv = ["fleet", "--vehicles", str(n), "--duration-s", str(duration_s), "--ports", "free",
             "--gcs-target", f"127.0.0.1:{gcs_port}", "--control-ms", "1",
             "--physics-hz", "1000" if realtime else "4000",
@@ -79,10 +93,12 @@ def lockstep(sizes: list[int], a, port: int) -> None:
         for _ in range(a.repeats):
             for mode, flags in MODES.items():  # alternating: all see the same load
                 f = fleet(n, a.duration_s, False, port, flags(n))["fleet"]
-                for k in keys:
-                    got[mode][k].append(f[k] or 0.0)
+                for k in keys:  # a failed flight counts in "ok", not in the medians
+                    if f[k] is not None:
+                        got[mode][k].append(f[k])
                 ok[mode] = ok[mode] and f["all_ok"]
-        med = {m: {k: statistics.median(v) for k, v in d.items()} for m, d in got.items()}
+        med = {m: {k: statistics.median(v) if v else math.nan for k, v in d.items()}
+               for m, d in got.items()}
         for mode, m in med.items():
             rate = m[keys[0]]
             base.setdefault(mode, rate)
@@ -93,15 +109,20 @@ def lockstep(sizes: list[int], a, port: int) -> None:
 
 
 def realtime(sizes: list[int], a, port: int) -> None:
-    print(f"real time, 1 ms control, 1 kHz physics, {a.duration_s:g} s helix:")
+    print(f"real time, 1 ms control, 1 kHz physics, {a.duration_s:g} s helix, "
+          f"{a.realtime_repeats} flights per N (N holds if the median flight has every daemon ok "
+          f"and 0 overruns):")
     held = {m: 0 for m in MODES}
     for mode, flags in MODES.items():
         for n in sizes:
-            f = fleet(n, a.duration_s, True, port, flags(n))["fleet"]
-            good = f["all_ok"] and f["overruns"] == 0
-            dev = f.get("period_dev_p99_us_max")
-            print(f"  {mode:12s} N = {n}: {f['ok']}/{n} daemons ok, overruns {f['overruns']}, "
-                  f"step period |dev| p99 max {dev if dev is None else round(dev)} us -> "
+            fs = [fleet(n, a.duration_s, True, port, flags(n))["fleet"]
+                  for _ in range(a.realtime_repeats)]
+            bad = [0 if f["all_ok"] and f["overruns"] == 0 else (f["overruns"] or 1) for f in fs]
+            good = statistics.median(bad) == 0
+            devs = [f.get("period_dev_p99_us_max") for f in fs]
+            print(f"  {mode:12s} N = {n}: daemons ok {[f['ok'] for f in fs]}, overruns "
+                  f"{[f['overruns'] for f in fs]}, step period |dev| p99 max "
+                  f"{[d if d is None else round(d) for d in devs]} us -> "
                   f"{'holds' if good else 'does not hold'}; load {os.getloadavg()[0]:.2f}",
                   flush=True)
             if not good:
@@ -118,6 +139,7 @@ def main() -> int:
     ap.add_argument("--duration-s", type=float, default=6.0)
     ap.add_argument("--repeats", type=int, default=3, help="lockstep flights per size and mode")
     ap.add_argument("--realtime-sizes", default="1,2,3,4,6,8", help="real-time N tried, in order")
+    ap.add_argument("--realtime-repeats", type=int, default=3, help="real-time flights per N")
     a = ap.parse_args()
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the GCS: receives, never reads
     sink.bind(("127.0.0.1", 0))

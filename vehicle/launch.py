@@ -34,6 +34,14 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
+def _wait(proc: subprocess.Popen, timeout_s: float) -> int | None:
+    """The exit status within timeout_s, or None."""
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        return None
+
+
 class VehicleHandle:
     """A running vehicle process: its ready info, stdout lines, stderr text; stop() by PID."""
 
@@ -71,7 +79,8 @@ class VehicleHandle:
 
     def wait_ready(self, timeout_s: float) -> dict:
         if not self._ready_evt.wait(timeout_s) or len(self.readies) < self.instances:
-            rc = self.proc.poll()
+            self._reader.join(1.0)  # its stdout closed: the process is exiting, let it finish
+            rc = self.proc.poll() if self._reader.is_alive() else _wait(self.proc, 5.0)
             self.stop()
             why = f"exited with status {rc}" if rc is not None else \
                 f"was not ready within {timeout_s} s"
