@@ -45,6 +45,7 @@ class Link:
         self.counters = counters
         self.tlog = tlog
         self.rx_budget = rx_budget
+        self.stopped_at_setpoint = False  # receive() returned after a setpoint, more may wait
         self.flood_rate = flood_rate
         self._window_s = time.monotonic()
         self._window_n = 0
@@ -147,6 +148,7 @@ class Link:
         messages the vehicle should act on."""
         out: list[mavlink.MAVLink_message] = []
         recvfrom, counts, key = self.sock.recvfrom, self.counters.counts, self._rx_datagrams
+        self.stopped_at_setpoint = False
         for _ in range(self.rx_budget):
             try:
                 data, addr = recvfrom(65535)
@@ -157,6 +159,7 @@ class Link:
             counts[key] += 1
             self._rate_check()
             if self._parse(data, addr, out):
+                self.stopped_at_setpoint = True
                 return out  # a lockstep setpoint: dispatched before reading on, so the step is
                 #             published without a recvfrom that finds nothing (the poll says
                 #             at once if more is waiting)

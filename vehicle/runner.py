@@ -377,15 +377,21 @@ class VehicleProcess:
         return deadline
 
     def on_readable(self, link: Link) -> None:
-        """Handle every datagram waiting on `link` (a lockstep setpoint steps the vehicle)."""
-        for msg in link.receive():
-            try:
-                result = self.dispatch(self, link, msg)
-            except Exception as exc:  # bad input must never stop the vehicle
-                self.counters.note("handler_error",
-                                   f"{msg.get_type()}: {type(exc).__name__}: {exc}")
-                continue
-            self.apply(link, result)
+        """Handle the datagrams waiting on `link`. A setpoint that steps the vehicle ends the
+        read (its step is published at once); one that does not (stale, refused) reads on, so
+        what was already waiting is handled before the loop's timers (re-sends) run."""
+        for _ in range(link.rx_budget):  # bounded: each round reads at least one datagram
+            k = self.core.k
+            for msg in link.receive():
+                try:
+                    result = self.dispatch(self, link, msg)
+                except Exception as exc:  # bad input must never stop the vehicle
+                    self.counters.note("handler_error",
+                                       f"{msg.get_type()}: {type(exc).__name__}: {exc}")
+                    continue
+                self.apply(link, result)
+            if not link.stopped_at_setpoint or self.core.k != k:
+                return
 
     def _loop(self) -> None:
         poller = select.poll()  # registered once: cheaper per pass than select's lists

@@ -210,7 +210,10 @@ def test_setpoint_with_wrong_stamp_does_not_advance(peers):
         for stamp in (0, 4000, 123, 80_000):  # stale, stale, odd, future
             ctl.send_to(v.offboard_addr, setpoint_message(stamp, (0, 0, 0, 0)))
         ctl.drain()
-        att = ctl.recv("ATTITUDE", 2.0)  # the re-send of the waiting step
-        assert att.time_boot_ms == 40
+        # the waiting step (40 ms) twice: its publication may still have been on the way at the
+        # drain, the second is a re-send (every 0.25 s), made after the four were handled
+        first = ctl.recv("ATTITUDE", 2.0)
+        resent = ctl.recv("ATTITUDE", 2.0)
+        assert first.time_boot_ms == resent.time_boot_ms == 40
         stats = v.stop()
         assert stats["counters"]["setpoint_stale"] == 4 and stats["steps"] == 10
