@@ -95,7 +95,7 @@ def _profiled_vehicle(args: list[str], out_path: str, offboard_port: int, gcs_po
     cmd = [sys.executable, "-m", "cProfile", "-o", out_path, "-m", "vehicle.cli",
            "--gcs-bind", "127.0.0.1:0", "--offboard-bind", "127.0.0.1:0",
            "--gcs-target", f"127.0.0.1:{gcs_port}", "--offboard-target", f"127.0.0.1:{offboard_port}",
-           "--no-zenoh", *args]
+           "--no-zenoh", "--clock", "lockstep", *args]  # (launch_vehicle's default clock)
     err = tempfile.NamedTemporaryFile("w", delete=False, prefix="bench-vehicle-", suffix=".err")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
                             text=True, bufsize=1, env={**tree_env(ROOT), "MAVLINK20": "1"})
