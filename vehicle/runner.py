@@ -346,13 +346,16 @@ class VehicleProcess:
         """Do what is due at `now` (step, publish, streams, mission, stats); the next deadline
         (monotonic s), or None when --max-steps / --max-wall-s says the vehicle is done."""
         cfg = self.cfg
-        if self.lockstep is not None:
-            if self.lockstep.must_publish(self.core.k, now):
-                if self.lockstep.published(self.core.k, now):
+        ls = self.lockstep
+        if ls is not None:
+            k = self.core.k
+            if ls.must_publish(k, now):
+                if ls.published(k, now):
                     self.counters.count("resends")
                 self.publish_step()
-            deadline = self.lockstep.next_deadline()
-            self._say_waiting(now)
+            deadline = ls.next_deadline()
+            if now - self._last_step_s >= 1.0:  # (_say_waiting's own test, first: every pass)
+                self._say_waiting(now)
         else:
             if self.realtime.due(now):
                 self.advance()
@@ -366,7 +369,9 @@ class VehicleProcess:
                     link.send(self.build(mid))
                 except Exception as exc:  # a stream must never stop the vehicle
                     self.counters.note("telemetry_error", f"message {mid}: {exc}")
-            deadline = min(deadline, sched.next_deadline())
+            first = sched.next_deadline()
+            if first < deadline:
+                deadline = first
         self._mission_poll(now)
         if now - self._last_stats_s >= 1.0:
             self._last_stats_s = now
