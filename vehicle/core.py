@@ -168,6 +168,7 @@ class VehicleCore:
         self._rng = np.random.default_rng(cfg.noise_seed)
         self._std = cfg.noise_std
         self._noisy = bool(np.any(self._std > 0))
+        self._partial = cfg.sensors == "partial"
         self._noise = np.zeros(12)
         self._telemetry: Telemetry | None = None
         self._scales_key: tuple | None = None
@@ -232,21 +233,28 @@ class VehicleCore:
         # gathered array (_measure_numpy, checked bit for bit in tests/unit/test_vehicle_core.py)
         # at a third of the cost, every control step.
         m = self.plant.measurement_array().tolist()
-        v = [m[0] + 0.0, m[1] * -1.0 + 0.0, frames.wrap_pi(m[2] * -1.0) + 0.0,
-             m[6] + 0.0, m[7] * -1.0 + 0.0, m[8] * -1.0 + 0.0,
-             m[9] + 0.0, m[10] * -1.0 + 0.0, m[11] * -1.0 + 0.0,
-             m[12] + 0.0, m[13] * -1.0 + 0.0, m[14] * -1.0 + 0.0]
-        if self._noisy:
-            v = [a + b for a, b in zip(v, self._noise.tolist())]
-            v[2] = frames.wrap_pi(v[2])
-        if self.cfg.sensors == "partial":
-            v[3] = v[4] = v[5] = v[9] = v[10] = v[11] = math.nan
+        if self._partial and not self._noisy:  # rates and velocities NaN: not computed
+            nan = math.nan
+            v = [m[0] + 0.0, m[1] * -1.0 + 0.0, frames.wrap_pi(m[2] * -1.0) + 0.0, nan, nan, nan,
+                 m[9] + 0.0, m[10] * -1.0 + 0.0, m[11] * -1.0 + 0.0, nan, nan, nan]
+        else:
+            v = [m[0] + 0.0, m[1] * -1.0 + 0.0, frames.wrap_pi(m[2] * -1.0) + 0.0,
+                 m[6] + 0.0, m[7] * -1.0 + 0.0, m[8] * -1.0 + 0.0,
+                 m[9] + 0.0, m[10] * -1.0 + 0.0, m[11] * -1.0 + 0.0,
+                 m[12] + 0.0, m[13] * -1.0 + 0.0, m[14] * -1.0 + 0.0]
+            if self._noisy:
+                v = [a + b for a, b in zip(v, self._noise.tolist())]
+                v[2] = frames.wrap_pi(v[2])
+            if self._partial:
+                v[3] = v[4] = v[5] = v[9] = v[10] = v[11] = math.nan
         q = frames.quaternion_from_euler(v[0], v[1], v[2])
         try:
             f32 = _F32x16.unpack(_F32x16.pack(*v, *q))
         except OverflowError:  # beyond float32: NumPy's cast gives inf
             return self._measure_numpy()
-        return Telemetry(self.time_boot_ms, self.time_us, f32[0:6], f32[6:12], f32[12:16])
+        k = self.k
+        return Telemetry(k * self._control_ms, k * self._control_us, f32[0:6], f32[6:12],
+                         f32[12:16])
 
     def _measure_numpy(self) -> Telemetry:
         """The measurement as NumPy computes it (the reference of _measure)."""
