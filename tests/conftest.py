@@ -12,9 +12,10 @@ in-process run and ``pytest tests/sitl`` the process tests.
 """
 from __future__ import annotations
 
-from pathlib import Path
-
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -32,3 +33,22 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if SITL_DIR in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.sitl)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under pytest-xdist, compile the kernels once before the workers start (warm_kernels)."""
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    script = TESTS_DIR / "warm_kernels.py"
+    procs = {part: subprocess.Popen([sys.executable, str(script), part]) for part in
+             ("engine", "vehicle")}
+    deadline = time.monotonic() + 600.0
+    for part, proc in procs.items():
+        try:
+            code = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            code = proc.wait()
+        if code != 0:
+            print(f"conftest: warming the kernels ({part}) exited {code}; the tests compile "
+                  "them themselves", file=sys.stderr)
