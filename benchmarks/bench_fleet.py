@@ -8,8 +8,8 @@ physics (bench_lockstep's settings), the modes alternating flight by flight; the
 every vehicle's steps over the longest flight, the median over the repeats, each mode also as a
 multiple of its own N = 1 and as a ratio to process-per-vehicle at the same N, with the
 vehicle side's CPU per step, resident MB and seconds to all vehicles ready.
-Real time: 1 kHz physics at 1 ms control, N growing while the median of --realtime-repeats
-flights has every daemon ok and 0 overruns (the vehicle's real-time clock counts a step more
+Real time: 1 kHz physics at 1 ms control, N growing (the hostings alternating flight by
+flight) while the median of --realtime-repeats flights has every daemon ok and 0 overruns (the vehicle's real-time clock counts a step more
 than 0.1 s late); the p99 step-period deviation is printed too. Last, the compiled physics of one vehicle step
 in-process: what a batched compiled step over N plants could save at most.
 
@@ -110,24 +110,31 @@ def lockstep(sizes: list[int], a, port: int) -> None:
 
 def realtime(sizes: list[int], a, port: int) -> None:
     print(f"real time, 1 ms control, 1 kHz physics, {a.duration_s:g} s helix, "
-          f"{a.realtime_repeats} flights per N (N holds if the median flight has every daemon ok "
-          f"and 0 overruns):")
+          f"{a.realtime_repeats} flights per N and hosting, the hostings alternating flight by "
+          f"flight (N holds if the median flight has every daemon ok and 0 overruns):")
     held = {m: 0 for m in MODES}
-    for mode, flags in MODES.items():
-        for n in sizes:
-            fs = [fleet(n, a.duration_s, True, port, flags(n))["fleet"]
-                  for _ in range(a.realtime_repeats)]
-            bad = [0 if f["all_ok"] and f["overruns"] == 0 else (f["overruns"] or 1) for f in fs]
+    alive = list(MODES)  # the hostings that held every N so far
+    for n in sizes:
+        fs: dict[str, list[dict]] = {m: [] for m in alive}
+        for _ in range(a.realtime_repeats):
+            for mode in alive:
+                fs[mode].append(fleet(n, a.duration_s, True, port, MODES[mode](n))["fleet"])
+        for mode in list(alive):
+            bad = [0 if f["all_ok"] and f["overruns"] == 0 else (f["overruns"] or 1)
+                   for f in fs[mode]]
             good = statistics.median(bad) == 0
-            devs = [f.get("period_dev_p99_us_max") for f in fs]
-            print(f"  {mode:12s} N = {n}: daemons ok {[f['ok'] for f in fs]}, overruns "
-                  f"{[f['overruns'] for f in fs]}, step period |dev| p99 max "
+            devs = [f.get("period_dev_p99_us_max") for f in fs[mode]]
+            print(f"  N = {n} {mode:12s}: daemons ok {[f['ok'] for f in fs[mode]]}, overruns "
+                  f"{[f['overruns'] for f in fs[mode]]}, step period |dev| p99 max "
                   f"{[d if d is None else round(d) for d in devs]} us -> "
                   f"{'holds' if good else 'does not hold'}; load {os.getloadavg()[0]:.2f}",
                   flush=True)
-            if not good:
-                break
-            held[mode] = n
+            if good:
+                held[mode] = n
+            else:
+                alive.remove(mode)
+        if not alive:
+            break
     for mode, n in held.items():
         more = " (or more: not tried)" if n == sizes[-1] else ""
         print(f"largest N holding real time, {mode}: {n}{more}")

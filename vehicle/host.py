@@ -3,13 +3,14 @@
 Each hosted vehicle is a whole VehicleProcess (its two MAVLink links, core, clock, streams,
 Zenoh channel, stats) with the addressing of its PX4 instance, so clients and daemons see no
 difference from N processes. The loop is the vehicle's own, over all of them: each pass runs
-every vehicle's ``loop_pass`` (what is due now, the next deadline), then one ``select`` waits
-on every socket until the earliest deadline, and each readable socket goes to its vehicle's
-``on_readable``. Lockstep: a vehicle steps when its own controller's setpoint arrives, as
-alone. Real time: every clock starts at the same instant (one schedule for all) and a pass
-steps every vehicle that is due. A vehicle's pass runs when it would alone (its input, its
-deadline, MAX_POLL_S since its last), so a datagram costs one vehicle's pass, not N. A vehicle that reaches --max-steps/--max-wall-s is closed (its
-stats line) while the others fly on; SIGTERM/SIGINT stops and closes them all.
+``loop_pass`` (what is due now, the next deadline) of every vehicle that would run one alone
+(after its own input, at its own deadline, MAX_POLL_S after its last: a datagram costs one
+vehicle's pass, not N), then one ``select`` waits on every socket until the earliest deadline,
+and each readable socket goes to its vehicle's ``on_readable``. Lockstep: a vehicle steps when
+its own controller's setpoint arrives, as alone. Real time: every clock starts at the same
+instant (one schedule for all) and a pass steps every vehicle that is due. A vehicle that
+reaches --max-steps/--max-wall-s is closed (its stats line) while the others fly on;
+SIGTERM/SIGINT stops and closes them all.
 """
 
 from __future__ import annotations
