@@ -12,6 +12,7 @@ in-process run and ``pytest tests/sitl`` the process tests.
 """
 from __future__ import annotations
 
+import compileall
 import subprocess
 import sys
 import time
@@ -36,8 +37,15 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Under pytest-xdist, compile the kernels once before the workers start (warm_kernels)."""
-    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+    """Byte-compile the packages once (the tests start hundreds of Python processes, and
+    PYTHONDONTWRITEBYTECODE, where it is set, would have each compile our sources again);
+    under pytest-xdist also compile the kernels once before the workers start (warm_kernels)."""
+    if hasattr(config, "workerinput"):
+        return
+    for package in ("quadsto_sitl", "vehicle", "gcs_tools"):
+        if (TESTS_DIR.parent / package).is_dir():
+            compileall.compile_dir(str(TESTS_DIR.parent / package), quiet=1)
+    if not getattr(config.option, "numprocesses", None):
         return
     script = TESTS_DIR / "warm_kernels.py"
     procs = {part: subprocess.Popen([sys.executable, str(script), part]) for part in
