@@ -1,6 +1,7 @@
 """The vehicle process's loop: two MAVLink links, the core, the clock, the disturbance hook.
 
-One thread, one ``select`` over both sockets. Lockstep: publish step k (ATTITUDE +
+One thread waiting on both sockets (lockstep: a registered ``poll``; real time: ``select``,
+whose timeout is exact to the microsecond). Lockstep: publish step k (ATTITUDE +
 LOCAL_POSITION_NED on the offboard link), handle input until a handler's Result says the step
 may advance (the setpoint stamped k), step, publish k+1 at once; re-send step k every
 ``resend_s`` while waiting.

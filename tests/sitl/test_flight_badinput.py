@@ -93,16 +93,21 @@ def test_nan_setpoints_rejected_whole_and_ignored_types_announced_once_a_second(
             mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         gcs.drain()
         t_end = time.monotonic() + 2.6
+        sent = 0
         while time.monotonic() < t_end:  # valid ones at 20 Hz in AUTO.LOITER: ignored
             ctl.send_to(v.offboard_addr, _local(1.0, 0.0, -3.0))
             ctl.send_to(v.offboard_addr, _local(1.0, 0.0, -3.0, mask=0b110111111111))
+            sent += 2
             time.sleep(0.05)
         gcs.collect(0.3)
         texts = _texts([m for m in gcs.received if m.get_type() == "STATUSTEXT"])
         ignored = {t for t in texts if t.startswith("Setpoint ignored: SET_POSITION_TARGET_LOCAL")}
         stats = v.stop()
     c = stats["counters"]
-    assert c["setpoint_nonfinite"] == 10 and c["setpoint_SET_POSITION_TARGET_LOCAL_NED"] >= 40
+    # every setpoint of a usable type_mask counted, one per pair (loopback loses none); how many
+    # pairs went out depends on the test's own scheduling on a loaded machine
+    assert c["setpoint_nonfinite"] == 10 and sent >= 20
+    assert c["setpoint_SET_POSITION_TARGET_LOCAL_NED"] == sent // 2
     assert any("not OFFBOARD" in t for t in ignored) and any("type_mask" in t for t in ignored)
     said = [m for m in texts if m.startswith("Setpoint ignored")]
     assert 4 <= len(said) <= 2 * 3, said  # two reasons, each about once a second for 2.6 s
