@@ -95,7 +95,9 @@ def test_vehicle_restarted_in_flight_with_exit_option_is_exit_3():
 
 def test_vehicle_disarmed_in_flight_by_someone_else_is_counted_and_rearmed():
     """A GCS disarms the flying vehicle (same clock, no reboot): counted apart, re-armed."""
-    with Peer() as gcs, launch_offboard("--json", "--duration-s", "10",
+    # 30 s of trajectory: lockstep runs ~10x real time now, and a 10 s flight could end while
+    # the test process waited its turn, before the disarm reached the vehicle
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", "30",
                                         "--trajectory", "hover") as d:
         with launch_vehicle(*VEHICLE, gcs_target=gcs.port, offboard_target=d.port) as v:
             assert gcs.recv("HEARTBEAT", 60, _autopilot_hb(True)) is not None, "never armed"
@@ -112,7 +114,7 @@ def test_vehicle_disarmed_in_flight_by_someone_else_is_counted_and_rearmed():
     assert "vehicle disarmed in flight" in err and "re-armed" in err
     assert doc["vehicle_disarmed_in_flight"] == 1 and doc["vehicle_restarts"] == 0
     assert doc["segments"][0]["ended_by"] == "vehicle disarmed"
-    assert doc["steps"] == 10000 and doc["start_ms"] > doc["segments"][0]["last_ms"]
+    assert doc["steps"] == 30000 and doc["start_ms"] > doc["segments"][0]["last_ms"]
     assert doc["setpoints_sent"] == doc["telemetry_received"]
     assert doc["position_rms_m"] < 0.05  # flew the hover again from where it fell
     assert stats["armed"] and stats["failsafe"] is None
