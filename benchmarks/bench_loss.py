@@ -37,8 +37,11 @@ from vehicle.launch import Peer, launch_vehicle  # noqa: E402
 def lossy_flight(loss: float, *, seed: int = 1, duration_s: float = 10.0, delay_s: float = 0.0,
                  jitter_s: float = 0.0, control_ms: int = 4) -> dict:
     """One real-time flight through UdpProxy(loss, delay); returns its figures (see module)."""
+    # --param-timeout-s 15: the flight measures tracking under loss; at 30 % loss each way the
+    # parameter phase can outlast the default 5 s when the machine is loaded (seen in CI runs)
     with Peer() as gcs, launch_offboard("--json", "--duration-s", f"{duration_s:g}",
-                                        "--telemetry-timeout-s", "2") as d:
+                                        "--telemetry-timeout-s", "2",
+                                        "--param-timeout-s", "15") as d:
         with UdpProxy(("127.0.0.1", d.port), loss=loss, delay_s=delay_s, jitter_s=jitter_s,
                       seed=seed) as proxy, launch_vehicle(
                 "--clock", "realtime", "--control-ms", str(control_ms), "--sensors", "partial",
