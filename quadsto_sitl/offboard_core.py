@@ -276,3 +276,11 @@ class OffboardCore:
                 "rejected": {"nonfinite": c.rejected_nonfinite, "absurd": c.rejected_absurd,
                              "stale": c.rejected_stale, "no_velocity": c.rejected_no_velocity},
                 "resyncs": c.resyncs, "duplicates": c.duplicates, "start_ms": self.start_ms}
+
+
+def warm_up(airframe: Airframe, trajectory: Trajectory, cascade: CascadeConfig) -> None:
+    """Load (or compile) the kernels an OffboardCore runs, on a scratch core: two samples."""
+    core = OffboardCore(airframe, trajectory, cascade, ActuationScales.from_airframe(airframe), 1.0)
+    core.start()
+    core.process(0, (0.0,) * 6, (0.0,) * 6)
+    core.process(1, (0.0,) * 6, (0.0,) * 6)

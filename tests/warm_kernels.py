@@ -26,19 +26,14 @@ def engine() -> None:
 
 def vehicle() -> None:
     """The vehicle's plant, telemetry and onboard autopilot, and the daemon's OffboardCore."""
-    from quadsto_sitl.actuation import ActuationScales
     from quadsto_sitl.cascade import CascadeConfig
-    from quadsto_sitl.offboard_core import OffboardCore
+    from quadsto_sitl.offboard_core import warm_up
     from quadsto_sitl.params import Airframe
     from quadsto_sitl.trajectories import helix
     from vehicle.config import VehicleConfig
     from vehicle.runner import VehicleProcess
     VehicleProcess._warm_up(Airframe(), VehicleConfig())
-    core = OffboardCore(Airframe(), helix(), CascadeConfig(), ActuationScales.from_airframe(Airframe()),
-                        1.0)
-    core.start()
-    core.process(0, (0.0,) * 6, (0.0,) * 6)
-    core.process(1, (0.0,) * 6, (0.0,) * 6)
+    warm_up(Airframe(), helix(), CascadeConfig())
 
 
 PARTS = {"engine": engine, "vehicle": vehicle}

@@ -7,6 +7,8 @@ may advance (the setpoint stamped k), step, publish k+1 at once; re-send step k 
 ``resend_s`` while waiting.
 Real time: step when the clock says so, with the latest setpoint. Both: HEARTBEAT and the other
 streams by wall clock from each link's StreamScheduler; STATUSTEXT on both links.
+(About 450 lines: the process shell's lifecycle, loop pass and Result application stay
+together; the decisions live in core, modes, handlers, mission and the clocks.)
 """
 
 from __future__ import annotations

@@ -17,7 +17,6 @@ import struct
 import sys
 import time
 
-from ..actuation import ActuationScales
 from ..mavwire.dialect import MsgId, mavlink
 from ..mavwire.fastpack import SET_ACTUATOR_CONTROL_TARGET, FramePacker
 from ..mavwire.fastpath import ID_ATTITUDE, ID_LPOS, decode_telemetry
@@ -28,7 +27,7 @@ from ..params import ConfigError
 from ..trajectories import by_name
 from . import events as ev
 from .config import DaemonConfig, add_parser, load_config
-from ..offboard_core import OffboardCore
+from ..offboard_core import warm_up as warm_core
 from .runlog import RunLog
 from .supervisor import FLYING, OffboardSupervisor
 
@@ -275,11 +274,7 @@ def _set_receive_timeout(sock: socket.socket, timeout_s: float) -> bool:
 def warm_up(cfg: DaemonConfig) -> None:
     """Load/compile the kernels before talking to the vehicle (no first-step stall)."""
     airframe, cascade = load_config(cfg)
-    core = OffboardCore(airframe, by_name(cfg.trajectory), cascade,
-                        ActuationScales.from_airframe(airframe), 1.0)
-    core.start()
-    core.process(0, (0.0,) * 6, (0.0,) * 6)
-    core.process(1, (0.0,) * 6, (0.0,) * 6)
+    warm_core(airframe, by_name(cfg.trajectory), cascade)
 
 
 def add_offboard_parser(subparsers) -> None:
