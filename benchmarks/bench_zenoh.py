@@ -1,32 +1,43 @@
-"""Disturbance latency: a tool's Zenoh put -> the physics step at which the disturbance acts.
+"""Disturbance latency: what the vehicle adds over bare Zenoh, put -> callback -> acting step.
 
 Starts a real `quadsto-vehicle` in real-time mode, 1 ms control steps, 1 kHz physics, on free
-loopback ports, disarmed on the ground. Each trial, once the vehicle is at rest, puts (client
-session, congestion control BLOCK) a 5 ms, 30 N upward world-force pulse with no start_s ("at
-the next step") and timestamps, on the same monotonic clock:
+loopback ports, disarmed on the ground, and next to it a bare Zenoh subscriber in another
+process: a Python session with the vehicle channel's config (peer, listening on its own tcp
+loopback endpoint, multicast scouting off: ``vehicle.zenoh_channel.make_config``) whose callback
+only reads the clock. Two DisturbClient sessions in this process (client mode, as
+`quadsto-gcs disturb`) put the same document to each, interleaved trial by trial (the order
+alternates). The document is a 5 ms, 30 N upward world-force pulse with no start_s ("at the
+next step"); a vehicle trial waits until the vehicle is at rest again. Each put then waits a
+random 0-2 ms (--seed), so puts land at every phase of the vehicle's 1 ms step cycle.
 
-* acts: the first LOCAL_POSITION_NED (offboard link, one per step) whose vz shows the push,
-  i.e. the telemetry of the step the force acted in. An upper bound of put -> step, since it
-  includes the vehicle -> benchmark UDP hop (~0.1 ms on loopback);
-* applied event: the vehicle's "applied" event for that put, back over Zenoh.
+Every timestamp is ``time.monotonic()``, i.e. CLOCK_MONOTONIC, which on Linux is one clock for
+the whole system: a time read in the vehicle or in the bare subscriber can be subtracted from
+the put time read here. The bare subscriber sends its callback time back in a UDP datagram;
+the vehicle's "accepted" event carries the time its callback began (recv_mono_s) and the time
+the document was validated and queued for the step loop (mono_s); its "applied" event the time
+of the poll at the start of the step the force acts in. Printed, p50 / p99:
 
-The vehicle's events carry its monotonic clock (same host, same clock), which splits the path
-into Zenoh in (put -> callback), waiting for the next step (callback -> poll) and the step plus
-the telemetry hop (poll -> telemetry received).
+* bare cross-process put -> callback (the baseline), and the old in-process one (two sessions
+  in this process) for reference;
+* vehicle put -> its callback, and the difference to the bare one (the vehicle process's own
+  cost before its callback runs: its step loop holding the GIL, its threads);
+* callback -> queued (decode, validation, table build, hand-over to the loop);
+* callback -> the acting step's poll: the hand-over plus the wait for the next step boundary,
+  which at 1 ms real-time steps is uniform in [0, 1 ms) whatever the vehicle does (the step
+  that is then integrated starts at the sim time of the previous boundary, so in sim time the
+  force acts from before its arrival);
+* put -> acting step, and minus the bare baseline: the total the vehicle adds over bare Zenoh;
+* put -> telemetry of the acting step (LOCAL_POSITION_NED whose vz shows the push, an upper
+  bound with the vehicle -> benchmark UDP hop); the step is checked against time_boot_ms.
 
-The step reported by the event (sim time) is checked against the telemetry's time_boot_ms.
-What the vehicle adds over Zenoh is printed per trial (its callback -> the acting step's
-telemetry: the wait for the next step, the step, the UDP hop) and as the end-to-end
-percentiles minus the bare baseline's.
-Prints p50 / p99 / max in ms and the vehicle's own step-period jitter, next to a baseline
-measured in the same run: a bare Zenoh put -> subscriber callback between two sessions (what
-the machine's scheduling allows; on a loaded 2-core machine its p99 alone reaches milliseconds).
+--repeats R runs it R times (a fresh vehicle and subscriber each) and prints the medians over
+the repeats next to each run's figures and its load average.
 
 With --flood N, a separate process then puts N documents as fast as it can while the
 benchmark records the vehicle's step telemetry: inter-arrival p50/p99/max and skipped steps
 during the flood vs an equally long calm window, plus the vehicle's rejection counters.
 
-    python benchmarks/bench_zenoh.py [--trials 200] [--flood 5000] [--json]
+    python benchmarks/bench_zenoh.py [--trials 200] [--repeats 3] [--flood 5000] [--json]
 """
 
 from __future__ import annotations
@@ -36,6 +47,7 @@ import json
 import os
 import select
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -122,6 +134,72 @@ def zenoh_baseline(samples: int = 300) -> dict:
     return percentiles([v * 1e3 for v in lat[10:]])
 
 
+BARE_SUBSCRIBER = r"""
+import socket, struct, sys, time, zenoh
+from vehicle.zenoh_channel import keys, make_config
+endpoint, name, port = sys.argv[1], sys.argv[2], int(sys.argv[3])
+sys.setswitchinterval(0.0005)  # as the vehicle's channel sets it
+out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def on_put(sample):
+    t = time.monotonic()  # first, as the vehicle's callback
+    att = sample.attachment
+    out.sendto(struct.pack("<d", t) + (att.to_bytes() if att is not None else b""),
+               ("127.0.0.1", port))
+s = zenoh.open(make_config(listen=[endpoint]))
+sub = s.declare_subscriber(keys(name)["disturbance"], on_put)
+token = s.liveliness().declare_token(keys(name)["alive"])
+print("ready", flush=True)
+sys.stdin.read()  # until the benchmark closes our stdin
+token.undeclare(); sub.undeclare(); s.close()
+"""
+
+
+class BareSubscriber:
+    """The bare cross-process baseline: a subscriber process and a client session to it."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        port = free_tcp_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", BARE_SUBSCRIBER, f"tcp/127.0.0.1:{port}", "bare",
+             str(self.sock.getsockname()[1])], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            text=True)
+        self.client = None
+        if self.proc.stdout.readline().strip() != "ready":
+            self.close()
+            raise SystemExit("bare subscriber did not start")
+        self.client = DisturbClient("bare", connect=f"tcp/127.0.0.1:{port}").open()
+        if not self.client.wait_alive(20.0):
+            self.close()
+            raise SystemExit("bare subscriber not reachable over Zenoh")
+
+    def trial(self, payload: bytes, phase_s: float, timeout_s: float = 2.0) -> float | None:
+        """One put -> the subscriber's callback, ms (None if it never answered)."""
+        time.sleep(phase_s)
+        t_put = time.monotonic()
+        corr = self.client.put(payload)
+        end = t_put + timeout_s
+        while (left := end - time.monotonic()) > 0:
+            if not select.select([self.sock], [], [], left)[0]:
+                break
+            data = self.sock.recv(4096)
+            if data[8:].decode() == corr:
+                return (struct.unpack("<d", data[:8])[0] - t_put) * 1e3
+        return None
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=10)
+        except (subprocess.TimeoutExpired, OSError):
+            self.proc.kill()
+            self.proc.wait()
+        self.sock.close()
+
+
 FLOODER = r"""
 import json, sys, time, zenoh
 from vehicle.zenoh_channel import make_config
@@ -181,16 +259,54 @@ def percentiles(ms: list[float]) -> dict:
             "mean_ms": float(a.mean())}
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials", type=int, default=200)
-    ap.add_argument("--flood", type=int, default=0, metavar="N",
-                    help="then flood the vehicle with N puts from another process")
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args()
-    sys.setswitchinterval(0.0005)  # the reader thread timestamps promptly despite Zenoh's threads
+PARTS = ("put -> vehicle callback", "callback -> queued (decode, validate, hand-over)",
+         "callback -> acting step's poll", "put -> acting step's poll",
+         "put -> acting step's telemetry", "put -> 'applied' event back")
 
-    baseline = zenoh_baseline()
+
+def vehicle_trial(client: DisturbClient, tel: Telemetry, payload: bytes,
+                  phase_s: float) -> tuple:
+    """One put to the vehicle: ({part: ms}, step mismatch) or (None, None) if it missed.
+
+    The put waits `phase_s` after the rest check: this thread wakes just after the telemetry
+    reader (so just after one of the vehicle's steps), and without a random phase every put
+    would land at the same point of the vehicle's 1 ms cycle."""
+    deadline = time.monotonic() + 5.0
+    while tel.rest_count < 100 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with tel.lock:
+        tel.hit = None
+        tel.watch_after = time.monotonic()
+    time.sleep(phase_s)
+    t_put = time.monotonic()
+    corr = client.put(payload)
+    ev, acc, t_ev = None, None, None
+    end = time.monotonic() + 5.0
+    while ev is None and time.monotonic() < end:
+        e = client.next_event(end - time.monotonic())
+        if e is None or e.get("id") != corr:
+            continue
+        if e["event"] == "accepted":
+            acc = e
+        elif e["event"] in ("applied", "superseded", "rejected"):
+            ev, t_ev = e, time.monotonic()
+    deadline = time.monotonic() + 2.0
+    while tel.hit is None and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    hit = tel.hit
+    if ev is None or hit is None or acc is None or ev["event"] != "applied":
+        return None, None
+    ms = [(acc["recv_mono_s"] - t_put), (acc["mono_s"] - acc["recv_mono_s"]),
+          (ev["mono_s"] - acc["recv_mono_s"]), (ev["mono_s"] - t_put), (hit[0] - t_put),
+          (t_ev - t_put)]
+    # the telemetry of step k+1 shows a force applied during step k -> k+1
+    return dict(zip(PARTS, (v * 1e3 for v in ms))), \
+        hit[1] != int(round(ev["sim_time_s"] * 1000)) + 1
+
+
+def run_once(args) -> dict:
+    """One vehicle, one bare subscriber, args.trials interleaved trials of each."""
+    inproc = zenoh_baseline()
     load = os.getloadavg()
     off = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     off.bind(("127.0.0.1", 0))
@@ -206,11 +322,10 @@ def main() -> int:
            "--zenoh-endpoint", f"tcp/127.0.0.1:{zport}", "--vehicle-name", name]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     tel = Telemetry(off)
-    client = None
-    acts, events, added, mismatched, missed = [], [], [], 0, 0
-    parts: dict[str, list] = {"put -> vehicle callback (Zenoh in)": [],
-                              "callback -> poll at the next step": [],
-                              "poll -> telemetry of that step received": []}
+    client = bare = None
+    parts: dict[str, list] = {k: [] for k in PARTS}
+    bare_ms: list[float] = []
+    mismatched = missed = bare_missed = 0
     flood = None
     vehicle_stats = {}
     try:
@@ -219,53 +334,35 @@ def main() -> int:
         client = DisturbClient(name, connect=f"tcp/127.0.0.1:{zport}").open()
         if not client.wait_alive(20.0):
             raise SystemExit("vehicle not reachable over Zenoh")
+        bare = BareSubscriber()
         payload = json.dumps(PULSE).encode()
+        rng = np.random.default_rng(args.seed)
         for trial in range(args.trials + 5):  # 5 warm-up trials, not counted
-            deadline = time.monotonic() + 5.0
-            while tel.rest_count < 100 and time.monotonic() < deadline:
-                time.sleep(0.01)
-            with tel.lock:
-                tel.hit = None
-                tel.watch_after = time.monotonic()
-            t_put = time.monotonic()
-            corr = client.put(payload)
-            ev, acc, t_ev = None, None, None
-            end = time.monotonic() + 5.0
-            while ev is None and time.monotonic() < end:
-                e = client.next_event(end - time.monotonic())
-                if e is None or e.get("id") != corr:
-                    continue
-                if e["event"] == "accepted":
-                    acc = e
-                elif e["event"] in ("applied", "superseded", "rejected"):
-                    ev, t_ev = e, time.monotonic()
-            deadline = time.monotonic() + 2.0
-            while tel.hit is None and time.monotonic() < deadline:
-                time.sleep(0.0005)
-            hit = tel.hit
+            first_bare = trial % 2 == 0
+            phase_bare_s, phase_vehicle_s = rng.uniform(0.0, 0.002, 2)
+            b = bare.trial(payload, phase_bare_s) if first_bare else None
+            got, mismatch = vehicle_trial(client, tel, payload, phase_vehicle_s)
+            if not first_bare:
+                b = bare.trial(payload, phase_bare_s)
             if trial < 5:
                 continue
-            if ev is None or hit is None or acc is None or ev["event"] != "applied":
+            if b is None:
+                bare_missed += 1
+            else:
+                bare_ms.append(b)
+            if got is None:
                 missed += 1
                 continue
-            events.append((t_ev - t_put) * 1e3)
-            # the same monotonic clock on one host: split the path at the vehicle's events
-            parts["put -> vehicle callback (Zenoh in)"].append((acc["mono_s"] - t_put) * 1e3)
-            parts["callback -> poll at the next step"].append(
-                (ev["mono_s"] - acc["mono_s"]) * 1e3)
-            parts["poll -> telemetry of that step received"].append(
-                (hit[0] - ev["mono_s"]) * 1e3)
-            acts.append((hit[0] - t_put) * 1e3)
-            added.append((hit[0] - acc["mono_s"]) * 1e3)
-            # the telemetry of step k+1 shows a force applied during step k -> k+1
-            if hit[1] != int(round(ev["sim_time_s"] * 1000)) + 1:
-                mismatched += 1
+            for k, v in got.items():
+                parts[k].append(v)
+            mismatched += bool(mismatch)
         if args.flood:
             flood = flood_phase(tel, zport, name, args.flood)
     finally:
         tel.stop = True
-        if client is not None:
-            client.close()
+        for c in (bare, client):
+            if c is not None:
+                c.close()
         proc.terminate()
         try:
             out, _ = proc.communicate(timeout=10)
@@ -278,59 +375,89 @@ def main() -> int:
             proc.wait()
         off.close()
         gcs.close()
-    result = {"benchmark": "zenoh put -> acting step, real time, 1 kHz",
-              "put_to_acting_step_telemetry": percentiles(acts) if acts else None,
-              "put_to_applied_event": percentiles(events) if events else None,
-              "missed": missed, "step_mismatch": mismatched,
-              "breakdown": {k: percentiles(v) for k, v in parts.items() if v},
-              "zenoh_baseline_put_to_callback": baseline, "loadavg_at_start": load,
-              "vehicle_added_after_callback": percentiles(added) if added else None,
-              "flood": flood,
-              "vehicle_step_jitter": vehicle_stats.get("realtime"),
-              "vehicle_zenoh_counters": vehicle_stats.get("zenoh")}
+    return {"trials": args.trials, "missed": missed, "bare_missed": bare_missed,
+            "step_mismatch": mismatched, "loadavg_at_start": load,
+            "loadavg_at_end": os.getloadavg(),
+            "bare_cross_process_put_to_callback": percentiles(bare_ms) if bare_ms else None,
+            "bare_in_process_put_to_callback": inproc,
+            "vehicle": {k: percentiles(v) for k, v in parts.items() if v},
+            "flood": flood, "vehicle_step_jitter": vehicle_stats.get("realtime"),
+            "vehicle_zenoh_counters": vehicle_stats.get("zenoh")}
+
+
+def figures(r: dict) -> dict:
+    """The headline figures of one run (ms), flat, so repeats can be reduced to medians."""
+    f = {}
+    b, v = r["bare_cross_process_put_to_callback"], r["vehicle"]
+    rows = [("bare cross-process put -> callback", b),
+            ("bare in-process put -> callback", r["bare_in_process_put_to_callback"])]
+    rows += [(k, v.get(k)) for k in PARTS]
+    for label, p in rows:
+        if p:
+            f[label] = (p["p50_ms"], p["p99_ms"])
+    if b and PARTS[0] in v:
+        f["vehicle callback - bare callback"] = (
+            v[PARTS[0]]["p50_ms"] - b["p50_ms"], v[PARTS[0]]["p99_ms"] - b["p99_ms"])
+    if b and PARTS[3] in v:
+        f["total the vehicle adds (acting step - bare)"] = (
+            v[PARTS[3]]["p50_ms"] - b["p50_ms"], v[PARTS[3]]["p99_ms"] - b["p99_ms"])
+    return f
+
+
+def print_run(r: dict, label: str) -> None:
+    la, lb = r["loadavg_at_start"][0], r["loadavg_at_end"][0]
+    print(f"{label}: {r['trials']} trials, missed {r['missed']} (bare {r['bare_missed']}), "
+          f"step mismatch {r['step_mismatch']}, load avg {la:.2f} -> {lb:.2f} on "
+          f"{os.cpu_count()} cores")
+    for k, (p50, p99) in figures(r).items():
+        sign = "+" if k.startswith(("vehicle callback -", "total")) else ""
+        print(f"  {k:<46} p50 {p50:{sign}7.3f} ms  p99 {p99:{sign}7.3f} ms")
+    flood = r["flood"]
+    if flood:
+        for w in ("during_flood", "calm_after"):
+            f = flood[w]
+            print(f"  {w:>12}: {f['samples']} steps, inter-arrival p50 "
+                  f"{f.get('interarrival_p50_ms', 0):.3f} p99 "
+                  f"{f.get('interarrival_p99_ms', 0):.3f} max "
+                  f"{f.get('interarrival_max_ms', 0):.3f} ms, skipped "
+                  f"{f.get('skipped_steps', 0)}")
+        print(f"  flood: {flood['puts']} puts of {flood['flooder']['bytes']} B in "
+              f"{flood['flooder']['flood_s']:.3f} s; vehicle counters "
+              f"{r['vehicle_zenoh_counters']}")
+    j = r["vehicle_step_jitter"] or {}
+    if "period_p50_us" in j:
+        print(f"  vehicle step period: p50 {j['period_p50_us']:.0f} us  "
+              f"p99 {j['period_p99_us']:.0f} us  overruns {j['overruns']}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=1, help="runs, each with a fresh vehicle")
+    ap.add_argument("--flood", type=int, default=0, metavar="N",
+                    help="then flood the vehicle with N puts from another process")
+    ap.add_argument("--seed", type=int, default=14, help="of the random put phases")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    sys.setswitchinterval(0.0005)  # the reader thread timestamps promptly despite Zenoh's threads
+    runs = []
+    for i in range(args.repeats):
+        runs.append(run_once(args))
+        if not args.json:
+            print_run(runs[-1], f"run {i + 1}/{args.repeats}")
+    each = [figures(r) for r in runs]
+    medians = {k: [float(np.median([f[k][j] for f in each if k in f])) for j in (0, 1)]
+               for k in each[0]}
     if args.json:
-        print(json.dumps(result))
-    else:
-        a, e = result["put_to_acting_step_telemetry"], result["put_to_applied_event"]
-        print(f"trials {args.trials}: missed {missed}, step mismatch {mismatched}")
-        if a:
-            print(f"put -> telemetry of the acting step: p50 {a['p50_ms']:.3f} ms  "
-                  f"p99 {a['p99_ms']:.3f} ms  max {a['max_ms']:.3f} ms")
-        if e:
-            print(f"put -> 'applied' event back:        p50 {e['p50_ms']:.3f} ms  "
-                  f"p99 {e['p99_ms']:.3f} ms  max {e['max_ms']:.3f} ms")
-        for k, v in result["breakdown"].items():
-            print(f"  {k:<42} p50 {v['p50_ms']:.3f} ms  p99 {v['p99_ms']:.3f} ms")
-        b = result["zenoh_baseline_put_to_callback"]
-        print(f"baseline bare Zenoh put -> callback: p50 {b['p50_ms']:.3f} ms  "
-              f"p99 {b['p99_ms']:.3f} ms  max {b['max_ms']:.3f} ms  (load avg "
-              f"{load[0]:.2f} on {os.cpu_count()} cores)")
-        w = result["breakdown"].get("callback -> poll at the next step")
-        if w:
-            print(f"the vehicle adds over bare Zenoh (its callback -> the physics step the "
-                  f"force acts in): p50 {w['p50_ms']:.3f} ms  p99 {w['p99_ms']:.3f} ms; the wait "
-                  f"for the next step boundary alone is uniform in [0, 1 ms) at 1 ms steps")
-        d = result["vehicle_added_after_callback"]
-        if a and d:
-            print(f"with the telemetry hop that shows it: per trial (its callback -> the "
-                  f"acting step's telemetry) p50 {d['p50_ms']:.3f} ms  p99 {d['p99_ms']:.3f} ms; "
-                  f"end to end minus the baseline: p50 {a['p50_ms'] - b['p50_ms']:+.3f} ms  "
-                  f"p99 {a['p99_ms'] - b['p99_ms']:+.3f} ms")
-        if flood:
-            for w in ("during_flood", "calm_after"):
-                f = flood[w]
-                print(f"{w:>12}: {f['samples']} steps, inter-arrival p50 "
-                      f"{f.get('interarrival_p50_ms', 0):.3f} p99 "
-                      f"{f.get('interarrival_p99_ms', 0):.3f} max "
-                      f"{f.get('interarrival_max_ms', 0):.3f} ms, skipped "
-                      f"{f.get('skipped_steps', 0)}")
-            print(f"flood: {flood['puts']} puts of {flood['flooder']['bytes']} B in "
-                  f"{flood['flooder']['flood_s']:.3f} s; vehicle counters "
-                  f"{result['vehicle_zenoh_counters']}")
-        j = result["vehicle_step_jitter"] or {}
-        if "period_p50_us" in j:
-            print(f"vehicle step period: p50 {j['period_p50_us']:.0f} us  "
-                  f"p99 {j['period_p99_us']:.0f} us  overruns {j['overruns']}")
+        print(json.dumps({"benchmark": "zenoh put -> callback -> acting step, real time, 1 kHz",
+                          "runs": runs, "medians_ms_p50_p99": medians}))
+        return 0
+    if args.repeats > 1:
+        loads = ", ".join(f"{r['loadavg_at_start'][0]:.2f}" for r in runs)
+        print(f"medians over {args.repeats} runs (load avg at their starts {loads}):")
+        for k, (p50, p99) in medians.items():
+            sign = "+" if k.startswith(("vehicle callback -", "total")) else ""
+            print(f"  {k:<46} p50 {p50:{sign}7.3f} ms  p99 {p99:{sign}7.3f} ms")
     return 0
 
 

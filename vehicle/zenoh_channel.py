@@ -24,13 +24,16 @@ Events (UTF-8 JSON on quadsto/<v>/events)::
     {"event": "accepted" | "rejected" | "applied" | "superseded",
      "action": "set" | "clear", "id": <correlation id or null>, "vehicle": "<v>",
      "sim_time_s": <float>, "seq": <int>, "mono_s": <vehicle's monotonic clock, s>,
-     "reason": <str, rejected only>,
+     "reason": <str, rejected only>, "recv_mono_s": <float, accepted and rejected only>,
      "entries": <int>, "start_s": [<resolved start per entry>] (applied only)}
 
 The correlation id is the put's attachment (UTF-8 text, as `quadsto-gcs disturb` sends) or else
 the document's "id". "accepted" and "rejected" carry the simulated time of the last poll;
 "applied" the time of the step at which the set starts acting; "superseded" marks a document
-that was applied and replaced in the same step by a later one. Rate-limited rejections that
+that was applied and replaced in the same step by a later one. "recv_mono_s" is the time the
+vehicle's Zenoh callback for the put began and "mono_s" the time the event was queued, both
+``time.monotonic()`` (CLOCK_MONOTONIC: one clock for every process on a Linux host, so a tool on
+the same host can subtract its own put time: benchmarks/bench_zenoh.py). Rate-limited rejections that
 queue up together are sent as one "rejected" event with "ids" (every correlation id it answers)
 and "count"; "id" is then the first of them.
 
@@ -382,7 +385,8 @@ class DisturbanceChannel:
         else:
             self._notices_dropped += 1
 
-    def _enqueue(self, action: str, dset: DisturbanceSet, corr: str | None) -> None:
+    def _enqueue(self, action: str, dset: DisturbanceSet, corr: str | None,
+                 recv_mono_s: float) -> None:
         # One critical section: "accepted" is queued before poll() can apply (and announce) it,
         # so events keep their order and an accepted document is in the queue for the next step.
         with self._lock:
@@ -392,15 +396,16 @@ class DisturbanceChannel:
                 self._notice("WARNING", "Disturbance rejected: vehicle busy (too many pending)")
                 self._event("rejected", action, corr,
                             reason=f"dropped: {self.max_pending} documents already wait for the "
-                                   f"next step; send fewer, slower")
+                                   f"next step; send fewer, slower", recv_mono_s=recv_mono_s)
                 return
             self._pending.append((action, dset, corr))
             self.stats["accepted"] += 1
-            self._event("accepted", action, corr, entries=len(dset))
+            self._event("accepted", action, corr, entries=len(dset), recv_mono_s=recv_mono_s)
 
-    def _admit(self, action: str, corr: str | None) -> bool:
-        """Count the put and apply the rate limit (token bucket) before any parsing."""
-        now = time.monotonic()
+    def _admit(self, action: str, corr: str | None, now: float) -> bool:
+        """Count the put and apply the rate limit (token bucket) before any parsing.
+
+        `now` is the callback's start (monotonic s)."""
         with self._lock:
             self.stats["received"] += 1
             self._tokens = min(self.burst_docs,
@@ -412,15 +417,18 @@ class DisturbanceChannel:
             self.stats["rejected"] += 1
             self.stats["rate_limited"] += 1
             self._notice("WARNING", "Disturbance rejected: too many documents per second")
-            self._event("rejected", action, corr, reason=self._rate_reason, _merge=True)
+            self._event("rejected", action, corr, reason=self._rate_reason, _merge=True,
+                        recv_mono_s=now)
             return False
 
     def _on_put(self, sample) -> None:
+        t_recv = time.monotonic()
         corr = _text_id(sample.attachment)
-        if not self._admit("set" if sample.kind == zenoh.SampleKind.PUT else "clear", corr):
+        if not self._admit("set" if sample.kind == zenoh.SampleKind.PUT else "clear", corr,
+                           t_recv):
             return
         if sample.kind != zenoh.SampleKind.PUT:  # a delete on the key: treat as clear
-            self._enqueue("clear", EMPTY, corr)
+            self._enqueue("clear", EMPTY, corr, t_recv)
             return
         try:
             dset = parse_document(sample.payload.to_bytes(), self.bounds)
@@ -429,21 +437,23 @@ class DisturbanceChannel:
             with self._lock:
                 self.stats["rejected"] += 1
                 self._notice("WARNING", f"Disturbance rejected: {reason}")
-                self._event("rejected", "set", corr, reason=reason)
+                self._event("rejected", "set", corr, reason=reason, recv_mono_s=t_recv)
             return
         except Exception as exc:  # never let a payload kill the callback thread
             with self._lock:
                 self.stats["rejected"] += 1
                 self._event("rejected", "set", corr,
-                            reason=f"internal error validating the document: {exc!r}")
+                            reason=f"internal error validating the document: {exc!r}",
+                            recv_mono_s=t_recv)
             return
-        self._enqueue("set", dset, corr if corr is not None else dset.doc_id)
+        self._enqueue("set", dset, corr if corr is not None else dset.doc_id, t_recv)
 
     def _on_clear(self, sample) -> None:
+        t_recv = time.monotonic()
         corr = _text_id(sample.attachment)
-        if not self._admit("clear", corr):
+        if not self._admit("clear", corr, t_recv):
             return
-        self._enqueue("clear", EMPTY, corr)
+        self._enqueue("clear", EMPTY, corr, t_recv)
 
     def _on_query(self, query) -> None:
         with self._lock:

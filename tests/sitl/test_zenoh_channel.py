@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -245,6 +246,28 @@ def test_rate_limit_rejects_before_parsing():
         ev = cl.send(b"", clear=True, timeout_s=10.0)
         assert ev["event"] == "rejected" and ev["action"] == "clear"
         assert ch.stats["rate_limited"] == 2 and ch.stats["received"] == 4
+
+
+def test_answers_carry_the_callback_start_on_the_shared_monotonic_clock():
+    """Accepted and every kind of rejection carry recv_mono_s: after the put, at or before the
+    event was queued (mono_s); the benchmark subtracts its put time from it."""
+    port = free_port()
+    with DisturbanceChannel(NAME, endpoint=endpoint(port), max_docs_per_s=0.01,
+                            burst_docs=3, max_pending=1) as ch, \
+            DisturbClient(NAME, connect=endpoint(port)) as cl:
+        assert cl.wait_alive(10.0)
+        kinds = []
+        for payload, clear in ((make_doc(STEP_X), False), (b"not json", False),
+                               (make_doc(SIN), False), (b"", True)):
+            t_put = time.monotonic()
+            ev = cl.send(payload, clear=clear, timeout_s=10.0)
+            t_back = time.monotonic()
+            assert ev is not None and ev["event"] in ("accepted", "rejected"), ev
+            assert t_put <= ev["recv_mono_s"] <= ev["mono_s"] <= t_back, ev
+            kinds.append((ev["event"], ev.get("reason", "")[:12]))
+        # accepted; bad JSON; dropped (max_pending 1, not polled); rate-limited clear
+        assert kinds == [("accepted", ""), ("rejected", "not valid JS"),
+                         ("rejected", "dropped: 1 d"), ("rejected", "rate limit: ")], kinds
 
 
 def test_merge_events_batches_only_marked_consecutive_rejections():
