@@ -7,8 +7,10 @@ loopback endpoint, multicast scouting off: ``vehicle.zenoh_channel.make_config``
 only reads the clock. Two DisturbClient sessions in this process (client mode, as
 `quadsto-gcs disturb`) put the same document to each, interleaved trial by trial (the order
 alternates). The document is a 5 ms, 30 N upward world-force pulse with no start_s ("at the
-next step"); a vehicle trial waits until the vehicle is at rest again. Each put then waits a
-random 0-2 ms (--seed), so puts land at every phase of the vehicle's 1 ms step cycle.
+next step"); a vehicle trial waits until the vehicle is at rest again. Every put, bare or to
+the vehicle, follows the same silence (--gap-s, 100 ms: a put right after another finds the
+Zenoh threads of both ends awake and is ~0.3 ms quicker, so unequal gaps bias the comparison)
+plus a random 0-2 ms (--seed), so puts land at every phase of the vehicle's 1 ms step cycle.
 
 Every timestamp is ``time.monotonic()``, i.e. CLOCK_MONOTONIC, which on Linux is one clock for
 the whole system: a time read in the vehicle or in the bare subscriber can be subtracted from
@@ -260,6 +262,7 @@ def percentiles(ms: list[float]) -> dict:
 
 
 PARTS = ("put -> vehicle callback", "callback -> queued (decode, validate, hand-over)",
+         "put -> queued for the next step", "queued -> its step due (the 1 ms grid)", "step due -> its poll (loop late)",
          "callback -> acting step's poll", "put -> acting step's poll",
          "put -> acting step's telemetry", "put -> 'applied' event back")
 
@@ -268,9 +271,11 @@ def vehicle_trial(client: DisturbClient, tel: Telemetry, payload: bytes,
                   phase_s: float) -> tuple:
     """One put to the vehicle: ({part: ms}, step mismatch) or (None, None) if it missed.
 
-    The put waits `phase_s` after the rest check: this thread wakes just after the telemetry
-    reader (so just after one of the vehicle's steps), and without a random phase every put
-    would land at the same point of the vehicle's 1 ms cycle."""
+    The put waits `phase_s` after the rest check (the bare trial waits as long before its
+    put): the quiet gap in it makes every put of both kinds follow as long a silence (a put
+    right after another finds Zenoh's threads awake and is quicker), and its random part
+    matters since this thread wakes just after the telemetry reader (so just after one of the
+    vehicle's steps): without it every put would land at the same point of the 1 ms cycle."""
     deadline = time.monotonic() + 5.0
     while tel.rest_count < 100 and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -297,11 +302,35 @@ def vehicle_trial(client: DisturbClient, tel: Telemetry, payload: bytes,
     if ev is None or hit is None or acc is None or ev["event"] != "applied":
         return None, None
     ms = [(acc["recv_mono_s"] - t_put), (acc["mono_s"] - acc["recv_mono_s"]),
-          (ev["mono_s"] - acc["recv_mono_s"]), (ev["mono_s"] - t_put), (hit[0] - t_put),
+          (acc["mono_s"] - t_put), (ev["mono_s"] - acc["recv_mono_s"]), (ev["mono_s"] - t_put), (hit[0] - t_put),
           (t_ev - t_put)]
+    got = dict(zip(PARTS[:3] + PARTS[5:], (v * 1e3 for v in ms)))
+    got["_grid"] = (acc["mono_s"], ev["mono_s"], ev["sim_time_s"])
     # the telemetry of step k+1 shows a force applied during step k -> k+1
-    return dict(zip(PARTS, (v * 1e3 for v in ms))), \
-        hit[1] != int(round(ev["sim_time_s"] * 1000)) + 1
+    return got, hit[1] != int(round(ev["sim_time_s"] * 1000)) + 1
+
+
+def split_at_the_grid(grid: list[tuple], max_lag_s: float = 0.1) -> tuple[list, list]:
+    """(queued -> step due, step due -> poll) per trial, ms.
+
+    The real-time clock is due at start + (k+1) T for the step from sim time kT, so poll time -
+    sim time is start + T + how late the loop was; its minimum over the trials stands for
+    start + T (a loop is never early, and at least once on time). The grid holds until the
+    vehicle falls more than `max_lag_s` behind (an overrun: it restarts the grid later), so the
+    trials are split where that offset jumps by more, and each part has its own minimum.
+    """
+    offsets = [poll - sim for _, poll, sim in grid]
+    parts, start = [], 0
+    for i in range(1, len(offsets) + 1):
+        if i == len(offsets) or abs(offsets[i] - offsets[i - 1]) > max_lag_s:
+            parts.append((start, i))
+            start = i
+    wait, late = [], []
+    for a, b in parts:
+        base = min(offsets[a:b])
+        wait += [(base + sim - queued) * 1e3 for queued, _, sim in grid[a:b]]
+        late += [(o - base) * 1e3 for o in offsets[a:b]]
+    return wait, late
 
 
 def run_once(args) -> dict:
@@ -320,11 +349,16 @@ def run_once(args) -> dict:
            "--gcs-target", f"127.0.0.1:{gcs.getsockname()[1]}", "--offboard-bind", "127.0.0.1:0",
            "--offboard-target", f"127.0.0.1:{off.getsockname()[1]}",
            "--zenoh-endpoint", f"tcp/127.0.0.1:{zport}", "--vehicle-name", name]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    env = None
+    if args.vehicle_tree:  # an A/B comparison: the vehicle from another checkout
+        env = dict(os.environ, PYTHONPATH=os.path.abspath(args.vehicle_tree))
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env=env)
     tel = Telemetry(off)
     client = bare = None
     parts: dict[str, list] = {k: [] for k in PARTS}
     bare_ms: list[float] = []
+    grid: list[tuple] = []
     mismatched = missed = bare_missed = 0
     flood = None
     vehicle_stats = {}
@@ -339,7 +373,7 @@ def run_once(args) -> dict:
         rng = np.random.default_rng(args.seed)
         for trial in range(args.trials + 5):  # 5 warm-up trials, not counted
             first_bare = trial % 2 == 0
-            phase_bare_s, phase_vehicle_s = rng.uniform(0.0, 0.002, 2)
+            phase_bare_s, phase_vehicle_s = args.gap_s + rng.uniform(0.0, 0.002, 2)
             b = bare.trial(payload, phase_bare_s) if first_bare else None
             got, mismatch = vehicle_trial(client, tel, payload, phase_vehicle_s)
             if not first_bare:
@@ -353,9 +387,12 @@ def run_once(args) -> dict:
             if got is None:
                 missed += 1
                 continue
+            grid.append(got.pop("_grid"))
             for k, v in got.items():
                 parts[k].append(v)
             mismatched += bool(mismatch)
+        if grid:
+            parts[PARTS[3]], parts[PARTS[4]] = split_at_the_grid(grid)
         if args.flood:
             flood = flood_phase(tel, zport, name, args.flood)
     finally:
@@ -398,10 +435,17 @@ def figures(r: dict) -> dict:
     if b and PARTS[0] in v:
         f["vehicle callback - bare callback"] = (
             v[PARTS[0]]["p50_ms"] - b["p50_ms"], v[PARTS[0]]["p99_ms"] - b["p99_ms"])
-    if b and PARTS[3] in v:
-        f["total the vehicle adds (acting step - bare)"] = (
-            v[PARTS[3]]["p50_ms"] - b["p50_ms"], v[PARTS[3]]["p99_ms"] - b["p99_ms"])
+    for key, label in ((PARTS[2], "before the step: queued - bare callback"),
+                       (PARTS[6], "total the vehicle adds (acting step - bare)")):
+        if b and key in v:
+            f[label] = (v[key]["p50_ms"] - b["p50_ms"], v[key]["p99_ms"] - b["p99_ms"])
     return f
+
+
+def print_figures(f: dict) -> None:
+    for k, (p50, p99) in f.items():
+        sign = "+" if k.startswith(("vehicle callback -", "before the step", "total")) else ""
+        print(f"  {k:<50} p50 {p50:{sign}7.3f} ms  p99 {p99:{sign}7.3f} ms")
 
 
 def print_run(r: dict, label: str) -> None:
@@ -409,9 +453,7 @@ def print_run(r: dict, label: str) -> None:
     print(f"{label}: {r['trials']} trials, missed {r['missed']} (bare {r['bare_missed']}), "
           f"step mismatch {r['step_mismatch']}, load avg {la:.2f} -> {lb:.2f} on "
           f"{os.cpu_count()} cores")
-    for k, (p50, p99) in figures(r).items():
-        sign = "+" if k.startswith(("vehicle callback -", "total")) else ""
-        print(f"  {k:<46} p50 {p50:{sign}7.3f} ms  p99 {p99:{sign}7.3f} ms")
+    print_figures(figures(r))
     flood = r["flood"]
     if flood:
         for w in ("during_flood", "calm_after"):
@@ -437,6 +479,10 @@ def main() -> int:
     ap.add_argument("--flood", type=int, default=0, metavar="N",
                     help="then flood the vehicle with N puts from another process")
     ap.add_argument("--seed", type=int, default=14, help="of the random put phases")
+    ap.add_argument("--gap-s", type=float, default=0.1,
+                    help="silence before every put (bare and vehicle alike)")
+    ap.add_argument("--vehicle-tree", metavar="DIR",
+                    help="run the vehicle from this checkout (its events need recv_mono_s)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     sys.setswitchinterval(0.0005)  # the reader thread timestamps promptly despite Zenoh's threads
@@ -455,9 +501,7 @@ def main() -> int:
     if args.repeats > 1:
         loads = ", ".join(f"{r['loadavg_at_start'][0]:.2f}" for r in runs)
         print(f"medians over {args.repeats} runs (load avg at their starts {loads}):")
-        for k, (p50, p99) in medians.items():
-            sign = "+" if k.startswith(("vehicle callback -", "total")) else ""
-            print(f"  {k:<46} p50 {p50:{sign}7.3f} ms  p99 {p99:{sign}7.3f} ms")
+        print_figures(medians)
     return 0
 
 

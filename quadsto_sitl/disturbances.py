@@ -162,17 +162,30 @@ class Disturbance:
 
 @dataclass(frozen=True)
 class DisturbanceSet:
-    """An immutable validated document; `table` is computed once and is read-only."""
+    """An immutable validated document; `table` is computed once and is read-only.
+
+    A set whose entries all have a start is tabled at once; one with "at the next step"
+    entries when its table is first read: the vehicle replaces such a set by resolved(now)
+    before a step reads it, so its Zenoh callback builds no table only to throw it away.
+    """
 
     entries: tuple[Disturbance, ...] = ()
     doc_id: str | None = None
-    table: np.ndarray = field(init=False, repr=False, compare=False)
+    _table: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "entries", tuple(self.entries))
-        t = build_table(self.entries)
-        t.flags.writeable = False
-        object.__setattr__(self, "table", t)
+        if self.is_resolved:
+            self.table  # noqa: B018 (built now, on the thread that made the set)
+
+    @property
+    def table(self) -> np.ndarray:
+        t = self._table
+        if t is None:  # two threads racing here build the same table: either one is kept
+            t = build_table(self.entries)
+            t.flags.writeable = False
+            object.__setattr__(self, "_table", t)
+        return t
 
     @property
     def is_resolved(self) -> bool:

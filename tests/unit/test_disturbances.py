@@ -74,6 +74,24 @@ def test_table_is_read_only():
         s.table[0, 0] = 1.0
 
 
+def test_table_of_a_next_step_set_is_built_when_first_read_and_equals_the_eager_one():
+    """The vehicle's callback makes sets with "at the next step" entries that poll() replaces by
+    resolved(now): their table is only built if read, and is then the same table, read-only."""
+    text = doc(sin_entry(), {"type": "noise", "channel": "x", "amplitude": 0.1,
+                             "cutoff_hz": 3.0, "seed": 7}, sin_entry(start_s=1.0))
+    s = parse_document(text)
+    assert s._table is None  # no table built by the parse
+    t = s.table
+    assert t is s.table and not t.flags.writeable
+    assert np.array_equal(t, dt.build_table(s.entries), equal_nan=True)
+    r = s.resolved(0.25)
+    assert r._table is not None  # resolved: built at once, by the thread that resolved it
+    assert np.array_equal(r.table, dt.build_table(r.entries)) and not r.table.flags.writeable
+    assert parse_document(doc(sin_entry(start_s=0.5)))._table is not None
+    assert d.EMPTY._table is not None and d.EMPTY.table.shape == (0, dt.NCOL)
+    assert s == parse_document(text)  # equality ignores the cached table
+
+
 def test_integers_accepted_as_numbers():
     s = parse_document(doc({"type": "step", "channel": "x", "amplitude": 1, "start_s": 0}))
     assert s.entries[0].amplitude == 1.0 and isinstance(s.entries[0].amplitude, float)
