@@ -45,7 +45,7 @@ from .kernel_util import clamp, packed_layout, sign
 from .model import STATE_NAMES, thrust_direction
 from .observer import IMPLICIT, KINDS as OBSERVER_KINDS
 from .params import P_G, P_M, Airframe, ConfigError
-from .trajectories import reference
+from .trajectories import N_SEGMENT_P, reference
 
 FILTER, STD = 0, 1
 DIFFERENTIATORS = {"filter": FILTER, "std": STD}
@@ -67,6 +67,16 @@ ST = packed_layout("ST", (
     ("ise", 6), ("iae", 6), ("sse", 6),   # metrics per state
     "late_sse", "late_n", "n",   # 3-D position sum of squares over t >= late_start, counts
     "comp_events"))              # compensation switched off (observer diverged), all segments
+
+# One CascadeController's arrays, packed in one float64 buffer (each attribute a view of its
+# slot) so that a compiled caller binds the whole cascade in one argument (the daemon's
+# lockstep lane). traj_p holds the longest parameter vector (a Segment's), zero-padded.
+N_AP, N_TRAJ_P = 12, N_SEGMENT_P
+CB = packed_layout("CB", (
+    ("cp", CP.size), ("gains", 18), ("lam", 6), ("alpha", 6), ("ap", N_AP),
+    "traj_kind", ("traj_p", N_TRAJ_P), ("st", ST.size),
+    ("y", 6), ("vmeas", 6),                          # the step's inputs (the caller fills them)
+    ("r", 6), ("vhat", 6), ("wrench", 4)))           # its outputs
 
 # Levant's 2nd-order differentiator coefficients (Levant 2003, n = 2).
 _STD_L0, _STD_L1, _STD_L2 = 3.0, 1.5, 1.1
@@ -334,16 +344,21 @@ class CascadeController:
         ts = self.airframe.max_thrust_n if self.thrust_scale_n is None else self.thrust_scale_n
         qs = self.airframe.max_torque_nm if self.torque_scale_nm is None else self.torque_scale_nm
         self.thrust_scale_n, self.torque_scale_nm = float(ts), tuple(float(v) for v in qs)
-        self.cp = self.config.packed(self.airframe, self.thrust_scale_n, self.torque_scale_nm)
-        self.gains = self.config.gains_array()
-        self.lam = np.array(self.config.sto_lambda, dtype=np.float64)
-        self.alpha = np.array(self.config.sto_alpha, dtype=np.float64)
-        self.ap = self.airframe.as_array()
+        self.buf = buf = np.zeros(CB.size)  # every array below is a view of its slot (CB)
+        view = lambda name, n: buf[getattr(CB, name):getattr(CB, name) + n]  # noqa: E731
+        self.cp = view("cp", CP.size)
+        self.cp[:] = self.config.packed(self.airframe, self.thrust_scale_n, self.torque_scale_nm)
+        self.gains = view("gains", 18).reshape(6, 3)
+        self.gains[:] = self.config.gains_array()
+        self.lam, self.alpha = view("lam", 6), view("alpha", 6)
+        self.lam[:], self.alpha[:] = self.config.sto_lambda, self.config.sto_alpha
+        self.ap = view("ap", N_AP)
+        self.ap[:] = self.airframe.as_array()
+        self.traj_p = view("traj_p", N_TRAJ_P)
         self.set_trajectory(self.trajectory)
-        self.state = np.zeros(ST.size)
-        self.r = np.zeros(6)
-        self.vhat = np.zeros(6)
-        self.wrench = np.zeros(4)
+        self.state = view("st", ST.size)
+        self.y, self.vmeas = view("y", 6), view("vmeas", 6)
+        self.r, self.vhat, self.wrench = view("r", 6), view("vhat", 6), view("wrench", 4)
         self.started = False
 
     def set_trajectory(self, trajectory) -> None:
@@ -351,7 +366,10 @@ class CascadeController:
         caller's clock `t_s`; the observer, filters and metrics keep their state."""
         self.trajectory = trajectory
         self.traj_kind = int(trajectory.code)
-        self.traj_p = trajectory.as_array()
+        p = trajectory.as_array()  # into the slot, zero-padded (the kernel reads p by index)
+        self.traj_p[:] = 0.0
+        self.traj_p[:p.size] = p
+        self.buf[CB.traj_kind] = self.traj_kind
 
     @property
     def position_estimate(self) -> np.ndarray:

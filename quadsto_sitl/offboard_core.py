@@ -99,8 +99,8 @@ class OffboardCore:
         self.bounds = bounds
         self.measured = config.estimator == "measured"
         self.counters = Counters()
-        self.y = np.zeros(6)
-        self.vmeas = np.zeros(6)
+        self.y = self.ctrl.y          # the cascade's input slots (views of its packed buffer)
+        self.vmeas = self.ctrl.vmeas
         self._vmeas_nan = False  # vmeas holds NaN (a sample without rates), so no refill
         self.controls = IDLE.copy()
         self.t_s = float("nan")

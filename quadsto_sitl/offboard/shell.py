@@ -27,6 +27,8 @@ from ..params import ConfigError
 from ..trajectories import by_name
 from . import events as ev
 from .config import DaemonConfig, add_parser, load_config
+from .lane import STEP_BYTES
+from .lane import warm_up as warm_lane
 from ..offboard_core import warm_up as warm_core
 from .runlog import RunLog
 from .supervisor import FLYING, OffboardSupervisor
@@ -185,20 +187,26 @@ class OffboardShell:
     def receive_one(self, timeout_s: float | None = None) -> bool:
         """Receive and handle one datagram, waiting at most timeout_s (None: POLL_S, the
         flight loop's wait); whether one came."""
-        sock = self.sock
+        sock, sup = self.sock, self.sup
+        rx = sup.lane.rx  # received in place: the lockstep lane reads it there
         try:
             if timeout_s is None and self._rcvtimeo:
-                data, addr = sock.recvfrom(65535)  # blocks up to POLL_S: one syscall
+                n, addr = sock.recvfrom_into(rx)  # blocks up to POLL_S: one syscall
             else:
                 timeout_s = POLL_S if timeout_s is None else timeout_s
                 if timeout_s > 0.0 and not select.select([sock], [], [], timeout_s)[0]:
                     return False
-                data, addr = sock.recvfrom(65535, _DONTWAIT)
+                n, addr = sock.recvfrom_into(rx, 0, _DONTWAIT)
         except OSError:  # nothing there (BlockingIOError, a timeout), or an earlier send's ICMP
             return False
         now = time.monotonic()
-        sup = self.sup
-        for e in decode(self.mav, data, addr, self.fast):
+        # A plain flying step (unsigned link): answered by the supervisor's lockstep lane
+        if n == STEP_BYTES and self.fast and sup.step_datagram(n, addr, now, self.mav.seq):
+            self.send_bytes(sup.lane.tx)
+            if sup.pending():  # a log row or estimates
+                self.execute(sup.take_actions())
+            return True
+        for e in decode(self.mav, rx[:n].tobytes(), addr, self.fast):
             self.execute(sup.handle(e, now))
         return True
 
@@ -275,6 +283,7 @@ def warm_up(cfg: DaemonConfig) -> None:
     """Load/compile the kernels before talking to the vehicle (no first-step stall)."""
     airframe, cascade = load_config(cfg)
     warm_core(airframe, by_name(cfg.trajectory), cascade)
+    warm_lane()
 
 
 def add_offboard_parser(subparsers) -> None:

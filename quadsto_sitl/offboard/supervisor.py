@@ -32,7 +32,7 @@ from __future__ import annotations
 import enum
 from dataclasses import replace
 
-from ..actuation import ActuationScales
+from ..actuation import ActuationScales, controls_from_wrench
 from ..cascade import CascadeConfig
 from ..mavwire.dialect import mavlink
 from ..params import Airframe, ConfigError
@@ -40,6 +40,7 @@ from ..trajectories import by_name
 from . import events as ev
 from .config import DaemonConfig
 from ..offboard_core import OffboardCore
+from .lane import GENERAL, NON_FINITE, LockstepLane
 from .record import FlightRecord, VehicleEvent, estimates_payload
 
 EXIT_OK, EXIT_VEHICLE = 0, 3
@@ -114,6 +115,9 @@ class OffboardSupervisor:
         self._event: VehicleEvent | None = None
         self._stopped_core: OffboardCore | None = None
         self._check_n0 = 0
+        # The flying phase's plain step in one compiled call (lane.py; step_datagram)
+        self.lane = LockstepLane(config.source_system, config.source_component)
+        self._publishing = False
 
     # -- the interface ----------------------------------------------------------------------
     @property
@@ -169,6 +173,45 @@ class OffboardSupervisor:
         elif kind is ev.Stop:
             self._stop(event.reason, now_s)
         self._advance(now_s)
+        return self._flush()
+
+    def step_datagram(self, n: int, addr, now_s: float, seq: int) -> bool:
+        """The vehicle's step datagram, in `self.lane.rx[:n]`, handled in the lockstep lane if
+        it is a plain flying step (lane.py): True when the setpoint frame answering it is in
+        `self.lane.tx` (sequence `seq`), with any other actions in `pending()`. False: nothing
+        changed, handle its events (the general path).
+
+        The lane runs only while nothing else could be decided at this sample: flying the
+        trajectory with no vehicle event, the sender the known peer, no half sample waiting,
+        no telemetry gap and the daemon's heartbeat not due (the timers `_advance` runs)."""
+        if self.phase is not Phase.TRAJECTORY or self._event is not None or addr != self.peer \
+                or self._att or self._lpos:
+            return False
+        last_s = self._last_sample_s
+        if last_s is None or now_s - last_s > self.cfg.telemetry_timeout_s \
+                or now_s - self._last_hb_s >= HEARTBEAT_S:
+            return False
+        lane, core = self.lane, self.core
+        if lane.core is not core and not lane.load(core, self.target):
+            return False
+        ms = lane.step(n, seq)
+        if ms == GENERAL:
+            return False
+        self._last_sample_s = now_s  # what _sample does for a sample flown, no more
+        self._back_count = 0
+        if ms == NON_FINITE:  # the core's own error, raised where process() raises it
+            w = core.ctrl.wrench.tolist()
+            controls_from_wrench(w[0], tuple(w[1:4]), core.scales)
+        self.stats.setpoints_sent += 1
+        if self._publishing:
+            self._publish(ms, core)
+        return True
+
+    def pending(self) -> bool:
+        """Whether actions wait for `take_actions()` (after a lane step)."""
+        return bool(self._out)
+
+    def take_actions(self) -> list:
         return self._flush()
 
     def store_sizes(self) -> dict[str, int]:
@@ -234,6 +277,8 @@ class OffboardSupervisor:
             critical and self._in_flight and self._armed_hb_seen)
 
     def _sample(self, ms: int, att: tuple, lpos: tuple, now_s: float) -> None:
+        if self.lane.core is not None:
+            self.lane.unload()  # the general path may change what the lane keeps of the core
         last_s = self._last_sample_s
         if last_s is not None and now_s - last_s > self.cfg.telemetry_timeout_s:
             self.stats.telemetry_gaps += 1
@@ -378,6 +423,7 @@ class OffboardSupervisor:
                                  cfg.duration_s, period, cfg.end)
         if cfg.estimates_rate_hz > 0:
             self._est_every = max(1, int(round(1.0 / (cfg.estimates_rate_hz * period))))
+        self._publishing = bool(cfg.log_path) or self._est_every > 0
         self.phase = Phase.PREARM
         self._deadline = now_s + cfg.heartbeat_timeout_s
 
