@@ -25,15 +25,15 @@ def engine() -> None:
 
 
 def vehicle() -> None:
-    """The vehicle's plant, telemetry and onboard autopilot, and the daemon's OffboardCore."""
-    from quadsto_sitl.cascade import CascadeConfig
-    from quadsto_sitl.offboard_core import warm_up
+    """The vehicle's plant, telemetry and onboard autopilot, and the daemon's kernels
+    (OffboardCore's and its lockstep lane's, as the daemon loads them at start)."""
+    from quadsto_sitl.offboard.config import DaemonConfig
+    from quadsto_sitl.offboard.shell import warm_up
     from quadsto_sitl.params import Airframe
-    from quadsto_sitl.trajectories import helix
     from vehicle.config import VehicleConfig
     from vehicle.runner import VehicleProcess
     VehicleProcess._warm_up(Airframe(), VehicleConfig())
-    warm_up(Airframe(), helix(), CascadeConfig())
+    warm_up(DaemonConfig())
 
 
 PARTS = {"engine": engine, "vehicle": vehicle}

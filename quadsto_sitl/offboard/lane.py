@@ -221,15 +221,15 @@ class LockstepLane:
     def step(self, n: int, seq: int) -> int:
         """lane_step on the bound core (its scalars updated after a step); see lane_step."""
         core = self.core
-        ms = lane_step(self.wb, n, seq, core.ctrl.buf, self.k)
-        if ms >= 0 or ms == NON_FINITE:
+        got = lane_step(self.wb, n, seq, core.ctrl.buf, self.k)
+        if got != GENERAL:  # a step flown (NON_FINITE too): what process() sets, set
             core._last_ms = ms = int(self.k[K.last_ms])
             core._yaw = float(self.k[K.yaw])
             core.t_s = (ms - core.start_ms) * 1e-3
             c = core.counters
             c.received += 1
             c.accepted += 1
-        return ms
+        return got
 
 
 def warm_up() -> None:

@@ -80,7 +80,9 @@ def test_vehicle_restarted_in_flight_is_rearmed_and_flies_the_trajectory_again()
 
 
 def test_vehicle_restarted_in_flight_with_exit_option_is_exit_3():
-    with Peer() as gcs, launch_offboard("--json", "--duration-s", "10", "--trajectory", "hover",
+    # 30 s of trajectory (it exits at the restart): with the daemon's lockstep lane a 10 s flight
+    # could end while the test process waited its turn, before the kill (seen 1 in 4)
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", "30", "--trajectory", "hover",
                                         "--on-vehicle-restart", "exit") as d:
         _fly_and_kill(d, gcs)
         with launch_vehicle(*VEHICLE, gcs_target=gcs.port, offboard_target=d.port) as v2:
