@@ -15,11 +15,17 @@ alternating order, so the two are measured under the same load; the medians and 
 printed. Each process imports the tree under test through PYTHONPATH, from a neutral working
 directory.
 
+Placement (--placement, default both): every tree flies with both processes pinned to one CPU
+(what `quadsto-sitl demo` and `fleet` do in lockstep: the two take turns, and on one core a
+hand-over is a context switch instead of a cross-core wake-up) and unpinned; the floor is
+measured both ways too, and each flight is printed as a fraction of the floor placed alike.
+
 With --profile, one more flight runs both processes under cProfile and the time of each is
 split into: MAVLink parse, MAVLink pack, socket syscalls (select/recv/send), the numerics
 (cascade/plant kernels and their Python wrappers), and the rest of the loop.
 
-    python benchmarks/bench_lockstep.py [--repeats 3] [--duration-s 15] [--baseline TREE] [--profile]
+    python benchmarks/bench_lockstep.py [--repeats 3] [--duration-s 15] [--baseline TREE]
+        [--placement both|pinned|unpinned] [--profile]
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, ROOT)
 
 from quadsto_sitl.offboard_launch import launch_offboard  # noqa: E402
+from quadsto_sitl.procs import pair_cpu  # noqa: E402
 from vehicle.launch import Peer, VehicleHandle, launch_vehicle  # noqa: E402
 
 # (category, substrings of the profiler's function label "file:line(func)"), first match wins.
@@ -71,12 +78,19 @@ def tree_env(tree: str) -> dict:
     return {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
 
 
-def flight(duration_s: float, control_ms: int, physics_hz: int, tree: str = ROOT) -> dict:
+def flight(duration_s: float, control_ms: int, physics_hz: int, tree: str = ROOT,
+           cpu: int | None = None) -> dict:
+    """One flight; with `cpu`, both processes are pinned there once ready (by PID, from here:
+    the same sched_setaffinity as their --cpu, and a baseline tree needs no such option)."""
     env = tree_env(tree)
     with Peer() as gcs, launch_offboard("--json", "--duration-s", str(duration_s),
                                         "--estimates-rate-hz", "0", env=env) as d:
+        if cpu is not None:
+            os.sched_setaffinity(d.pid, {cpu})
         with launch_vehicle(*vehicle_args(control_ms, physics_hz), gcs_target=gcs.port,
                             offboard_target=d.port, env=env) as v:
+            if cpu is not None:
+                os.sched_setaffinity(v.pid, {cpu})
             cpu0 = None
             while d.returncode is None and cpu0 is None:  # vehicle CPU from the arm onwards
                 if any("armed: flying" in line for line in d.err_lines):
@@ -174,10 +188,12 @@ print(n / dt)
 """
 
 
-def pingpong(rounds: int) -> float:
-    """Round trips/s of the bare two-process UDP ping-pong (see PINGPONG)."""
+def pingpong(rounds: int, cpu: int | None = None) -> float:
+    """Round trips/s of the bare two-process UDP ping-pong (see PINGPONG), both processes on
+    `cpu` if given (the forked echo side inherits the placement)."""
+    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
     out = subprocess.run([sys.executable, "-c", PINGPONG, str(rounds)], capture_output=True,
-                         text=True, check=True, timeout=300)
+                         text=True, check=True, timeout=300, preexec_fn=pin)
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -190,27 +206,36 @@ def main() -> int:
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--pingpong-rounds", type=int, default=30_000)
+    ap.add_argument("--placement", choices=("both", "pinned", "unpinned"), default="both",
+                    help="fly each tree with both processes on one CPU, unpinned, or both ways")
     ap.add_argument("--baseline", metavar="TREE",
                     help="also fly a checkout of the project at TREE, interleaved (A/B)")
     a = ap.parse_args()
     os.chdir(tempfile.gettempdir())  # python -m puts the working directory first on sys.path
     trees = [("this tree", ROOT)] + ([("baseline", a.baseline)] if a.baseline else [])
-    runs: dict[str, list] = {name: [] for name, _ in trees}
-    floors = []
-    for i in range(a.repeats):  # interleaved, so all see the same load; baseline first every other
-        floors.append(pingpong(a.pingpong_rounds))
-        for name, tree in (trees if i % 2 == 0 else trees[::-1]):
-            runs[name].append(flight(a.duration_s, a.control_ms, a.physics_hz, tree))
+    pinned = pair_cpu(0)
+    places = {"both": (("pinned", pinned), ("unpinned", None)), "pinned": (("pinned", pinned),),
+              "unpinned": (("unpinned", None),)}[a.placement]
+    runs = {(name, place): [] for name, _ in trees for place, _ in places}
+    floors: dict[str, list[float]] = {place: [] for place, _ in places}
+    order = [(name, tree, place, cpu) for name, tree in trees for place, cpu in places]
+    for i in range(a.repeats):  # interleaved, so all see the same load; reversed every other
+        for place, cpu in places:
+            floors[place].append(pingpong(a.pingpong_rounds, cpu))
+        for name, tree, place, cpu in (order if i % 2 == 0 else order[::-1]):
+            runs[(name, place)].append(flight(a.duration_s, a.control_ms, a.physics_hz, tree, cpu))
     print(f"lockstep vehicle + daemon, UDP loopback, {a.control_ms} ms control, "
-          f"{a.physics_hz} Hz physics, {a.duration_s:g} s helix, {a.repeats} flights each")
-    floor = statistics.median(floors)
+          f"{a.physics_hz} Hz physics, {a.duration_s:g} s helix, {a.repeats} flights each; "
+          f"pinned = both processes on CPU {pinned} (what demo and fleet do in lockstep), "
+          f"unpinned = where the scheduler puts them")
+    floor = {place: statistics.median(f) for place, f in floors.items()}
     medians = {}
-    for name, tree in trees:
-        rs = runs[name]
+    for (name, place), rs in runs.items():
+        tree = dict(trees)[name]
         sps = [r["steps_per_s"] for r in rs]
-        med = medians[name] = {k: statistics.median(r[k] for r in rs) for k in (
+        med = medians[(name, place)] = {k: statistics.median(r[k] for r in rs) for k in (
             "steps_per_s", "rtf", "daemon_cpu_us", "vehicle_cpu_us")}
-        print(f"{name} ({tree}):")
+        print(f"{name} ({tree}), {place}:")
         for j, r in enumerate(rs):
             print(f"  flight {j + 1}: {r['steps']:.0f} steps in {r['wall_s']:.2f} s = "
                   f"{r['steps_per_s']:.0f} steps/s, real-time factor {r['rtf']:.2f}; CPU per "
@@ -218,17 +243,24 @@ def main() -> int:
                   f"us, step period {1e6 / r['steps_per_s']:.0f} us")
         print(f"  median: {med['steps_per_s']:.0f} steps/s, real-time factor {med['rtf']:.2f}; "
               f"CPU per step: daemon {med['daemon_cpu_us']:.0f} us, vehicle "
-              f"{med['vehicle_cpu_us']:.0f} us; {100 * med['steps_per_s'] / floor:.1f} % of the "
-              f"floor")
+              f"{med['vehicle_cpu_us']:.0f} us; {100 * med['steps_per_s'] / floor[place]:.1f} % "
+              f"of the {place} floor")
         if a.json:
-            print(json.dumps({"tree": name, "steps_per_s": sps, "runs": rs}))
-    print(f"floor, bare two-process UDP ping-pong (2 datagrams out, 1 back), median of "
-          f"{len(floors)}: {floor:.0f} round trips/s ({', '.join(f'{f:.0f}' for f in floors)})")
+            print(json.dumps({"tree": name, "placement": place, "steps_per_s": sps, "runs": rs}))
+    for place, fs in floors.items():
+        print(f"floor, bare two-process UDP ping-pong (2 datagrams out, 1 back), {place}, median "
+              f"of {len(fs)}: {floor[place]:.0f} round trips/s ({', '.join(f'{f:.0f}' for f in fs)})")
     if a.baseline:
-        m, b = medians["this tree"], medians["baseline"]
-        print(f"this tree / baseline: {m['steps_per_s'] / b['steps_per_s']:.2f}x steps/s; CPU "
-              f"per step daemon {b['daemon_cpu_us']:.0f} -> {m['daemon_cpu_us']:.0f} us, vehicle "
-              f"{b['vehicle_cpu_us']:.0f} -> {m['vehicle_cpu_us']:.0f} us")
+        pairs = [(f"this tree {p} / baseline {p}", ("this tree", p), ("baseline", p))
+                 for p, _ in places]
+        if a.placement == "both":
+            pairs.append(("this tree pinned / baseline unpinned (as the baseline ran)",
+                          ("this tree", "pinned"), ("baseline", "unpinned")))
+        for label, mk, bk in pairs:
+            m, b = medians[mk], medians[bk]
+            print(f"{label}: {m['steps_per_s'] / b['steps_per_s']:.2f}x steps/s; CPU per step "
+                  f"daemon {b['daemon_cpu_us']:.0f} -> {m['daemon_cpu_us']:.0f} us, vehicle "
+                  f"{b['vehicle_cpu_us']:.0f} -> {m['vehicle_cpu_us']:.0f} us")
     print(f"load average {os.getloadavg()[0]:.2f}")
     if a.json:
         print(json.dumps({"pingpong_round_trips_per_s": floors}))

@@ -28,6 +28,7 @@ from gcs_tools import report, sitl
 
 from .disturbances import case3_document
 from .params import ConfigError
+from .procs import pair_placement, parse_cpu_choice
 
 EXIT_OK, EXIT_FAILED = 0, 1
 GCS_WATCH_ADDR = ("127.0.0.1", 14550)
@@ -44,6 +45,9 @@ def add_demo_parser(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.add_argument("--duration-s", type=float, default=15.0, help="helix length (default 15 s)")
     p.add_argument("--no-disturbance", action="store_true", help="fly case 2 conditions instead")
+    p.add_argument("--cpu", default="auto", metavar="auto|none|N",
+                   help="the CPU of the vehicle and daemon (auto, the default: one core in "
+                        "lockstep, where they take turns; unpinned in real time)")
     p.set_defaults(func=run_demo)
 
 
@@ -74,12 +78,18 @@ def run_demo(args) -> int:
     """`quadsto-sitl demo`; returns the exit code."""
     if not (0 < args.duration_s <= 120):
         raise ConfigError("--duration-s must be in (0, 120] s")
+    try:
+        cpu = pair_placement(parse_cpu_choice(args.cpu), 0, not args.realtime)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     con = Console(stderr=args.json)
     out = Path(args.out or f"runs/demo-{datetime.now():%Y%m%d-%H%M%S}")
     out.mkdir(parents=True, exist_ok=True)
     doc = None if args.no_disturbance else case3_document(start_s=0.0, doc_id="demo-case3")
     vehicle_args = ("--clock", "realtime" if args.realtime else "lockstep")
     clock = "real time" if args.realtime else "lockstep"
+    if cpu is not None:
+        clock += f", vehicle and daemon on CPU {cpu}"
     con.print(f"[bold]quadsto-sitl demo[/]: vehicle ({clock}), offboard daemon (STO + BSMC), "
               f"{'case-3 disturbance over Zenoh' if doc else 'no disturbance'}; run folder {out}")
     if args.realtime:
@@ -88,6 +98,9 @@ def run_demo(args) -> int:
     try:
         # estimates at every control step: the report's roll/pitch references are exact
         daemon_args = ("--estimates-rate-hz", "1000")
+        if cpu is not None:
+            vehicle_args += ("--cpu", str(cpu))
+            daemon_args += ("--cpu", str(cpu))
         if args.realtime:  # the STO estimates also go to whoever watches on 14550
             daemon_args += ("--estimates-to", "%s:%d" % GCS_WATCH_ADDR)
         flight = sitl.fly(out, duration_s=args.duration_s, vehicle_args=vehicle_args,
@@ -115,7 +128,7 @@ def run_demo(args) -> int:
     mdoc = report.write_report(an, out, "quadsto-sitl demo", extra, {
         "demo": {"realtime": args.realtime, "duration_s": args.duration_s,
                  "disturbance": doc, "disturbance_event": flight.disturbance_event,
-                 "flight_wall_s": flight_wall_s,
+                 "flight_wall_s": flight_wall_s, "cpu": cpu,
                  "pids": {"vehicle": flight.vehicle.pid, "offboard": flight.daemon_pid,
                           "disturb": (flight.disturbance_event or {}).get("pid")}},
         "daemon": flight.summary, "vehicle_stats": flight.vehicle_stats})

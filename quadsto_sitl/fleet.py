@@ -57,6 +57,10 @@ def add_fleet_parser(subparsers) -> None:
     p.add_argument("--timeout-s", type=float, default=None,
                    help="give up on the daemons after this long (default 4 x duration + 120 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--cpu", default="auto", metavar="auto|none|N",
+                   help="CPU placement: auto (default): in lockstep with one process per "
+                        "vehicle, vehicle i and its daemon share a core (they take turns), the "
+                        "pairs round robin over the cores; none: unpinned; N: everything on N")
     p.set_defaults(func=run_fleet)
 
 
@@ -71,8 +75,21 @@ def _document(spec: str | None) -> dict | None:
     return json.loads(Path(spec).read_text())
 
 
+def _placements(args, n: int) -> list[int | None]:
+    """The CPU of each member's vehicle and daemon (procs.pair_placement; a vehicle process
+    hosting several vehicles serves their daemons at once, so auto leaves hosts unpinned)."""
+    from .procs import pair_placement, parse_cpu_choice
+
+    try:
+        choice = parse_cpu_choice(args.cpu)
+        lockstep = not args.realtime and _per_process(args) is None
+        return [pair_placement(choice, i, lockstep) for i in range(n)]
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def _vehicle_args(ms: list[Member], args, zenoh_endpoints: list[str], daemon_ports: list[int],
-                  out: Path | None) -> list[str]:
+                  out: Path | None, cpu: int | None = None) -> list[str]:
     """The options of one vehicle process hosting `ms` (one member, or several: then the
     per-vehicle values comma-separated, the homes of the fleet's plan separated by ';')."""
     each = lambda f: ",".join(f(i, m) for i, m in enumerate(ms))  # noqa: E731
@@ -91,11 +108,13 @@ def _vehicle_args(ms: list[Member], args, zenoh_endpoints: list[str], daemon_por
         a += ["--physics-hz", str(args.physics_hz)]
     if out is not None:
         a += ["--tlog", each(lambda i, m: str(out / f"vehicle{m.instance}.tlog"))]
+    if cpu is not None:
+        a += ["--cpu", str(cpu)]
     return a
 
 
 def _launch_vehicles(members: list[Member], args, zeps: list[str], dports: list[int],
-                     out: Path | None, pool) -> list:
+                     out: Path | None, pool, cpus: list[int | None]) -> list:
     """One vehicle handle per member (a host's handle once for each vehicle it hosts)."""
     from vehicle.launch import launch_vehicle
 
@@ -104,7 +123,7 @@ def _launch_vehicles(members: list[Member], args, zeps: list[str], dports: list[
     groups = [list(range(i, min(i + size, len(members)))) for i in range(0, len(members), size)]
     futs = [pool.submit(launch_vehicle, *_vehicle_args([members[i] for i in g], args,
                                                        [zeps[i] for i in g], [dports[i] for i in g],
-                                                       out),
+                                                       out, cpus[g[0]]),
                         no_zenoh=False, instances=None if k is None else len(g)) for g in groups]
     handles, error = [], None
     for g, f in zip(groups, futs):
@@ -173,6 +192,7 @@ def fly_fleet(args) -> dict:
     from .offboard_launch import launch_offboard
 
     members = plan(args.vehicles, args.formation, args.spacing_m, args.ports)
+    cpus = _placements(args, len(members))
     doc = _document(args.disturbance)
     targets = {m.instance for m in disturbed(members, args.disturb_vehicle)} if doc else set()
     out = Path(args.out) if args.out else None
@@ -187,7 +207,7 @@ def fly_fleet(args) -> dict:
     t0 = time.monotonic()
     pool = ThreadPoolExecutor(max_workers=min(8, len(members)))
     try:
-        vehicles = _launch_vehicles(members, args, zeps, dports, out, pool)
+        vehicles = _launch_vehicles(members, args, zeps, dports, out, pool, cpus)
         ready_s = time.monotonic() - t0
         pids = list(dict.fromkeys(v.pid for v in vehicles))
         events = [None] * len(members)
@@ -203,7 +223,8 @@ def fly_fleet(args) -> dict:
         dargs = ["--json", "--duration-s", str(args.duration_s), "--trajectory", args.trajectory,
                  "--estimates-rate-hz", "0"]
         futs = [pool.submit(launch_offboard, *dargs, "--target-system", str(m.sysid),
-                            "--connect", f"udpin:127.0.0.1:{dports[i]}")
+                            "--connect", f"udpin:127.0.0.1:{dports[i]}",
+                            *(() if cpus[i] is None else ("--cpu", str(cpus[i]))))
                 for i, m in enumerate(members)]
         for i, f in enumerate(futs):
             daemons[i] = f.result()
@@ -232,6 +253,7 @@ def fly_fleet(args) -> dict:
                              "vehicles_per_process": _per_process(args) or 1,
                              "control_ms": control_ms, "duration_s": args.duration_s,
                              "disturbed": sorted(targets), "vehicle_processes": len(pids),
+                             "cpus": cpus,
                              "vehicles_ready_s": ready_s, "vehicle_rss_mb": rss_mb})
     steps = doc_out["fleet"]["steps"]
     doc_out["fleet"]["vehicle_cpu_us_per_step"] = (  # the vehicle side, while the daemons flew
@@ -285,7 +307,9 @@ def _print(doc: dict) -> None:
     print(f"vehicle processes {f['vehicle_processes']}, all ready {f['vehicles_ready_s']:.2f} s "
           f"after start, {_fmt(f.get('vehicle_rss_mb'), '.0f')} MB resident; CPU per step: "
           f"vehicle side {_fmt(cpu, '.0f')} us, daemon "
-          f"{_fmt(f.get('daemon_cpu_us_per_step'), '.0f')} us")
+          f"{_fmt(f.get('daemon_cpu_us_per_step'), '.0f')} us; "
+          + ("unpinned" if not any(c is not None for c in f.get("cpus", ())) else
+             "vehicle i and its daemon on CPU " + ",".join(_fmt(c, "d") for c in f["cpus"])))
     for r in doc["vehicles"]:
         if r["error"]:
             print(f"vehicle {r['instance']}: {r['error']}", file=sys.stderr)

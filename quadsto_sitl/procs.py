@@ -35,3 +35,70 @@ def wait_or_stop(handle, wait, timeout_s: float):
         handle.stop()
         raise
     return handle
+
+
+# ---------------------------------------------------------------------- CPU placement
+# A lockstep vehicle and its daemon never run at the same time: one waits while the other
+# steps. On two cores every hand-over is a cross-core wake-up (an inter-processor interrupt;
+# ~40 us each on this kind of VM when the other core is idle), on one core a context switch
+# (~2 us). `--cpu N` on both processes puts them on one core; the orchestration (demo, fleet)
+# does so by default in lockstep, pair i on pair_cpu(i).
+
+def cpus_allowed() -> list[int]:
+    """The CPUs this process may run on (Linux: its affinity mask; else every CPU)."""
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
+
+
+def pair_cpu(i: int) -> int:
+    """The CPU of lockstep pair `i`: the allowed CPUs round robin, from the last (CPU 0
+    usually takes the most interrupts)."""
+    cpus = cpus_allowed()
+    return cpus[len(cpus) - 1 - i % len(cpus)]
+
+
+def pin_to_cpu(cpu: int, option: str = "--cpu") -> None:
+    """Run this process on `cpu` only. ValueError (one line) if this process may not run
+    there or the platform cannot pin."""
+    if not hasattr(os, "sched_setaffinity"):
+        raise ValueError(f"{option} {cpu}: this platform cannot pin a process to a CPU "
+                         "(needs Linux's sched_setaffinity)")
+    allowed = cpus_allowed()
+    if cpu not in allowed:
+        raise ValueError(f"{option} {cpu}: this process may run on CPU(s) "
+                         f"{','.join(map(str, allowed))} only")
+    os.sched_setaffinity(0, {cpu})
+
+
+def parse_cpu_choice(text: str, option: str = "--cpu") -> int | None:
+    """`auto` -> -1 (the orchestration picks pair_cpu), `none` -> None, else a CPU number
+    (ValueError if not a whole number >= 0)."""
+    t = text.strip().lower()
+    if t == "auto":
+        return -1
+    if t == "none":
+        return None
+    try:
+        cpu = int(t)
+    except ValueError:
+        raise ValueError(f"{option} {text!r}: expected auto, none or a CPU number") from None
+    if cpu < 0:
+        raise ValueError(f"{option} {text!r}: a CPU number is >= 0")
+    return cpu
+
+
+def pair_placement(choice: int | None, i: int, lockstep: bool, option: str = "--cpu"
+                   ) -> int | None:
+    """The CPU of pair `i` (a vehicle and its daemon) for a parse_cpu_choice value: auto (-1)
+    -> pair_cpu(i) in lockstep, unpinned in real time (a real-time vehicle paces itself and
+    keeps its step deadlines better with the scheduler free to move it); none -> unpinned; N
+    -> N (ValueError now if this process may not run there: before anything starts)."""
+    if choice is None or (choice == -1 and not lockstep):
+        return None
+    if choice == -1:
+        return pair_cpu(i)
+    if choice not in cpus_allowed():
+        raise ValueError(f"{option} {choice}: this process may run on CPU(s) "
+                         f"{','.join(map(str, cpus_allowed()))} only")
+    return choice

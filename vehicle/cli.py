@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     a("--resend-s", type=float, default=0.25, help="lockstep: re-send the waiting step this often")
     a("--max-steps", type=int, help="exit after this many control steps")
     a("--max-wall-s", type=float, help="exit after this many wall-clock seconds")
+    a("--cpu", type=int, metavar="N",
+      help="run on CPU N only (Linux); give a lockstep vehicle and its controller the same N: "
+      "they take turns, and on one core a turn costs a context switch, not a cross-core wake-up")
     return p
 
 
@@ -146,7 +149,8 @@ def config_from_args(ns: argparse.Namespace):
         zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
         vehicle_name=ns.vehicle_name, disturbance_bounds_path=ns.disturbance_bounds, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
         failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
-        max_wall_s=ns.max_wall_s, bind_host="0.0.0.0" if ns.bind_all else "127.0.0.1")
+        max_wall_s=ns.max_wall_s, bind_host="0.0.0.0" if ns.bind_all else "127.0.0.1",
+        cpu=ns.cpu)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,6 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     if ns.dump_config:
         sys.stdout.write(config_file_text(parser, ns))
         return 0
+    if ns.cpu is not None:
+        from quadsto_sitl.procs import pin_to_cpu
+        try:
+            pin_to_cpu(ns.cpu)  # first: the start-up (kernel loads) runs there too
+        except ValueError as exc:
+            print(f"quadsto-vehicle: {exc}", file=sys.stderr)
+            return 2
     from quadsto_sitl import jit_target
     if as_program:
         jit_target.hold_gc()  # until every kernel is loaded, before the ready line

@@ -49,6 +49,7 @@ class VehicleConfig:
     max_steps: int | None = None
     max_wall_s: float | None = None
     bind_host: str = "127.0.0.1"
+    cpu: int | None = None  # --cpu: the process is pinned to this CPU (by cli.main)
 
     def __post_init__(self) -> None:
         if not 0 <= self.instance <= 254:

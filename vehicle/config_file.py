@@ -21,7 +21,7 @@ __all__ = ["TABLES", "config_defaults", "dump_config", "options"]
 
 TABLES: dict[str, tuple[str, ...]] = {
     "clock": ("clock", "speed_factor", "control_ms", "physics_hz", "resend_s", "max_steps",
-              "max_wall_s"),
+              "max_wall_s", "cpu"),
     "vehicle": ("instance", "instances", "formation", "spacing_m", "airframe", "home", "initial_altitude_m", "initial_yaw_deg"),
     "sensors": ("sensors", "seed", "noise_attitude_rad", "noise_rate_radps", "noise_position_m",
                 "noise_velocity_mps"),

@@ -274,7 +274,7 @@ class VehicleProcess:
                 "offboard": {"bind": list(self.offboard.local_address), "target": list(ot)},
                 "zenoh": None if self.channel is None else {
                     "vehicle": self.channel.vehicle_name, "endpoint": self._zenoh_endpoint()},
-                "signing": self.cfg.signing_key is not None,
+                "signing": self.cfg.signing_key is not None, "cpu": self.cfg.cpu,
                 "tlog": self.cfg.tlog_path}
 
     def stats(self) -> dict:

@@ -53,6 +53,7 @@ class DaemonConfig:
     observer: str | None = None
     compensation: str | None = None
     differentiator: str | None = None
+    cpu: int | None = None               # --cpu: run_offboard pins the process there
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
@@ -63,6 +64,8 @@ class DaemonConfig:
             raise ConfigError("--max-vehicle-restarts must be >= 0")
         if self.on_vehicle_restart not in ON_RESTART:
             raise ConfigError(f"--on-vehicle-restart must be one of {', '.join(ON_RESTART)}")
+        if self.cpu is not None and self.cpu < 0:
+            raise ConfigError(f"--cpu must be a CPU number >= 0, got {self.cpu}")
         if self.end not in END_MODES:
             raise ConfigError(f"--end must be one of {', '.join(END_MODES)}")
         self.endpoint  # noqa: B018 - a bad --connect is a configuration error now, not later
@@ -105,7 +108,7 @@ class DaemonConfig:
                    max_vehicle_restarts=ns.max_vehicle_restarts, log_path=ns.log, json=ns.json,
                    config_path=ns.config, estimator=ns.estimator, controller=ns.controller,
                    observer=ns.observer, compensation=ns.compensation,
-                   differentiator=ns.differentiator)
+                   differentiator=ns.differentiator, cpu=ns.cpu)
 
 
 def load_config(cfg: DaemonConfig) -> tuple[Airframe, CascadeConfig]:
@@ -181,4 +184,7 @@ def add_parser(subparsers, run) -> None:
                    help="with rearm: give up (status 3) after this many")
     p.add_argument("--log", metavar="FILE.csv", help="write the run log (every control step)")
     p.add_argument("--json", action="store_true", help="print one JSON object on exit")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="run on CPU N only (Linux); give a lockstep vehicle the same N (they "
+                        "take turns: one core spares a cross-core wake-up per hand-over)")
     p.set_defaults(func=run)

@@ -24,6 +24,7 @@ from ..mavwire.parser import new_parser, parse_datagram
 from ..jit_target import init as init_jit_target
 from ..jit_target import release_gc
 from ..params import ConfigError
+from ..procs import pin_to_cpu
 from ..trajectories import by_name
 from . import events as ev
 from .config import DaemonConfig, add_parser, load_config
@@ -285,6 +286,11 @@ def add_offboard_parser(subparsers) -> None:
 def run_offboard(args) -> int:
     """Entry point of `quadsto-sitl offboard` (args: its parsed command line); the exit code."""
     cfg = DaemonConfig.from_args(args)
+    if cfg.cpu is not None:
+        try:
+            pin_to_cpu(cfg.cpu)  # first: the kernels load there too
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     load_config(cfg)  # a bad --config is a usage error before anything compiles
     init_jit_target()  # numba's target without SciPy up front (see jit_target)
     warm_up(cfg)

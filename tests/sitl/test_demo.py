@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from quadsto_sitl.procs import pair_cpu
+
 pytestmark = [pytest.mark.sitl]
 
 FIGURES = ("tracking.png", "path3d.png", "errors.png", "sto.png")
@@ -49,6 +51,7 @@ def test_demo_writes_the_run_folder_and_stops_its_processes(tmp_path):
     for name in FIGURES:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     d = doc["demo"]
+    assert d["cpu"] == pair_cpu(0)  # lockstep: vehicle and daemon share one core by default
     assert d["disturbance_event"]["event"] == "accepted"
     assert [e["channel"] for e in d["disturbance"]["disturbances"]] == \
         ["roll", "pitch", "yaw", "x", "y", "z"]

@@ -12,6 +12,7 @@ import pytest
 
 from quadsto_sitl.errors import ConfigError
 from quadsto_sitl.formation import home_arg
+from quadsto_sitl.procs import pair_cpu
 from quadsto_sitl.fleet_plan import (FleetHome, disturbed, home_at, offsets, plan,
                                      summary_rows)
 
@@ -133,6 +134,9 @@ def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode, processe
     assert doc["fleet"]["disturbed"] == [1] and doc["fleet"]["all_ok"]
     assert doc["fleet"]["one_process"] == ("--one-process" in mode)
     assert doc["fleet"]["vehicle_processes"] == processes
+    # lockstep, one process per vehicle: vehicle i and its daemon share pair_cpu(i); a host
+    # serves several daemons at once and stays unpinned
+    assert doc["fleet"]["cpus"] == ([pair_cpu(i) for i in range(n)] if not mode else [None] * n)
     for v in rows:  # 2 s at the vehicle's 4 ms steps (the daemon's shutdown may fly a few more)
         assert 490 <= v["steps"] <= 600 and v["steps_per_s"] > 0
     assert doc["fleet"]["steps"] == sum(v["steps"] for v in rows)
@@ -162,6 +166,9 @@ def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode, processe
     (("--vehicles", "2", "--one-process", "--vehicles-per-process", "2"),
      "conflicting options: --one-process and --vehicles-per-process"),
     (("--vehicles", "2", "--vehicles-per-process", "0"), "--vehicles-per-process must be >= 1"),
+    (("--vehicles", "2", "--cpu", "4096"), "--cpu 4096: this process may run on CPU(s)"),
+    (("--vehicles", "2", "--cpu", "fast"), "--cpu 'fast': expected auto, none or a CPU number"),
+    (("--vehicles", "2", "--cpu", "-1"), "--cpu '-1': a CPU number is >= 0"),
 ])
 def test_fleet_bad_options_exit_2_before_starting_anything(args, message):
     r = _fleet(*args, "--ports", "free", timeout_s=60)
