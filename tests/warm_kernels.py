@@ -32,7 +32,7 @@ def vehicle() -> None:
     from quadsto_sitl.trajectories import helix
     from vehicle.config import VehicleConfig
     from vehicle.runner import VehicleProcess
-    VehicleProcess._warm_up(Airframe(), VehicleConfig())
+    VehicleProcess._warm_up(Airframe(), VehicleConfig(clock="lockstep"))
     warm_up(Airframe(), helix(), CascadeConfig())
 
 

@@ -352,6 +352,37 @@ class VehicleCore:
         self._begin_step()
         return events
 
+    # ------------------------------------------------------------------ the held step
+    # The lockstep loop's common step (vehicle.lockstep_fast): an accepted, unclamped setpoint
+    # stamped t_k, then step(None), with nothing for the rules to do. The compiled kernel
+    # (quadsto_sitl.mavwire.step_kernel) does the numerics on the plant's and this core's
+    # arrays; these two say when that is the whole step and carry out the rest of its state.
+    def held_step_ready(self) -> bool:
+        """submit_setpoint of a finite, in-range setpoint then step(None) would only hold it
+        and integrate: armed, no failsafe, no loss action pending, no sensor noise, no
+        parameter changed since the scales and the loss timeout were read, and that timeout
+        not shorter than one step (it cannot run out at t_{k+1})."""
+        v = self.params.version
+        return self.armed and self.failsafe is None and self.loss_action is None \
+            and not self._noisy and v == self._scales_version and v == self._loss_version \
+            and self._control_us <= self._loss_timeout_us
+
+    def held_step_done(self, thrust_n: float, n_clamped: int, on_ground: bool) -> None:
+        """The Python state of submit_setpoint + step(None) after the kernel held the setpoint
+        (thrust_n, the torque it wrote) and integrated the plant (n_clamped rotors)."""
+        t_us = self.k * self._control_us
+        self.command_thrust_n = thrust_n
+        self.last_setpoint_us = t_us
+        self.external = True
+        plant = self.plant
+        plant.clamped_rotors = n_clamped
+        self._applied = (plant.applied.copy(), self._scales)
+        self.applied_time_us = t_us
+        plant.on_ground = on_ground
+        plant.time_s = t_us / 1e6 + self._control_s
+        self.k += 1
+        self._telemetry = None  # (_begin_step without noise)
+
     def _rules(self) -> list[tuple[str, str]]:
         now = self.k * self._control_us
         if self.armed and self.failsafe is None and self.external:

@@ -143,13 +143,21 @@ class Link:
             self.counters.count(self._send_errors)
 
     # ---------------------------------------------------------------- receiving
-    def receive(self) -> list[mavlink.MAVLink_message]:
+    def receive(self, first: tuple | None = None) -> list[mavlink.MAVLink_message]:
         """Read up to rx_budget datagrams (up to the first fast-path setpoint); return the
-        messages the vehicle should act on."""
+        messages the vehicle should act on. ``first``: the (data, addr) of a datagram already
+        read and counted (the vehicle's lockstep fast path left it), taken as this call's first
+        read; (None, None) for a first read that failed."""
         out: list[mavlink.MAVLink_message] = []
         recvfrom, counts, key = self.sock.recvfrom, self.counters.counts, self._rx_datagrams
         self.stopped_at_setpoint = False
-        for _ in range(self.rx_budget):
+        budget = self.rx_budget
+        if first is not None:
+            budget -= 1
+            if first[0] is not None and self._parse(first[0], first[1], out):
+                self.stopped_at_setpoint = True
+                return out
+        for _ in range(budget):
             try:
                 data, addr = recvfrom(65535)
             except (BlockingIOError, InterruptedError):

@@ -37,6 +37,7 @@ from .autopilot import Onboard
 from .handlers import Dispatcher, Result, merge
 from .modes import GoTo, Mode
 from .link import Link
+from .lockstep_fast import FastStep, HeldStep
 from .params_table import DEFAULT_GCS_RATES_HZ, FS_BY_NAME, STREAM_PARAMS, ParamTable, default_specs
 from .mission_handlers import MissionService
 from .streams import (ACTUATOR_CONTROL_TARGET, API_RATES_HZ, ATTITUDE, ATTITUDE_QUATERNION,
@@ -56,7 +57,7 @@ class VehicleProcess:
     """Owns the sockets, the core and the loop. ``run()`` returns when stopped."""
 
     def __init__(self, cfg: VehicleConfig, airframe: Airframe, out: TextIO = sys.stdout,
-                 err: TextIO = sys.stderr) -> None:
+                 err: TextIO = sys.stderr, fast_step: bool = True) -> None:
         self.cfg = cfg
         self.airframe = airframe
         self.out = out
@@ -106,6 +107,7 @@ class VehicleProcess:
         self._last_stats_s = now
         self._security_seen = (0, 0, 0)
         self._landed_sent = self.landed_state()  # what EXTENDED_SYS_STATE said last
+        self._fast = FastStep(self) if self.lockstep is not None and fast_step else None
 
     @staticmethod
     def _warm_up(airframe: Airframe, cfg: VehicleConfig) -> None:
@@ -118,6 +120,8 @@ class VehicleProcess:
         scratch.submit_setpoint([0.0, 0.0, 0.0, 0.5])
         scratch.step(case3_set().table)
         scratch.step(None)
+        if cfg.clock == "lockstep":
+            HeldStep(scratch, cfg.sysid, 1)  # the compiled lockstep step (lockstep_fast)
         pilot = Onboard(airframe, scratch)  # the onboard cascade and its reference planner
         pilot.autopilot.fly(GoTo((0.0, 0.0, -1.0)), scratch.telemetry())
         pilot.autopilot.step(scratch.telemetry())
@@ -391,9 +395,16 @@ class VehicleProcess:
         """Handle the datagrams waiting on `link`. A setpoint that steps the vehicle ends the
         read (its step is published at once); one that does not (stale, refused) reads on, so
         what was already waiting is handled before the loop's timers (re-sends) run."""
+        first = None
+        fast = self._fast
+        if fast is not None and fast.ready(link):  # the common lockstep step, compiled
+            first = fast.receive(link)
+            if first is None:
+                return  # stepped (and published), or nothing was waiting
         for _ in range(link.rx_budget):  # bounded: each round reads at least one datagram
             k = self.core.k
-            for msg in link.receive():
+            msgs, first = link.receive(first), None
+            for msg in msgs:
                 try:
                     result = self.dispatch(self, link, msg)
                 except Exception as exc:  # bad input must never stop the vehicle

@@ -1,0 +1,107 @@
+"""The vehicle's control step for a held wrench, compiled as one call (the lockstep hot path).
+
+``held_step`` is what ``vehicle.core.VehicleCore`` does in Python with a setpoint it holds:
+``RigidBodyPlant.set_command`` (the '+' mixer, rotors clamped), ``RigidBodyPlant.advance``
+(n RK4 sub-steps, the zero disturbance rows or the rows of a disturbance table added to them)
+and ``VehicleCore._measure`` without noise (paper -> NED/FRD, yaw wrapped, ``+ 0.0``, the
+partial sensors' NaN, the quaternion of the Euler angles, float32). Every operation is the
+Python code's, in its order, so the bits are the same (tests/unit/test_lockstep_fast.py
+compares both on random states, NaN signs and -0.0 included). One detail: CPython computes
+``a * -1.0`` with a multiply, which keeps a NaN's sign; compiled code may turn it into a
+negation, which flips it, so `_times_minus_one` spells out what the multiply gives.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .kernel_cache import njit
+from .rigidbody import advance_rows, measure, mix, table_rows
+
+N_MEASURED = 16  # roll pitch yaw p q r (FRD), x y z vx vy vz (NED), quaternion w x y z
+
+
+@njit(cache=True)
+def _times_minus_one(a):
+    """``a * -1.0`` as CPython's float multiply gives it (a NaN comes back unchanged)."""
+    if a != a:
+        return a
+    return -a
+
+
+@njit(cache=True)
+def wrap_pi(a):
+    """quadsto_sitl.frames.wrap_pi, compiled (numba's float ``%`` is Python's)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def measure_f32(x, meas, partial, out):
+    """VehicleCore._measure of state x without noise, into out[0:16] (a float32 array: the
+    values rounded as struct's 'f' rounds them): attitude (6), local NED (6), quaternion (4). ``meas`` is the plant's measurement scratch
+    (RigidBodyPlant.measurement_array writes the same values there)."""
+    measure(x, meas)
+    m = meas
+    v0 = m[0] + 0.0
+    v1 = _times_minus_one(m[1]) + 0.0
+    v2 = wrap_pi(_times_minus_one(m[2])) + 0.0
+    if partial:
+        v3 = v4 = v5 = v9 = v10 = v11 = np.nan
+    else:
+        v3 = m[6] + 0.0
+        v4 = _times_minus_one(m[7]) + 0.0
+        v5 = _times_minus_one(m[8]) + 0.0
+        v9 = m[12] + 0.0
+        v10 = _times_minus_one(m[13]) + 0.0
+        v11 = _times_minus_one(m[14]) + 0.0
+    v6 = m[9] + 0.0
+    v7 = _times_minus_one(m[10]) + 0.0
+    v8 = _times_minus_one(m[11]) + 0.0
+    # frames.quaternion_from_euler(v0, v1, v2)
+    cr, sr = math.cos(v0 / 2), math.sin(v0 / 2)
+    cp, sp = math.cos(v1 / 2), math.sin(v1 / 2)
+    cy, sy = math.cos(v2 / 2), math.sin(v2 / 2)
+    qw = cr * cp * cy + sr * sp * sy
+    qx = sr * cp * cy - cr * sp * sy
+    qy = cr * sp * cy + sr * cp * sy
+    qz = cr * cp * sy - sr * sp * cy
+    out[0] = v0
+    out[1] = v1
+    out[2] = v2
+    out[3] = v3
+    out[4] = v4
+    out[5] = v5
+    out[6] = v6
+    out[7] = v7
+    out[8] = v8
+    out[9] = v9
+    out[10] = v10
+    out[11] = v11
+    out[12] = qw
+    out[13] = qx
+    out[14] = qy
+    out[15] = qz
+
+
+@njit(cache=True)
+def held_step(thrust_n, tau_x, tau_y, tau_z, x, rotor_cmd, applied, prm, h, t0_s, rows, extra,
+              table, work, meas, partial, out):
+    """One control step of a held wrench, then the next step's measurement into ``out``.
+
+    ``rows``: the plant's zero disturbance rows (n_substeps, 12); ``table``: a disturbance
+    table (0 rows: none), evaluated into ``extra`` (same shape) at t0 + i h and added to the
+    zero rows as RigidBodyPlant.advance does. Returns (rotors clamped, on the ground).
+    """
+    n_clamped = mix(thrust_n, tau_x, tau_y, tau_z, prm, rotor_cmd, applied)
+    if table.shape[0] > 0:
+        table_rows(table, t0_s, h, extra)
+        for i in range(rows.shape[0]):
+            for j in range(rows.shape[1]):
+                extra[i, j] = rows[i, j] + extra[i, j]
+        on_ground = advance_rows(x, rotor_cmd, prm, h, extra, work)
+    else:
+        on_ground = advance_rows(x, rotor_cmd, prm, h, rows, work)
+    measure_f32(x, meas, partial, out)
+    return n_clamped, on_ground
