@@ -36,6 +36,7 @@ from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
 from quadsto_sitl.mavwire.statustext import StatusTextAssembler
 from quadsto_sitl.mavwire.tlog import TlogWriter
 from quadsto_sitl.offboard_launch import OffboardHandle, launch_offboard
+from quadsto_sitl.procs import free_port
 from quadsto_sitl.trajectories import by_name as trajectory_by_name
 from vehicle.launch import Peer, VehicleHandle, free_udp_port, launch_vehicle
 
@@ -55,10 +56,9 @@ class SitlError(RuntimeError):
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free a moment ago (for Zenoh, which needs a number to listen on)."""
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+    """A TCP port that was free a moment ago (for Zenoh, which needs a number to listen on;
+    quadsto_sitl.procs.free_port)."""
+    return free_port("tcp", host)
 
 
 class GcsRecorder:

@@ -8,7 +8,9 @@ stops it through `stop_process`, so none is left running and none is waited on f
 from __future__ import annotations
 
 import os
+import random
 import signal
+import socket
 import subprocess
 
 
@@ -102,3 +104,39 @@ def pair_placement(choice: int | None, i: int, lockstep: bool, option: str = "--
         raise ValueError(f"{option} {choice}: this process may run on CPU(s) "
                          f"{','.join(map(str, cpus_allowed()))} only")
     return choice
+
+
+# ---------------------------------------------------------------------- free ports
+# A port found free must be handed to another process before it is bound (a daemon's listen
+# port goes into its vehicle's options first). A port-0 bind gets one from the kernel's
+# ephemeral range, which the kernel hands out again to the next port-0 bind or outgoing
+# connection of anyone (two fleets or tests at once): the race seen with `fleet --ports free`.
+# So pick at random BELOW that range (no port-0 bind is ever given these) and check by binding.
+_PORTS_FROM = 20000  # above PX4 SITL's ports (7447+i, 14540+i, 14550, 18570+i)
+_rng = random.Random()  # its own generator: tests that seed `random` do not repeat our picks
+
+
+def _ephemeral_low() -> int:
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as fh:
+            return int(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # Linux's default; elsewhere the check by binding still holds
+
+
+def free_port(kind: str = "udp", host: str = "127.0.0.1") -> int:
+    """A `kind` ("udp" or "tcp") port that was free a moment ago, outside the ephemeral range
+    when there is room below it (else from a port-0 bind)."""
+    stype = {"udp": socket.SOCK_DGRAM, "tcp": socket.SOCK_STREAM}[kind]
+    high = _ephemeral_low()
+    for _ in range(200 if high - _PORTS_FROM >= 1000 else 0):
+        port = _rng.randrange(_PORTS_FROM, high)
+        with socket.socket(socket.AF_INET, stype) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, stype) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]

@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
 import numpy as np
 
-from quadsto_sitl import disturbance_table
+from quadsto_sitl import disturbance_table, procs
 
 
 def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A TCP port on 127.0.0.1 that was free a moment ago (quadsto_sitl.procs.free_port)."""
+    return procs.free_port("tcp")
 
 
 def endpoint(port: int) -> str:

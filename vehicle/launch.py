@@ -24,14 +24,13 @@ from collections import deque
 
 from quadsto_sitl.mavwire.dialect import mavlink
 from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
-from quadsto_sitl.procs import stop_process, wait_or_stop
+from quadsto_sitl.procs import free_port, stop_process, wait_or_stop
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port that was free a moment ago (bind 0, read, close)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+    """A UDP port that was free a moment ago (quadsto_sitl.procs.free_port: outside the
+    kernel's ephemeral range, so no port-0 bind is handed it before its user binds it)."""
+    return free_port("udp", host)
 
 
 def _wait(proc: subprocess.Popen, timeout_s: float) -> int | None:

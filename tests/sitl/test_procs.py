@@ -64,3 +64,35 @@ def test_wait_or_stop_returns_the_handle_of_a_ready_process():
     assert seen == [1.0] and h.proc.poll() is None
     h.stop()
     h.proc.stdout.close()
+
+
+def test_free_port_is_bindable_and_outside_the_ephemeral_range():
+    """What the kernel hands a port-0 bind (anyone's) is never one free_port gave out."""
+    import socket
+
+    from quadsto_sitl.procs import _ephemeral_low, free_port
+
+    low = _ephemeral_low()
+    for kind, stype in (("udp", socket.SOCK_DGRAM), ("tcp", socket.SOCK_STREAM)):
+        ports = {free_port(kind) for _ in range(50)}
+        assert len(ports) > 40  # random picks, not one port over and over
+        assert all(20000 <= p < low for p in ports), sorted(ports)[:5]
+        for p in list(ports)[:5]:
+            with socket.socket(socket.AF_INET, stype) as s:
+                s.bind(("127.0.0.1", p))  # free, as said
+
+
+def test_free_port_skips_a_port_in_use(monkeypatch):
+    import socket
+
+    from quadsto_sitl import procs
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        taken = busy.getsockname()[1]
+        picks = iter([taken, taken])
+        real = procs._rng.randrange
+        monkeypatch.setattr(procs, "_ephemeral_low", lambda: 60000)
+        monkeypatch.setattr(procs._rng, "randrange", lambda a, b: next(picks, None) or real(a, b))
+        port = procs.free_port("udp")
+        assert port != taken and 20000 <= port < 60000
