@@ -48,8 +48,11 @@ def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
 
 
 def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises():
-    """Real time, 4 ms: the link is cut for 1.5 s (> COM_OF_LOSS_T = 1 s) in both directions."""
-    with Peer() as gcs, launch_offboard("--json", "--duration-s", "5", "--trajectory", "hover") as d:
+    """Real time, 4 ms: the link is cut for 1.5 s (> COM_OF_LOSS_T = 1 s) in both directions.
+    The daemon calls 1 s without telemetry a gap (not the default 0.5 s): the cut still is one,
+    while a scheduling stall over 0.5 s on a loaded machine (seen above load 6) is not a second."""
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", "5", "--trajectory", "hover",
+                                        "--telemetry-timeout-s", "1.0") as d:
         with UdpProxy(("127.0.0.1", d.port)) as relay, launch_vehicle(
                 "--clock", "realtime", "--control-ms", "4", "--sensors", "partial",
                 "--failsafe", "land", gcs_target=gcs.port, offboard_target=relay.listen_port) as v:
