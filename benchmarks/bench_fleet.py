@@ -1,5 +1,6 @@
 """Fleet cost, three vehicle hostings in the same run: one `quadsto-vehicle` process per vehicle
-(the default), one process hosting all N (`quadsto-sitl fleet --one-process`), and two hosts of
+(the default; in lockstep vehicle i and its daemon on one core), the same unpinned
+(`--cpu none`), one process hosting all N (`quadsto-sitl fleet --one-process`), and two hosts of
 N/2 (`--vehicles-per-process ceil(N/2)`: one per core here).
 
 Each fleet is `quadsto-sitl fleet` (one offboard daemon per vehicle in every mode, free ports,
@@ -34,8 +35,12 @@ from quadsto_sitl.errors import ConfigError  # noqa: E402
 from quadsto_sitl.fleet import fly_fleet  # noqa: E402
 
 # how the N vehicles are hosted: the fleet's options for a fleet of n
-MODES = {"per-vehicle": lambda n: (), "one-process": lambda n: ("--one-process",),
+# (per-vehicle: in lockstep vehicle i and its daemon share a core, fleet's --cpu auto;
+# unpinned: the same with --cpu none; in real time auto is unpinned, so that mode is skipped)
+MODES = {"per-vehicle": lambda n: (), "unpinned": lambda n: ("--cpu", "none"),
+         "one-process": lambda n: ("--one-process",),
          "two hosts": lambda n: ("--vehicles-per-process", str(-(-n // 2)))}
+LOCKSTEP_ONLY = ("unpinned",)
 
 
 def fleet(n: int, duration_s: float, realtime: bool, gcs_port: int, mode: tuple) -> dict:
@@ -112,8 +117,8 @@ def realtime(sizes: list[int], a, port: int) -> None:
     print(f"real time, 1 ms control, 1 kHz physics, {a.duration_s:g} s helix, "
           f"{a.realtime_repeats} flights per N and hosting, the hostings alternating flight by "
           f"flight (N holds if the median flight has every daemon ok and 0 overruns):")
-    held = {m: 0 for m in MODES}
-    alive = list(MODES)  # the hostings that held every N so far
+    held = {m: 0 for m in MODES if m not in LOCKSTEP_ONLY}
+    alive = list(held)  # the hostings that held every N so far
     for n in sizes:
         fs: dict[str, list[dict]] = {m: [] for m in alive}
         for _ in range(a.realtime_repeats):
