@@ -28,6 +28,7 @@ from ..cascade import CB, CP, N_AP, N_TRAJ_P, ST, cascade_step
 from ..kernel_cache import njit
 from ..kernel_util import packed_layout
 from ..mavwire.dialect import mavlink
+from ..mavwire.step_kernel import crc16  # MAVLink's CRC, compiled (the vehicle's lane's too)
 from ..offboard_core import _HALF_PI_TOL, _PI_TOL
 
 GENERAL, NON_FINITE = -1, -2  # lane_step's answers besides a time_boot_ms
@@ -49,18 +50,6 @@ K = packed_layout("K", (
     "target", "src_sys", "src_comp", "last_ms", "start_ms", "yaw", "vnan", "measured",
     "period_s", "duration_s", "max_gap_s", "max_pos", "max_vel", "max_rate",
     "thrust_max", ("torque_max", 3), ("controls", 8)))
-
-
-@njit(cache=True)
-def crc16(buf, start, stop, extra):
-    """MAVLink's CRC-16/MCRF4XX of buf[start:stop] + bytes([extra]) (fastcrc's, pymavlink's)."""
-    crc = 0xFFFF
-    for i in range(start, stop + 1):
-        b = buf[i] if i < stop else extra
-        tmp = (b ^ (crc & 0xFF)) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
 
 
 @njit(cache=True)

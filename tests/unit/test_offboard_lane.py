@@ -24,7 +24,8 @@ from quadsto_sitl.mavwire.fastpack import (ATTITUDE, LOCAL_POSITION_NED, SET_ACT
 from quadsto_sitl.mavwire.parser import new_parser
 from quadsto_sitl.offboard import events as ev
 from quadsto_sitl.offboard.config import DaemonConfig, load_config
-from quadsto_sitl.offboard.lane import STEP_BYTES, crc16
+from quadsto_sitl.mavwire.step_kernel import crc16
+from quadsto_sitl.offboard.lane import STEP_BYTES
 from quadsto_sitl.offboard.shell import decode
 from quadsto_sitl.offboard.supervisor import CMD_ARM, PERIOD_PARAM, SCALE_PARAMS, Phase, \
     OffboardSupervisor
@@ -37,7 +38,8 @@ SENT = (ev.Estimates, ev.Command, ev.ParamRequest, ev.SendHeartbeat)  # frames b
 
 @settings(max_examples=300, deadline=None)
 @given(st.binary(min_size=0, max_size=300), st.integers(0, 255))
-def test_crc_is_fastcrcs(data, extra):
+def test_the_compiled_crc_is_fastcrcs(data, extra):
+    """The lane checks the CRCs of the step datagram and computes its frame's with step_kernel.crc16."""
     buf = np.frombuffer(data + b"\0", dtype=np.uint8)
     assert crc16(buf, 0, len(data), extra) == mcrf4xx(data + bytes([extra]), 0xFFFF)
 
