@@ -76,7 +76,8 @@ def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises(
 
 
 def test_garbage_and_foreign_traffic_are_counted_and_harmless():
-    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
+    # 30 s of trajectory, so that the 0.2 s of intruding traffic falls inside the flight
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "30")) as (d, v, _):
         wait_until(lambda: _armed(d), 60, "daemon never armed")
         with Peer(sysid=7, compid=1) as intruder:
             addr = ("127.0.0.1", d.port)
