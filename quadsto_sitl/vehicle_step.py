@@ -105,3 +105,74 @@ def held_step(thrust_n, tau_x, tau_y, tau_z, x, rotor_cmd, applied, prm, h, t0_s
         on_ground = advance_rows(x, rotor_cmd, prm, h, rows, work)
     measure_f32(x, meas, partial, out)
     return n_clamped, on_ground
+
+
+# Battery (quadsto_sitl.battery.Battery.step), compiled: B_* slots of the state/constants
+# array. Python's max(a, b) / min(a, b) keep the first argument unless the second is larger /
+# smaller, and bisect_right is spelled out, so NaN and -0.0 take the same branches.
+B_CONSUMED_MAH, B_ENERGY_J, B_CURRENT_A, B_POWER_W, B_VOLTAGE_V = range(5)
+B_CAPACITY_MAH, B_CELLS, B_RESISTANCE_OHM, B_ROOT_W, B_EFFICIENCY, B_AVIONICS_W, B_DT_S = \
+    range(5, 12)
+B_N_POINTS = 12  # then the n state-of-charge points and the n cell voltages (the OCV curve)
+B_CURVE = 13
+_FLOAT_MAX = float(np.finfo(np.float64).max)
+
+
+@njit(cache=True)
+def _py_max(a, b):
+    return b if b > a else a
+
+
+@njit(cache=True)
+def _py_min(a, b):
+    return b if b < a else a
+
+
+@njit(cache=True)
+def _ocv_interp(x, xp, fp):
+    """battery._interp: np.interp's operations for one x."""
+    lo, hi = 0, xp.shape[0]
+    while lo < hi:  # bisect.bisect_right
+        mid = (lo + hi) // 2
+        if x < xp[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    j = lo - 1
+    if j >= xp.shape[0] - 1:
+        return fp[fp.shape[0] - 1]
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+@njit(cache=True)
+def battery_step(b, rotor_thrust_n):
+    """Battery.step(rotor_thrust_n, dt_s) on the state and constants in b (B_* slots)."""
+    n = int(b[B_N_POINTS])
+    xp, fp = b[B_CURVE:B_CURVE + n], b[B_CURVE + n:B_CURVE + 2 * n]
+    soc = _py_max(0.0, 1.0 - b[B_CONSUMED_MAH] / b[B_CAPACITY_MAH])
+    ocv = _ocv_interp(_py_min(_py_max(soc, 0.0), 1.0), xp, fp) * b[B_CELLS]
+    total = 0.0
+    for i in range(rotor_thrust_n.shape[0]):  # battery._power_w
+        v = rotor_thrust_n[i]
+        if v != v:
+            v = 0.0
+        elif v == np.inf:
+            v = _FLOAT_MAX
+        total += _py_max(v, 0.0) ** 1.5  # (an overflow gives inf, as Python's OverflowError)
+    power = total / b[B_ROOT_W] / b[B_EFFICIENCY] + b[B_AVIONICS_W]
+    r = b[B_RESISTANCE_OHM]
+    disc = ocv * ocv - 4.0 * r * power  # battery.pack_current_a
+    if disc <= 0.0:
+        current = ocv / (2.0 * r)
+    else:
+        current = 2.0 * power / (ocv + math.sqrt(disc))
+    voltage = ocv - current * r
+    dt = b[B_DT_S]
+    b[B_POWER_W] = power
+    b[B_CURRENT_A] = current
+    b[B_VOLTAGE_V] = voltage
+    b[B_CONSUMED_MAH] += current * dt / 3.6
+    b[B_ENERGY_J] += voltage * current * dt

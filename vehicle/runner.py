@@ -371,15 +371,17 @@ class VehicleProcess:
             deadline = self.realtime.next_deadline()
         self.send_landed_change()
         for link, sched in self._link_streams:
-            for mid in sched.due(now):
-                try:
-                    link.send(self.build(mid))
-                except Exception as exc:  # a stream must never stop the vehicle
-                    self.counters.note("telemetry_error", f"message {mid}: {exc}")
-            first = sched.next_deadline()
-            if first < deadline:
-                deadline = first
-        self._mission_poll(now)
+            if now >= sched.first_s:  # (due()'s own test, here: every pass)
+                for mid in sched.due(now):
+                    try:
+                        link.send(self.build(mid))
+                    except Exception as exc:  # a stream must never stop the vehicle
+                        self.counters.note("telemetry_error", f"message {mid}: {exc}")
+            if sched.first_s < deadline:
+                deadline = sched.first_s
+        polled = self.mission.poll(self.counters, now)  # None: no transfer, no broadcast
+        if polled is not None:
+            self._mission_apply(*polled)
         if now - self._last_stats_s >= 1.0:
             self._last_stats_s = now
             self.announce_security()
@@ -446,12 +448,8 @@ class VehicleProcess:
             self.statustext([("INFO", f"Lockstep: waiting for SET_ACTUATOR_CONTROL_TARGET "
                               f"time_usec {self.core.time_us} on the offboard link")])
 
-    def _mission_poll(self, now: float) -> None:
+    def _mission_apply(self, per_link: dict, broadcasts: list) -> None:
         """Retries/timeouts of each link's mission transfer; the mission's broadcasts."""
-        polled = self.mission.poll(self.counters, now)
-        if polled is None:
-            return
-        per_link, broadcasts = polled
         for link in self.links:
             self.apply(link, per_link[link.name])
             for m in broadcasts:

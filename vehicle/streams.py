@@ -32,7 +32,7 @@ class StreamScheduler:
         self.default_rates_hz = dict(rates_hz)
         self.rates_hz: dict[int, float] = {}
         self._next: dict[int, float] = {}
-        self._first_s = math.inf  # min(self._next.values()): due() looks no further before it
+        self.first_s = math.inf  # min(self._next.values()): due() and the loop look no further
         for msgid, rate in rates_hz.items():
             self.set_rate(msgid, rate, now_s)
 
@@ -43,7 +43,7 @@ class StreamScheduler:
         else:
             self.rates_hz.pop(msgid, None)
             self._next.pop(msgid, None)
-        self._first_s = min(self._next.values(), default=math.inf)
+        self.first_s = min(self._next.values(), default=math.inf)
 
     def interval_us(self, msgid: int) -> int:
         """MESSAGE_INTERVAL semantics: -1 disabled, else the interval in microseconds."""
@@ -51,7 +51,7 @@ class StreamScheduler:
         return -1 if r is None else int(round(1e6 / r))
 
     def due(self, now_s: float) -> list[int]:
-        if now_s < self._first_s:  # the loop asks every pass (every control step in lockstep)
+        if now_s < self.first_s:  # the loop asks every pass (every control step in lockstep)
             return []
         out = []
         for msgid, t in self._next.items():
@@ -60,8 +60,8 @@ class StreamScheduler:
                 period = 1.0 / self.rates_hz[msgid]
                 t += period
                 self._next[msgid] = t if t > now_s else now_s + period
-        self._first_s = min(self._next.values(), default=math.inf)
+        self.first_s = min(self._next.values(), default=math.inf)
         return out
 
     def next_deadline(self) -> float:
-        return self._first_s
+        return self.first_s

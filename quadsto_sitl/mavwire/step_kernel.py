@@ -20,14 +20,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernel_cache import njit
-from ..vehicle_step import held_step
+from ..vehicle_step import battery_step, held_step
 from .fastpack import ATTITUDE, LOCAL_POSITION_NED, SET_ACTUATOR_CONTROL_TARGET
 
-# iargs: in
+# iargs: in (I_BATTERY: step the battery in ``bat``, vehicle_step.B_* slots, from the rotor
+# forces: the lagged state x[13:17] when I_LAG, else the command)
 I_TIME_US, I_RX_SYSID, I_RX_COMPID, I_SEQ, I_TX_SYSID, I_TX_COMPID, I_BOOT_MS, I_PARTIAL = range(8)
+I_BATTERY, I_LAG = 8, 9
 # iargs: out
-I_CLAMPED, I_ON_GROUND = 8, 9
-N_IARGS = 10
+I_CLAMPED, I_ON_GROUND = 10, 11
+N_IARGS = 12
 # fargs: in (scales, sub-step, step start), out (thrust)
 F_THRUST_MAX, F_TORQUE_MAX_R, F_TORQUE_MAX_P, F_TORQUE_MAX_Y, F_H, F_T0 = range(6)
 F_THRUST = 6
@@ -100,41 +102,57 @@ def _frame(tx, at, msgid, extra, seq, sysid, compid, boot_ms, words, first):
 
 
 @njit(cache=True)
-def lockstep_step(rx, n, iargs, fargs, torque, x, rotor_cmd, applied, prm, work, meas, rows,
-                  extra, table, tx, words):
-    """See the module docstring. ``torque``: the core's held torque (written), ``words``: a
-    uint32 scratch of 16 (the controls, then the measurement's float32 bits)."""
+def lockstep_check(rx, n, iargs, words):
+    """Whether lockstep_step would take the datagram rx[:n] (nothing changed either way):
+    for a caller with work between the decision and the step (the disturbance channel's poll).
+    ``words`` (uint32, 16) receives the controls' float32 bits."""
+    return _accepts(rx, n, iargs, words)
+
+
+@njit(cache=True)
+def _accepts(rx, n, iargs, words):
     if n < 13 or rx[0] != _STX or rx[2] != 0 or rx[3] != 0:
-        return 0
+        return False
     plen = np.int64(rx[1])
     if n != plen + 12 or plen > _SP_SIZE or plen == 0:
-        return 0
+        return False
     if np.int64(rx[7]) | (np.int64(rx[8]) << 8) | (np.int64(rx[9]) << 16) != _SP_ID:
-        return 0
+        return False
     if crc16(rx, 1, 10 + plen, _SP_EXTRA) != np.int64(rx[10 + plen]) | (
             np.int64(rx[11 + plen]) << 8):
-        return 0
+        return False
     ts = _payload_byte(rx, plen, 41)
     tc = _payload_byte(rx, plen, 42)
     sysid, compid = iargs[I_RX_SYSID], iargs[I_RX_COMPID]
     if (ts != 0 and ts != sysid) or (ts == sysid and tc != 0 and tc != compid):
-        return 0  # another target: the general path notes it
+        return False  # another target: the general path notes it
     if _payload_byte(rx, plen, 40) != 0:  # group_mlx
-        return 0
+        return False
     if _payload_byte(rx, plen, 7) >= 128:  # beyond int64: never the awaited stamp
-        return 0
+        return False
     t_us = _u32(rx, plen, 0) | (_u32(rx, plen, 4) << 32)
     if t_us != iargs[I_TIME_US]:
-        return 0
+        return False
     for i in range(8):
         words[i] = _u32(rx, plen, 8 + 4 * i)
     c = words.view(np.float32)
     for i in range(8):
         if not np.isfinite(c[i]):
-            return 0
+            return False
     r, p, y, u = np.float64(c[0]), np.float64(c[1]), np.float64(c[2]), np.float64(c[3])
-    if not (-1.0 <= r <= 1.0 and -1.0 <= p <= 1.0 and -1.0 <= y <= 1.0 and 0.0 <= u <= 1.0):
-        return 0  # clamped: counted and logged by the general path
+    # out of range (clamped): counted and logged by the general path
+    return -1.0 <= r <= 1.0 and -1.0 <= p <= 1.0 and -1.0 <= y <= 1.0 and 0.0 <= u <= 1.0
+
+
+@njit(cache=True)
+def lockstep_step(rx, n, iargs, fargs, torque, x, rotor_cmd, applied, prm, work, meas, rows,
+                  extra, table, tx, words, bat):
+    """See the module docstring. ``torque``: the core's held torque (written), ``words``: a
+    uint32 scratch of 16 (the controls, then the measurement's float32 bits)."""
+    if not _accepts(rx, n, iargs, words):
+        return 0
+    c = words.view(np.float32)
+    r, p, y, u = np.float64(c[0]), np.float64(c[1]), np.float64(c[2]), np.float64(c[3])
     # actuation.wrench_floats (FRD -> FLU) and VehicleCore.submit_setpoint's hold
     thrust = u * fargs[F_THRUST_MAX]
     torque[0] = r * fargs[F_TORQUE_MAX_R]
@@ -146,6 +164,8 @@ def lockstep_step(rx, n, iargs, fargs, torque, x, rotor_cmd, applied, prm, work,
                                      work, meas, iargs[I_PARTIAL] != 0, c)
     iargs[I_CLAMPED] = n_clamped
     iargs[I_ON_GROUND] = 1 if on_ground else 0
+    if iargs[I_BATTERY] != 0:
+        battery_step(bat, x[13:17] if iargs[I_LAG] != 0 else rotor_cmd)
     seq, boot = iargs[I_SEQ], iargs[I_BOOT_MS]
     txs, txc = iargs[I_TX_SYSID], iargs[I_TX_COMPID]
     a = _frame(tx, 0, _ATT_ID, _ATT_EXTRA, seq, txs, txc, boot, words, 0)

@@ -22,10 +22,12 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+from quadsto_sitl.disturbances import EMPTY, case3_set  # noqa: E402
 from quadsto_sitl.mavwire.dialect import mavlink  # noqa: E402
 from quadsto_sitl.params import Airframe  # noqa: E402
 from vehicle.config import CoreConfig, VehicleConfig  # noqa: E402
 from vehicle.runner import VehicleProcess  # noqa: E402
+from vehicle.zenoh_channel import DisturbanceChannel  # noqa: E402
 
 HOVER = Airframe().hover_thrust_n / Airframe().max_thrust_n
 
@@ -33,7 +35,7 @@ HOVER = Airframe().hover_thrust_n / Airframe().max_thrust_n
 class Rig:
     """A vehicle, its controller socket and its ground-station sink; what each received."""
 
-    def __init__(self, fast: bool, motor_lag: bool) -> None:
+    def __init__(self, fast: bool, motor_lag: bool, channel: bool) -> None:
         self.ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.ctl.bind(("127.0.0.1", 0))
         self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -47,6 +49,8 @@ class Rig:
         af = Airframe(motor_time_constant_s=0.02) if motor_lag else Airframe()
         self.v = VehicleProcess(cfg, af, out=io.StringIO(), err=io.StringIO(), fast_step=fast)
         assert (self.v._fast is not None) == fast
+        if channel:  # the real channel class, fed through its queue (no Zenoh session)
+            self.v.channel = DisturbanceChannel("quad1")
         self.mav = mavlink.MAVLink(None, 255, 190)
         self.got: list[tuple[str, bytes]] = []
 
@@ -91,6 +95,11 @@ def _script(rig, i: int) -> None:
         rig.send(mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
     if i == 6:
         rig.send(mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+    if v.channel is not None and i == 300:  # two in one step: the first one superseded
+        v.channel._enqueue("set", case3_set((0.2,) * 6), "doc1")
+        v.channel._enqueue("set", case3_set((0.3,) * 6), "doc2")
+    if v.channel is not None and i == 520:
+        v.channel._enqueue("clear", EMPTY, "doc3")
     if i == 120:  # a parameter change: the scales are read again (general step), then fast
         rig.send(mavlink.MAVLink_param_set_message(1, 1, b"QS_THR_MAX_N", 30.0,
                                                    mavlink.MAV_PARAM_TYPE_REAL32))
@@ -182,7 +191,7 @@ def _flatten(obj, out: dict, seen: set, path: str = "", depth: int = 0) -> dict:
 # the wall clocks of log throttling, of the flood window and of pymavlink's start.
 SKIP = {"_fast", "sock", "target", "last_sender", "local_address", "_window_s", "_last_log",
         "_suppressed", "_stream", "_clock", "out", "gcs_target", "offboard_target",
-        "startup_time"}
+        "startup_time", "_tokens_t"}
 
 
 def _state(rig) -> dict:
@@ -200,11 +209,11 @@ def _same(a: dict, b: dict, when: str) -> None:
     assert not diff, f"{when}: {[(k, a.get(k, '<none>'), b.get(k, '<none>')) for k in diff[:8]]}"
 
 
-@pytest.mark.parametrize("motor_lag", [False, True])
-def test_fast_step_flies_exactly_the_general_path(monkeypatch, motor_lag):
+@pytest.mark.parametrize("motor_lag,channel", [(False, False), (True, False), (False, True)])
+def test_fast_step_flies_exactly_the_general_path(monkeypatch, motor_lag, channel):
     clock = [1000.0]
     monkeypatch.setattr(VehicleProcess, "now", staticmethod(lambda: clock[0]))
-    rigs = [Rig(True, motor_lag), Rig(False, motor_lag)]
+    rigs = [Rig(True, motor_lag, channel), Rig(False, motor_lag, channel)]
     try:
         for rig in rigs:
             rig.v.begin_loop(clock[0])
@@ -241,6 +250,9 @@ def test_fast_step_flies_exactly_the_general_path(monkeypatch, motor_lag):
         assert texts, "the loss failsafe was not flown"
         assert len({d for name, d in fast.got if name == "gcs"}) > 50
         assert not fast.v.core.plant.on_ground
+        if channel:
+            assert [d for name, d in fast.got if b"Disturbance applied" in d]
+            assert fast.v.channel.stats["applied"] == 2 and fast.v.channel.stats["cleared"] == 1
     finally:
         for rig in rigs:
             rig.close()

@@ -16,6 +16,7 @@ from hypothesis import example, given, settings, strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from quadsto_sitl.battery import Battery  # noqa: E402
 from quadsto_sitl.disturbances import case3_set  # noqa: E402
 from quadsto_sitl.mavwire.fastpack import (ATTITUDE, LOCAL_POSITION_NED,  # noqa: E402
                                            SET_ACTUATOR_CONTROL_TARGET, FramePacker)
@@ -42,7 +43,8 @@ def _core(sensors="partial", lag=False, physics_hz=4000, control_ms=1) -> Vehicl
 
 
 CORES = {key: _core(*key) for key in (("partial", False), ("full", False), ("partial", True))}
-HELD = {key: HeldStep(copy.deepcopy(c), SYSID, COMPID) for key, c in CORES.items()}
+HELD = {key: HeldStep(copy.deepcopy(c), SYSID, COMPID, rotor_lag=key[1])
+        for key, c in CORES.items()}
 
 
 def _bits(v) -> bytes:
@@ -80,8 +82,12 @@ def _setpoint(t_us, controls, group=0, ts=SYSID, tc=COMPID) -> bytes:
     return FramePacker(SET_ACTUATOR_CONTROL_TARGET, mav).pack(t_us, *controls, group, ts, tc)
 
 
+def _battery_state(b: Battery) -> dict:
+    return {k: _bits(v) if k != "_constants" else v for k, v in vars(b).items()}
+
+
 def _fly_both(key, state, controls, seq, table=None, frame=None, group=0, ts=SYSID, tc=COMPID,
-              stamp_offset=0):
+              stamp_offset=0, consumed_mah=0.0):
     general = copy.deepcopy(CORES[key])
     held = HELD[key]
     fast = held.core
@@ -97,7 +103,11 @@ def _fly_both(key, state, controls, seq, table=None, frame=None, group=0, ts=SYS
         c.plant.applied[:] = src.plant.applied
         c.plant.on_ground, c.plant.time_s = src.plant.on_ground, src.plant.time_s
         c.plant.clamped_rotors = src.plant.clamped_rotors
-    before = _state(fast)
+    batteries = [Battery(), Battery()]
+    for b in batteries:
+        b.consumed_mah, b.energy_j = consumed_mah, 1000.0 * consumed_mah
+    before = (_state(fast), _battery_state(batteries[1]))
+    dt_s = general._control_s
     t_us = general.time_us + stamp_offset
     data = frame if frame is not None else _setpoint(t_us, controls, group, ts, tc)
     # the general path: Link._parse / _actuator's checks, submit_setpoint, step, publish
@@ -111,16 +121,19 @@ def _fly_both(key, state, controls, seq, table=None, frame=None, group=0, ts=SYS
             general.step(table)
         except ZeroDivisionError:  # a zero quaternion (not a flight's state): both raise
             with pytest.raises(ZeroDivisionError):
-                held.run(len(data), SYSID, COMPID, seq, table)
+                held.run(len(data), SYSID, COMPID, seq, table, batteries[1], dt_s)
             return -1
-    size = held.run(len(data), SYSID, COMPID, seq, table)
+        plant = general.plant  # VehicleProcess.advance's battery step
+        batteries[0].step(plant.x[13:17] if key[1] else plant.rotor_cmd_n, dt_s)
+    size = held.run(len(data), SYSID, COMPID, seq, table, batteries[1], dt_s)
     if status is SetpointStatus.ACCEPTED:
         assert size > 0, "the common case was refused"
         assert bytes(held.frames[:size]) == _general_frames(general, seq)
         assert _state(fast) == _state(general)
+        assert _battery_state(batteries[1]) == _battery_state(batteries[0])
     else:
         assert size == 0  # refused: nothing changed, the general path decides
-        assert _state(fast) == before
+        assert (_state(fast), _battery_state(batteries[1])) == before
     return size
 
 
@@ -135,20 +148,23 @@ xval = st.one_of(st.floats(-5.0, 5.0), special)
 @settings(max_examples=300, deadline=None)
 @given(st.sampled_from(sorted(CORES)), st.lists(xval, min_size=13, max_size=13),
        st.tuples(ctrl, ctrl, ctrl, thrust), st.lists(ctrl, min_size=4, max_size=4),
-       st.integers(0, 255), st.booleans())
+       st.integers(0, 255), st.booleans(), st.one_of(st.floats(0.0, 6000.0), special))
 @example(("partial", False), [0.0, 0.0, 1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0],
-         (0.0, -0.0, 0.0, 0.5), [0.0] * 4, 255, False)
-@example(("full", False), [math.nan] * 13, (0.1, 0.2, -0.3, 0.5), [0.0] * 4, 7, False)
-@example(("full", False), [-math.nan] * 13, (0.1, 0.2, -0.3, 0.5), [0.0] * 4, 7, True)
+         (0.0, -0.0, 0.0, 0.5), [0.0] * 4, 255, False, 0.0)
+@example(("full", False), [math.nan] * 13, (0.1, 0.2, -0.3, 0.5), [0.0] * 4, 7, False, 10.0)
+@example(("full", False), [-math.nan] * 13, (0.1, 0.2, -0.3, 0.5), [0.0] * 4, 7, True, 0.0)
 @example(("partial", True), [0, 0, 0, 0, 0, -1.0, 1, 0, 0, 0, 0, 0, 0], (0, 0, 0, 0.0),
-         [0.0] * 4, 0, False)  # on the ground, zero thrust: resting, the payload truncated
-def test_held_step_is_the_general_path_bit_for_bit(key, state, wrench, rest, seq, disturbed):
-    """Any plant state (NaN, -0.0, huge, yaw at the wrap), any setpoint: the kernel either
-    steps exactly as submit_setpoint + step + telemetry + FramePacker, or refuses and changes
-    nothing; with and without a disturbance table."""
+         [0.0] * 4, 0, False, 5000.0)  # on the ground, zero thrust: resting, truncated payload
+@example(("partial", False), [0.0, 0.0, 1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0],
+         (0.0, 0.0, 0.0, 1.0), [0.0] * 4, 1, False, 4999.9)  # full thrust from an empty pack
+def test_held_step_is_the_general_path_bit_for_bit(key, state, wrench, rest, seq, disturbed,
+                                                    consumed_mah):
+    """Any plant state (NaN, -0.0, huge, yaw at the wrap), any setpoint, any battery charge:
+    the kernel either steps exactly as submit_setpoint + step + telemetry + FramePacker +
+    Battery.step, or refuses and changes nothing; with and without a disturbance table."""
     table = case3_set().table if disturbed else None
     with np.errstate(all="ignore"):
-        _fly_both(key, state, list(wrench) + list(rest), seq, table)
+        _fly_both(key, state, list(wrench) + list(rest), seq, table, consumed_mah=consumed_mah)
 
 
 def test_refused_datagrams_change_nothing():
