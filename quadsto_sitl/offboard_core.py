@@ -279,8 +279,11 @@ class OffboardCore:
 
 
 def warm_up(airframe: Airframe, trajectory: Trajectory, cascade: CascadeConfig) -> None:
-    """Load (or compile) the kernels an OffboardCore runs, on a scratch core: two samples."""
-    core = OffboardCore(airframe, trajectory, cascade, ActuationScales.from_airframe(airframe), 1.0)
+    """Load (or compile) the kernels an OffboardCore runs, on a scratch core: three samples,
+    the last one entering the end phase (its trajectory evaluation loads `reference` on its
+    own, ~80 ms that the flight's last step paid otherwise)."""
+    core = OffboardCore(airframe, trajectory, cascade, ActuationScales.from_airframe(airframe),
+                        0.002)
     core.start()
-    core.process(0, (0.0,) * 6, (0.0,) * 6)
-    core.process(1, (0.0,) * 6, (0.0,) * 6)
+    for ms in range(3):
+        core.process(ms, (0.0,) * 6, (0.0,) * 6)
