@@ -29,9 +29,11 @@ def _armed(d):
 
 
 def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
-    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
+    # 30 s of trajectory: lockstep runs ~15-20x real time with both lanes, and a 6 s flight
+    # ended before the vehicle was stopped
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "30")) as (d, v, _):
         wait_until(lambda: _armed(d), 60, "daemon never armed")
-        time.sleep(0.5)
+        time.sleep(0.1)
         os.kill(v.pid, signal.SIGSTOP)  # no telemetry for 1 s of wall time
         try:
             time.sleep(1.0)
@@ -43,7 +45,7 @@ def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
     # Every setpoint answered a sample: nothing was sent into the gap.
     assert doc["setpoints_sent"] == doc["telemetry_received"]
     # Lockstep: simulated time waited too, so the flight is unharmed (it equals the mirror).
-    m = run_mirror(AF, helix(), CascadeConfig(), 6.0, MirrorSetup(start_ms=doc["start_ms"]))
+    m = run_mirror(AF, helix(), CascadeConfig(), 30.0, MirrorSetup(start_ms=doc["start_ms"]))
     assert doc["iae"] == m["iae"]
 
 
@@ -74,7 +76,8 @@ def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises(
 
 
 def test_garbage_and_foreign_traffic_are_counted_and_harmless():
-    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "6")) as (d, v, _):
+    # 30 s of trajectory, so that the 0.2 s of intruding traffic falls inside the flight
+    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "30")) as (d, v, _):
         wait_until(lambda: _armed(d), 60, "daemon never armed")
         with Peer(sysid=7, compid=1) as intruder:
             addr = ("127.0.0.1", d.port)
@@ -88,7 +91,7 @@ def test_garbage_and_foreign_traffic_are_counted_and_harmless():
     assert doc["bad_packets"] >= 20
     assert doc["foreign_messages"] >= 40
     assert doc["telemetry_rejected"] == 0  # the NaN ATTITUDE came from system 7: never used
-    m = run_mirror(AF, helix(), CascadeConfig(), 6.0, MirrorSetup(start_ms=doc["start_ms"]))
+    m = run_mirror(AF, helix(), CascadeConfig(), 30.0, MirrorSetup(start_ms=doc["start_ms"]))
     assert doc["iae"] == m["iae"] and doc["ise"] == m["ise"]
 
 
