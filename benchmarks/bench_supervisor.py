@@ -3,8 +3,12 @@ to OffboardCore.process.
 
 Baseline in the same run: the bare core (`OffboardCore.process` on the same samples). Measured:
 the supervisor fed the two MAVLink halves of each sample as events (pairing, restart/gap checks,
-the setpoint action, the timers), with the same core inside. Medians over repeats of N samples
-of a vehicle at rest, partial sensors, after warm-up; printed as microseconds per sample.
+the setpoint action, the timers), with the same core inside; and the vehicle's step datagram
+(both frames, as the vehicle packs them) through the supervisor's lockstep lane
+(`step_datagram`: the frames checked, the sample, the cascade and the setpoint frame in one
+compiled call; the copy into the receive buffer included, as recvfrom_into makes it). Medians
+over repeats of N samples of a vehicle at rest, partial sensors, after warm-up; printed as
+microseconds per sample.
 
     python benchmarks/bench_supervisor.py [--samples 20000] [--repeats 5]
 """
@@ -18,8 +22,11 @@ import time
 
 from quadsto_sitl.actuation import ActuationScales
 from quadsto_sitl.mavwire.dialect import mavlink
+from quadsto_sitl.mavwire.fastpack import ATTITUDE, LOCAL_POSITION_NED, FramePacker
+from quadsto_sitl.mavwire.parser import new_parser
 from quadsto_sitl.offboard import events as ev
 from quadsto_sitl.offboard.config import DaemonConfig, load_config
+from quadsto_sitl.offboard.shell import decode
 from quadsto_sitl.offboard.supervisor import CMD_ARM, PERIOD_PARAM, SCALE_PARAMS, OffboardSupervisor
 from quadsto_sitl.offboard_core import OffboardCore
 from quadsto_sitl.trajectories import helix
@@ -43,6 +50,13 @@ def flying_supervisor(duration_s: float) -> OffboardSupervisor:
     return sup
 
 
+def step_datagrams(ms0: int, n: int) -> list[bytes]:
+    """The vehicle's step datagrams for time_boot_ms ms0 .. ms0 + n - 1 (sysid 1)."""
+    mav = new_parser(1, 1, None)
+    att, lpos = FramePacker(ATTITUDE, mav), FramePacker(LOCAL_POSITION_NED, mav)
+    return [att.pack(ms, *ATT) + lpos.pack(ms, *POS) for ms in range(ms0, ms0 + n)]
+
+
 def per_sample_us(fn, ms0: int, n: int) -> float:
     t0 = time.perf_counter()
     fn(ms0, n)
@@ -62,6 +76,9 @@ def main(argv=None) -> int:
                         horizon_s, 0.001)
     core.start()
     sup = flying_supervisor(horizon_s)
+    lane_sup = flying_supervisor(horizon_s)
+    lane_sup.handle(ev.Sample(21, ATT, POS), 0.021)  # the first flown sample (general path)
+    datagrams = step_datagrams(22, n * (reps + 1))
 
     def bare(ms0, k):
         for ms in range(ms0, ms0 + k):
@@ -74,16 +91,31 @@ def main(argv=None) -> int:
             handle(tele(1, True, ms, ATT, ADDR), now)
             handle(tele(1, False, ms, POS, ADDR), now)
 
+    def lane(ms0, k):
+        step, rx, lane_steps = lane_sup.step_datagram, lane_sup.lane.rx, 0
+        for i in range(ms0 - 22, ms0 - 22 + k):
+            data, now = datagrams[i], (i + 22) * 1e-3
+            rx[:80] = data
+            if step(80, ADDR, now, 0):
+                lane_steps += 1
+            else:  # as the shell does: the general path (here: the heartbeat's timer)
+                for e in decode(None, data, ADDR, True):
+                    lane_sup.handle(e, now)
+        assert lane_steps >= k - k // 1000 - 1, lane_steps  # the lane flew (nearly) every step
+
     bare(1, n)
     supervised(21, n)  # warm-up
-    b, s = [], []
+    lane(22, n)
+    b, s, f = [], [], []
     for r in range(reps):
         b.append(per_sample_us(bare, 1 + n * (r + 1), n))
         s.append(per_sample_us(supervised, 21 + n * (r + 1), n))
-    mb, ms_ = statistics.median(b), statistics.median(s)
+        f.append(per_sample_us(lane, 22 + n * (r + 1), n))
+    mb, ms_, mf = statistics.median(b), statistics.median(s), statistics.median(f)
     print(f"{n} samples x {reps}: OffboardCore.process alone {mb:.1f} us/sample (baseline); "
           f"through OffboardSupervisor {ms_:.1f} us/sample = {ms_ / mb:.2f}x, "
-          f"the supervisor's own share {ms_ - mb:.1f} us/sample")
+          f"the supervisor's own share {ms_ - mb:.1f} us/sample; the step datagram through the "
+          f"lockstep lane, setpoint frame included, {mf:.1f} us/sample = {mf / mb:.2f}x")
     return 0
 
 
