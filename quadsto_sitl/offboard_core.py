@@ -99,8 +99,8 @@ class OffboardCore:
         self.bounds = bounds
         self.measured = config.estimator == "measured"
         self.counters = Counters()
-        self.y = np.zeros(6)
-        self.vmeas = np.zeros(6)
+        self.y = self.ctrl.y          # the cascade's input slots (views of its packed buffer)
+        self.vmeas = self.ctrl.vmeas
         self._vmeas_nan = False  # vmeas holds NaN (a sample without rates), so no refill
         self.controls = IDLE.copy()
         self.t_s = float("nan")
@@ -279,8 +279,11 @@ class OffboardCore:
 
 
 def warm_up(airframe: Airframe, trajectory: Trajectory, cascade: CascadeConfig) -> None:
-    """Load (or compile) the kernels an OffboardCore runs, on a scratch core: two samples."""
-    core = OffboardCore(airframe, trajectory, cascade, ActuationScales.from_airframe(airframe), 1.0)
+    """Load (or compile) the kernels an OffboardCore runs, on a scratch core: three samples,
+    the last one entering the end phase (its trajectory evaluation loads `reference` on its
+    own, ~80 ms that the flight's last step paid otherwise)."""
+    core = OffboardCore(airframe, trajectory, cascade, ActuationScales.from_airframe(airframe),
+                        0.002)
     core.start()
-    core.process(0, (0.0,) * 6, (0.0,) * 6)
-    core.process(1, (0.0,) * 6, (0.0,) * 6)
+    for ms in range(3):
+        core.process(ms, (0.0,) * 6, (0.0,) * 6)

@@ -24,9 +24,12 @@ from ..mavwire.parser import new_parser, parse_datagram
 from ..jit_target import init as init_jit_target
 from ..jit_target import release_gc
 from ..params import ConfigError
+from ..procs import pin_to_cpu
 from ..trajectories import by_name
 from . import events as ev
 from .config import DaemonConfig, add_parser, load_config
+from .lane import STEP_BYTES
+from .lane import warm_up as warm_lane
 from ..offboard_core import warm_up as warm_core
 from .runlog import RunLog
 from .supervisor import FLYING, OffboardSupervisor
@@ -185,20 +188,26 @@ class OffboardShell:
     def receive_one(self, timeout_s: float | None = None) -> bool:
         """Receive and handle one datagram, waiting at most timeout_s (None: POLL_S, the
         flight loop's wait); whether one came."""
-        sock = self.sock
+        sock, sup = self.sock, self.sup
+        rx = sup.lane.rx  # received in place: the lockstep lane reads it there
         try:
             if timeout_s is None and self._rcvtimeo:
-                data, addr = sock.recvfrom(65535)  # blocks up to POLL_S: one syscall
+                n, addr = sock.recvfrom_into(rx)  # blocks up to POLL_S: one syscall
             else:
                 timeout_s = POLL_S if timeout_s is None else timeout_s
                 if timeout_s > 0.0 and not select.select([sock], [], [], timeout_s)[0]:
                     return False
-                data, addr = sock.recvfrom(65535, _DONTWAIT)
+                n, addr = sock.recvfrom_into(rx, 0, _DONTWAIT)
         except OSError:  # nothing there (BlockingIOError, a timeout), or an earlier send's ICMP
             return False
         now = time.monotonic()
-        sup = self.sup
-        for e in decode(self.mav, data, addr, self.fast):
+        # A plain flying step (unsigned link): answered by the supervisor's lockstep lane
+        if n == STEP_BYTES and self.fast and sup.step_datagram(n, addr, now, self.mav.seq):
+            self.send_bytes(sup.lane.tx)
+            if sup.pending():  # a log row or estimates
+                self.execute(sup.take_actions())
+            return True
+        for e in decode(self.mav, rx[:n].tobytes(), addr, self.fast):
             self.execute(sup.handle(e, now))
         return True
 
@@ -275,6 +284,7 @@ def warm_up(cfg: DaemonConfig) -> None:
     """Load/compile the kernels before talking to the vehicle (no first-step stall)."""
     airframe, cascade = load_config(cfg)
     warm_core(airframe, by_name(cfg.trajectory), cascade)
+    warm_lane()
 
 
 def add_offboard_parser(subparsers) -> None:
@@ -285,6 +295,11 @@ def add_offboard_parser(subparsers) -> None:
 def run_offboard(args) -> int:
     """Entry point of `quadsto-sitl offboard` (args: its parsed command line); the exit code."""
     cfg = DaemonConfig.from_args(args)
+    if cfg.cpu is not None:
+        try:
+            pin_to_cpu(cfg.cpu)  # first: the kernels load there too
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     load_config(cfg)  # a bad --config is a usage error before anything compiles
     init_jit_target()  # numba's target without SciPy up front (see jit_target)
     warm_up(cfg)
