@@ -50,6 +50,7 @@ K = packed_layout("K", (
     "target", "src_sys", "src_comp", "last_ms", "start_ms", "yaw", "vnan", "measured",
     "period_s", "duration_s", "max_gap_s", "max_pos", "max_vel", "max_rate",
     "thrust_max", ("torque_max", 3), ("controls", 8)))
+_K_LAST_MS, _K_YAW = K.last_ms, K.yaw
 
 
 @njit(cache=True)
@@ -210,10 +211,11 @@ class LockstepLane:
     def step(self, n: int, seq: int) -> int:
         """lane_step on the bound core (its scalars updated after a step); see lane_step."""
         core = self.core
-        got = lane_step(self.wb, n, seq, core.ctrl.buf, self.k)
+        k = self.k
+        got = lane_step(self.wb, n, seq, core.ctrl.buf, k)
         if got != GENERAL:  # a step flown (NON_FINITE too): what process() sets, set
-            core._last_ms = ms = int(self.k[K.last_ms])
-            core._yaw = float(self.k[K.yaw])
+            core._last_ms = ms = got if got >= 0 else int(k[_K_LAST_MS])
+            core._yaw = k.item(_K_YAW)
             core.t_s = (ms - core.start_ms) * 1e-3
             c = core.counters
             c.received += 1
