@@ -13,10 +13,13 @@ Threads: Zenoh callbacks validate documents on Zenoh's threads and append accept
 bounded pending list (excess documents are dropped, counted and rejected with a reason). The
 vehicle thread calls ``poll(sim_time_s)`` once per control step; only there does the active set
 change, by swapping one reference to an immutable DisturbanceSet, so a step never sees half a
-document. A flood costs one validation per put on Zenoh's threads and at most `max_pending`
+document. Nothing wakes the loop for a document, and nothing needs to: it acts from the next
+step, and the loop already wakes for that step (real time: its select ends at the step's
+deadline; lockstep: the setpoint datagram), where poll() finds it (an empty poll is one
+lock-free test). A flood costs one validation per put on Zenoh's threads and at most `max_pending`
 documents of memory.
 
-(About 490 lines: the session, the four key expressions and the thread hand-over are one
+(About 500 lines: the session, the four key expressions and the thread hand-over are one
 bounded-queue design; split, the locking would span modules.)
 
 Events (UTF-8 JSON on quadsto/<v>/events)::
