@@ -4,10 +4,11 @@ One thread waiting on both sockets (lockstep: a registered ``poll``; real time: 
 whose timeout is exact to the microsecond). Lockstep: publish step k (ATTITUDE +
 LOCAL_POSITION_NED on the offboard link), handle input until a handler's Result says the step
 may advance (the setpoint stamped k), step, publish k+1 at once; re-send step k every
-``resend_s`` while waiting.
+``resend_s`` while waiting. The common lockstep step (armed in OFFBOARD on actuator
+setpoints) is vehicle.lockstep_fast's: one compiled call, the same bytes and state.
 Real time: step when the clock says so, with the latest setpoint. Both: HEARTBEAT and the other
 streams by wall clock from each link's StreamScheduler; STATUSTEXT on both links.
-(About 450 lines: the process shell's lifecycle, loop pass and Result application stay
+(About 470 lines: the process shell's lifecycle, loop pass and Result application stay
 together; the decisions live in core, modes, handlers, mission and the clocks.)
 """
 
