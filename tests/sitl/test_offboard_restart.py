@@ -47,7 +47,9 @@ def _fly_and_kill(d, gcs: Peer) -> None:
 
 
 def test_vehicle_restarted_in_flight_is_rearmed_and_flies_the_trajectory_again():
-    with Peer() as gcs, launch_offboard("--json", "--duration-s", "10",
+    # 30 s of trajectory: a 10 s flight of the first vehicle could end before its kill (the
+    # daemon's lockstep lane; see the exit case below)
+    with Peer() as gcs, launch_offboard("--json", "--duration-s", "30",
                                         "--trajectory", "hover") as d:
         _fly_and_kill(d, gcs)
         with launch_vehicle(*VEHICLE, gcs_target=gcs.port, offboard_target=d.port) as v2:
@@ -63,20 +65,20 @@ def test_vehicle_restarted_in_flight_is_rearmed_and_flies_the_trajectory_again()
     assert "time_boot_ms went back" in err and "re-armed" in err, err
     assert doc["vehicle_restarts"] == 1 and doc["vehicle_disarmed_in_flight"] == 0
     (seg,) = doc["segments"]
-    assert seg["ended_by"] == "vehicle restarted" and 0 < seg["t_s"] < 10.0
-    # The last segment is a whole flight: trajectory clock from the new arming, 10 s at 1 kHz,
+    assert seg["ended_by"] == "vehicle restarted" and 0 < seg["t_s"] < 30.0
+    # The last segment is a whole flight: trajectory clock from the new arming, 30 s at 1 kHz,
     # observer and filters fresh. It equals the offline mirror of a vehicle armed at start_ms,
     # so nothing of the first vehicle leaked into it.
-    assert doc["steps"] == 10000 and doc["start_ms"] < seg["last_ms"]
-    m = run_mirror(AF, hover(), CascadeConfig(), 10.0, MirrorSetup(start_ms=doc["start_ms"]))
+    assert doc["steps"] == 30000 and doc["start_ms"] < seg["last_ms"]
+    m = run_mirror(AF, hover(), CascadeConfig(), 30.0, MirrorSetup(start_ms=doc["start_ms"]))
     assert doc["iae"] == m["iae"] and doc["ise"] == m["ise"]
     assert doc["position_rms_m"] < 0.02
     # Every sample of both vehicles was answered once; the counters are totals.
     assert doc["setpoints_sent"] == doc["telemetry_received"]
-    assert doc["telemetry_accepted"] > 10000 + seg["steps"] - 1
+    assert doc["telemetry_accepted"] > 30000 + seg["steps"] - 1
     c = stats["counters"]
     assert stats["armed"] and stats["failsafe"] is None
-    assert c["setpoint_accepted"] >= 10000  # the new vehicle obeyed the second segment
+    assert c["setpoint_accepted"] >= 30000  # the new vehicle obeyed the second segment
 
 
 def test_vehicle_restarted_in_flight_with_exit_option_is_exit_3():

@@ -100,7 +100,7 @@ def test_signals_end_cleanly(sig, disarm):
     extra = ("--disarm-at-exit",) if disarm else ()
     with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "60", *extra)) as (d, v, _):
         wait_until(lambda: _armed(d), 60, "daemon never armed")
-        time.sleep(1.0)
+        time.sleep(0.3)  # mid-flight: the 60 s trajectory takes ~2-4 s of wall time now
         d.signal(sig)
         doc = d.wait_json(30)
         stats = v.stop()
