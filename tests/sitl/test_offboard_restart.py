@@ -47,8 +47,8 @@ def _fly_and_kill(d, gcs: Peer) -> None:
 
 
 def test_vehicle_restarted_in_flight_is_rearmed_and_flies_the_trajectory_again():
-    # 30 s of trajectory: with the compiled lockstep steps on both sides a 10 s flight could
-    # end while the test process waited its turn, before the kill (seen 1 in 4 under xdist)
+    # 30 s of trajectory: a 10 s flight of the first vehicle could end before its kill (the
+    # daemon's lockstep lane; see the exit case below)
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "30",
                                         "--trajectory", "hover") as d:
         _fly_and_kill(d, gcs)
