@@ -96,10 +96,10 @@ def _script(rig, i: int) -> None:
     if i == 6:
         rig.send(mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
     if v.channel is not None and i == 300:  # two in one step: the first one superseded
-        v.channel._enqueue("set", case3_set((0.2,) * 6), "doc1")
-        v.channel._enqueue("set", case3_set((0.3,) * 6), "doc2")
+        v.channel._enqueue("set", case3_set((0.2,) * 6), "doc1", recv_mono_s=0.0)
+        v.channel._enqueue("set", case3_set((0.3,) * 6), "doc2", recv_mono_s=0.0)
     if v.channel is not None and i == 520:
-        v.channel._enqueue("clear", EMPTY, "doc3")
+        v.channel._enqueue("clear", EMPTY, "doc3", recv_mono_s=0.0)
     if i == 120:  # a parameter change: the scales are read again (general step), then fast
         rig.send(mavlink.MAVLink_param_set_message(1, 1, b"QS_THR_MAX_N", 30.0,
                                                    mavlink.MAV_PARAM_TYPE_REAL32))
