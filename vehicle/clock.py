@@ -17,9 +17,25 @@ grow with the record: +0.5 MiB/min in a real-time soak (benchmarks/bench_soak.py
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
+
+
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack_ns(ns: int) -> bool:
+    """prctl(PR_SET_TIMERSLACK) for the calling thread; False where it is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, int(ns), 0, 0,
+                                                       0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 class LockstepClock:
@@ -57,7 +73,12 @@ class RealtimeClock:
         self.restart()
 
     def restart(self, now_s: float | None = None) -> None:
-        """Step 0 is now (call when the loop really starts)."""
+        """Step 0 is now (call when the loop really starts, on the loop's thread).
+
+        Also sets this thread's timer slack to 1 ns (Linux): with the default 50 us the
+        kernel may end the select that waits for a step's deadline up to 50 us late, which
+        delays every step, and the step a disturbance acts in (benchmarks/bench_zenoh.py)."""
+        set_timer_slack_ns(1)
         self.start_s = time.monotonic() if now_s is None else now_s
         self.next_s = self.start_s + self.period_s
         self._n = 0
