@@ -32,6 +32,10 @@ of the poll at the start of the step the force acts in. Printed, p50 / p99:
 * put -> telemetry of the acting step (LOCAL_POSITION_NED whose vz shows the push, an upper
   bound with the vehicle -> benchmark UDP hop); the step is checked against time_boot_ms.
 
+--step-lateness ROUNDS only times how late each real-time step begins after its deadline (a
+vehicle with nothing connected, RealtimeClock.stepped wrapped), for this checkout and
+--vehicle-tree's, interleaved: the loop's own part of the wait for the acting step.
+
 --repeats R runs it R times (a fresh vehicle and subscriber each) and prints the medians over
 the repeats next to each run's figures and its load average.
 
@@ -53,6 +57,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -61,7 +66,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from gcs_tools.disturb import DisturbClient  # noqa: E402
 from zenoh_baselines import (BareSubscriber, free_tcp_port, percentiles,  # noqa: E402
-                             zenoh_baseline)
+                             step_lateness, zenoh_baseline)
 
 PULSE = {"version": 1, "disturbances": [{"type": "step", "target": "force", "axis": "z",
                                          "amplitude": 30.0, "duration_s": 0.005}]}
@@ -379,8 +384,22 @@ def main() -> int:
                     help="silence before every put (bare and vehicle alike)")
     ap.add_argument("--vehicle-tree", metavar="DIR",
                     help="run the vehicle from this checkout (its events need recv_mono_s)")
+    ap.add_argument("--step-lateness", type=int, metavar="ROUNDS",
+                    help="only time how late real-time steps begin, this checkout (and "
+                         "--vehicle-tree) in ROUNDS interleaved rounds")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    if args.step_lateness:
+        trees = [str(Path(__file__).resolve().parents[1])]
+        trees += [os.path.abspath(args.vehicle_tree)] if args.vehicle_tree else []
+        res = step_lateness(args.step_lateness, trees)
+        if args.json:
+            print(json.dumps(res))
+        for tree, r in res.items():
+            print(f"{tree}: step begins after its deadline p50 / p90 / p99 "
+                  f"{' / '.join(f'{v:.0f}' for v in r['median_us'])} us (medians of "
+                  f"{len(r['rounds'])} rounds, load avg {os.getloadavg()[0]:.2f})")
+        return 0
     sys.setswitchinterval(0.0005)  # the reader thread timestamps promptly despite Zenoh's threads
     runs = []
     for i in range(args.repeats):

@@ -1,14 +1,17 @@
-"""The bare Zenoh baselines of bench_zenoh.py: put -> callback without the vehicle.
+"""The baselines of bench_zenoh.py: bare Zenoh put -> callback, and real-time step lateness.
 
 * in-process: two sessions in the benchmark's process (what it measured before issue 14);
 * cross-process: a subscriber process with the vehicle channel's session config, whose
   callback reads ``time.monotonic()`` first and sends it back in a UDP datagram. On Linux that
   clock is CLOCK_MONOTONIC, one clock for every process of the host, so the time read in the
-  subscriber can be subtracted from the put time read in the benchmark.
+  subscriber can be subtracted from the put time read in the benchmark;
+* step lateness: how long after its deadline a real-time step begins, per vehicle checkout.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import select
 import socket
 import struct
@@ -125,3 +128,42 @@ class BareSubscriber:
             self.proc.kill()
             self.proc.wait()
         self.sock.close()
+
+
+LATENESS_VEHICLE = r"""
+import json, sys
+import numpy as np
+import vehicle.clock as vc
+late = []
+stepped = vc.RealtimeClock.stepped
+def record(self, now_s):
+    late.append(now_s - self.next_s)  # how long after its deadline this step began
+    stepped(self, now_s)
+vc.RealtimeClock.stepped = record
+from vehicle.cli import main
+main(sys.argv[1:])
+a = np.array(late[200:]) * 1e6
+print(json.dumps({"late_us": [float(np.percentile(a, q)) for q in (50, 90, 99)]}),
+      file=sys.stderr)
+"""
+
+
+def step_lateness(rounds: int, trees: list[str], wall_s: float = 4.0) -> dict:
+    """How long after its deadline each real-time step begins (us, p50/p90/p99), per vehicle
+    checkout, rounds interleaved: a vehicle with nothing connected (no Zenoh), whose
+    RealtimeClock.stepped is wrapped to record now - deadline, for `wall_s` each."""
+    out: dict[str, list] = {t: [] for t in trees}
+    cmd = [sys.executable, "-c", LATENESS_VEHICLE, "--clock", "realtime", "--control-ms", "1",
+           "--physics-hz", "1000", "--gcs-bind", "127.0.0.1:0", "--gcs-target", "127.0.0.1:9",
+           "--offboard-bind", "127.0.0.1:0", "--offboard-target", "127.0.0.1:9", "--no-zenoh",
+           "--max-wall-s", str(wall_s)]
+    for _ in range(rounds):
+        for tree in trees:
+            p = subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=tree), text=True,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               timeout=60 + wall_s)
+            lines = [x for x in p.stderr.splitlines() if x.startswith('{"late_us"')]
+            if not lines:
+                raise SystemExit(f"vehicle from {tree} printed no lateness: {p.stderr[-500:]}")
+            out[tree].append(json.loads(lines[-1])["late_us"])
+    return {t: {"rounds": v, "median_us": np.median(v, axis=0).tolist()} for t, v in out.items()}
