@@ -44,7 +44,7 @@ from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gain
 from .kernel_util import clamp, packed_layout, sign
 from .model import STATE_NAMES, thrust_direction
 from .observer import IMPLICIT, KINDS as OBSERVER_KINDS
-from .params import P_G, P_M, Airframe, ConfigError
+from .params import P_G, P_L, P_M, Airframe, ConfigError
 from .trajectories import N_SEGMENT_P, reference
 
 FILTER, STD = 0, 1
@@ -71,7 +71,7 @@ ST = packed_layout("ST", (
 # One CascadeController's arrays, packed in one float64 buffer (each attribute a view of its
 # slot) so that a compiled caller binds the whole cascade in one argument (the daemon's
 # lockstep lane). traj_p holds the longest parameter vector (a Segment's), zero-padded.
-N_AP, N_TRAJ_P = 12, N_SEGMENT_P
+N_AP, N_TRAJ_P = P_L + 1, N_SEGMENT_P  # Airframe.as_array()'s length
 CB = packed_layout("CB", (
     ("cp", CP.size), ("gains", 18), ("lam", 6), ("alpha", 6), ("ap", N_AP),
     "traj_kind", ("traj_p", N_TRAJ_P), ("st", ST.size),

@@ -27,7 +27,7 @@ from .params import Airframe, ConfigError
 from .trajectories import Trajectory
 
 END_MODES = ("hold", "land")
-_PI_TOL, _HALF_PI_TOL = math.pi + 1e-3, 0.5 * math.pi + 1e-3  # |roll|, |yaw| and |pitch| bounds
+PI_TOL, HALF_PI_TOL = math.pi + 1e-3, 0.5 * math.pi + 1e-3  # |roll|, |yaw|; |pitch| (lane.py too)
 IDLE = np.zeros(N_CONTROLS)
 
 
@@ -213,7 +213,7 @@ class OffboardCore:
                 return False
             b = self.bounds
             pos_m, rate, vel = b.max_abs_position_m, b.max_abs_rate_radps, b.max_abs_velocity_mps
-            if (abs(r) > _PI_TOL or abs(p) > _HALF_PI_TOL or abs(w) > _PI_TOL
+            if (abs(r) > PI_TOL or abs(p) > HALF_PI_TOL or abs(w) > PI_TOL
                     or abs(x) > pos_m or abs(y) > pos_m or abs(z) > pos_m
                     or abs(dr) > rate or abs(dp) > rate or abs(dw) > rate
                     or abs(vx) > vel or abs(vy) > vel or abs(vz) > vel):
@@ -229,8 +229,8 @@ class OffboardCore:
             self.counters.rejected_nonfinite += 1
             return False
         b = self.bounds
-        if (abs(attitude[0]) > _PI_TOL or abs(attitude[1]) > _HALF_PI_TOL
-                or abs(attitude[2]) > _PI_TOL
+        if (abs(attitude[0]) > PI_TOL or abs(attitude[1]) > HALF_PI_TOL
+                or abs(attitude[2]) > PI_TOL
                 or any(abs(v) > b.max_abs_position_m for v in position[0:3])
                 or any(abs(v) > b.max_abs_rate_radps for v in attitude[3:6])
                 or any(abs(v) > b.max_abs_velocity_mps for v in position[3:6])):

@@ -29,7 +29,7 @@ from ..kernel_cache import njit
 from ..kernel_util import packed_layout
 from ..mavwire.dialect import mavlink
 from ..mavwire.step_kernel import crc16  # MAVLink's CRC, compiled (the vehicle's lane's too)
-from ..offboard_core import _HALF_PI_TOL, _PI_TOL
+from ..offboard_core import HALF_PI_TOL, PI_TOL
 
 GENERAL, NON_FINITE = -1, -2  # lane_step's answers besides a time_boot_ms
 STEP_BYTES = 80               # the vehicle's step datagram: two 40-byte frames
@@ -101,7 +101,7 @@ def lane_step(wb, n, seq, cb, k):
             or isinf(vy) or isinf(vz):
         return GENERAL
     pos_m, rate, vel = k[K.max_pos], k[K.max_rate], k[K.max_vel]
-    if (abs(r) > _PI_TOL or abs(p) > _HALF_PI_TOL or abs(w) > _PI_TOL
+    if (abs(r) > PI_TOL or abs(p) > HALF_PI_TOL or abs(w) > PI_TOL
             or abs(x) > pos_m or abs(y) > pos_m or abs(z) > pos_m
             or abs(dr) > rate or abs(dp) > rate or abs(dw) > rate
             or abs(vx) > vel or abs(vy) > vel or abs(vz) > vel):

@@ -1,7 +1,9 @@
 """`quadsto-sitl offboard`: the process around the supervisor, doing only I/O.
 
-One UDP socket; datagrams decoded (the fast telemetry path of quadsto_sitl.mavwire.fastpath,
-else the verifying parser) into supervisor events; the supervisor's actions encoded and sent
+One UDP socket, received into the lockstep lane's buffer; the vehicle's plain flying step
+answered by the supervisor's lane (`OffboardSupervisor.step_datagram`, lane.py), every other
+datagram decoded (the fast telemetry path of quadsto_sitl.mavwire.fastpath, else the
+verifying parser) into supervisor events; the supervisor's actions encoded and sent
 (setpoints, DEBUG_FLOAT_ARRAY "sto" estimates, commands, parameter requests, heartbeats), written
 (the --log CSV) or printed (notes on stderr); at exit the JSON or text summary. SIGINT/SIGTERM
 become a Stop event.

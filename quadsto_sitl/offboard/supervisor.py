@@ -23,8 +23,9 @@ pre-arm stream, ARM, a fresh OffboardCore flying the trajectory from the new arm
 on_vehicle_restart "rearm") or ends with status 3 ("exit"). The summary's metrics are the last
 segment's; the telemetry counters are totals over every segment.
 
-(About 540 lines: one phase machine, each transition next to what triggers it; the counters,
-segments and summary live in record.py, the events and actions in events.py.)
+(About 590 lines: one phase machine, each transition next to what triggers it, and the
+flying phase's per-step fast decision (`step_datagram`); the counters, segments and summary
+live in record.py, the events and actions in events.py, the compiled step in lane.py.)
 """
 
 from __future__ import annotations
