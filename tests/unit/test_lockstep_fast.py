@@ -210,3 +210,15 @@ def test_other_step_shapes(physics_hz, control_ms):
         general.step()
         assert bytes(held.frames[:size]) == _general_frames(general, i % 256)
         assert _state(c) == _state(general)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300), st.integers(0, 255), st.integers(0, 20))
+def test_the_compiled_crc_is_mavlinks(data, extra, cut):
+    """step_kernel.crc16 (the vehicle's kernel, the daemon's lane) == fastpack.crc16 (fastcrc)
+    of a slice plus the CRC_EXTRA byte."""
+    from quadsto_sitl.mavwire.fastpack import crc16 as reference
+    from quadsto_sitl.mavwire.step_kernel import crc16
+    buf = np.frombuffer(data + b"\0", dtype=np.uint8)  # (never empty)
+    start = min(cut, len(data))
+    assert crc16(buf, start, len(data), extra) == reference(data[start:] + bytes([extra]))
