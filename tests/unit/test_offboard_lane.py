@@ -4,8 +4,9 @@ A closed loop in-process: the vehicle's own per-step core (vehicle.core, as the 
 uses it), its step datagrams packed as the vehicle packs them, the supervisor handling each
 datagram as the shell does, once with the lane and once without. Every frame the daemon would
 send (bytes: sequence and CRC included), every action, the summary and the plant must be the
-same (a setpoint compared as its frame), with anomalies on the way (duplicates, an old sample, NaN, another system, a bad CRC, a
-lost step, a telemetry gap, the heartbeat timer, the end of the trajectory).
+same (a setpoint compared as its frame), with anomalies on the way (duplicates, an old sample,
+NaN, another system, a bad CRC, a lost step, a telemetry gap, the heartbeat timer, the end of
+the trajectory). The compiled CRC the lane uses is tested in test_lockstep_fast.py.
 """
 
 from __future__ import annotations
@@ -14,8 +15,6 @@ import math
 
 import numpy as np
 import pytest
-from fastcrc.crc16 import mcrf4xx
-from hypothesis import given, settings, strategies as st
 
 from quadsto_sitl.actuation import NonFiniteSetpoint
 from quadsto_sitl.mavwire.dialect import mavlink
@@ -24,7 +23,6 @@ from quadsto_sitl.mavwire.fastpack import (ATTITUDE, LOCAL_POSITION_NED, SET_ACT
 from quadsto_sitl.mavwire.parser import new_parser
 from quadsto_sitl.offboard import events as ev
 from quadsto_sitl.offboard.config import DaemonConfig, load_config
-from quadsto_sitl.mavwire.step_kernel import crc16
 from quadsto_sitl.offboard.lane import STEP_BYTES
 from quadsto_sitl.offboard.shell import decode
 from quadsto_sitl.offboard.supervisor import CMD_ARM, PERIOD_PARAM, SCALE_PARAMS, Phase, \
@@ -34,14 +32,6 @@ from quadsto_sitl.sitl_mirror import MirrorSetup, float32_scales, make_vehicle
 
 VEHICLE = ("127.0.0.1", 14580)
 SENT = (ev.Estimates, ev.Command, ev.ParamRequest, ev.SendHeartbeat)  # frames besides setpoints
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.binary(min_size=0, max_size=300), st.integers(0, 255))
-def test_the_compiled_crc_is_fastcrcs(data, extra):
-    """The lane checks the CRCs of the step datagram and computes its frame's with step_kernel.crc16."""
-    buf = np.frombuffer(data + b"\0", dtype=np.uint8)
-    assert crc16(buf, 0, len(data), extra) == mcrf4xx(data + bytes([extra]), 0xFFFF)
 
 
 class Loop:
