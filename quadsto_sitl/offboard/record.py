@@ -29,6 +29,7 @@ class Stats:
     foreign_messages: int = 0
     telemetry_gaps: int = 0
     samples_before_params: int = 0  # answered with idle setpoints while no core flew
+    lane_steps: int = 0             # samples flown by the lockstep lane (offboard/lane.py)
     vehicle_restarts: int = 0
     vehicle_disarmed: int = 0
     statustext: list = field(default_factory=list)
@@ -79,7 +80,7 @@ class FlightRecord:
             m["telemetry_received"] += s.samples_before_params
         doc = {**m, "setpoints_sent": s.setpoints_sent, "estimates_sent": s.estimates_sent,
                "bad_packets": s.bad_packets, "foreign_messages": s.foreign_messages,
-               "telemetry_gaps": s.telemetry_gaps}
+               "telemetry_gaps": s.telemetry_gaps, "lane_steps": s.lane_steps}
         doc.update(about)
         doc.update(vehicle_restarts=s.vehicle_restarts, vehicle_disarmed_in_flight=s.vehicle_disarmed,
                    segments=self.segments)

@@ -203,7 +203,9 @@ class OffboardSupervisor:
         if ms == NON_FINITE:  # the core's own error, raised where process() raises it
             w = core.ctrl.wrench.tolist()
             controls_from_wrench(w[0], tuple(w[1:4]), core.scales)
-        self.stats.setpoints_sent += 1
+        stats = self.stats
+        stats.setpoints_sent += 1
+        stats.lane_steps += 1
         if self._publishing:
             self._publish(ms, core)
         return True

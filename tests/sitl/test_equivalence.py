@@ -39,6 +39,8 @@ def test_sitl_flight_equals_offline_mirror(control_ms, physics_hz, sensors, extr
                                   "--sensors", sensors, *host),
                                  ("--duration-s", str(duration), *extra))
     assert code == 0 and doc["start_ms"] is not None
+    # the daemon's lockstep lane flew (nearly) every step: the bits compared below are its own
+    assert doc["lane_steps"] >= 0.95 * doc["steps"]
     cfg = CascadeConfig(estimator="measured" if "measured" in extra else "sto",
                         controller="stc" if "stc" in extra else "bsmc",
                         observer="explicit" if "explicit" in extra else "implicit")

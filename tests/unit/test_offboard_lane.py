@@ -156,7 +156,9 @@ class Loop:
 
     def result(self) -> str:
         tel = self.veh.telemetry()
-        return repr((self.frames, self.actions, self.sup.summary(), self.sup.phase, tel,
+        doc = self.sup.summary()
+        assert doc.pop("lane_steps") == self.lane_steps  # the one difference: who flew them
+        return repr((self.frames, self.actions, doc, self.sup.phase, tel,
                      self.sup.store_sizes()))  # repr: NaN == NaN
 
 
