@@ -23,8 +23,9 @@ pre-arm stream, ARM, a fresh OffboardCore flying the trajectory from the new arm
 on_vehicle_restart "rearm") or ends with status 3 ("exit"). The summary's metrics are the last
 segment's; the telemetry counters are totals over every segment.
 
-(About 540 lines: one phase machine, each transition next to what triggers it; the counters,
-segments and summary live in record.py, the events and actions in events.py.)
+(About 590 lines: one phase machine, each transition next to what triggers it, and the
+flying phase's per-step fast decision (`step_datagram`); the counters, segments and summary
+live in record.py, the events and actions in events.py, the compiled step in lane.py.)
 """
 
 from __future__ import annotations
@@ -202,7 +203,9 @@ class OffboardSupervisor:
         if ms == NON_FINITE:  # the core's own error, raised where process() raises it
             w = core.ctrl.wrench.tolist()
             controls_from_wrench(w[0], tuple(w[1:4]), core.scales)
-        self.stats.setpoints_sent += 1
+        stats = self.stats
+        stats.setpoints_sent += 1
+        stats.lane_steps += 1
         if self._publishing:
             self._publish(ms, core)
         return True
