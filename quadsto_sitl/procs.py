@@ -114,6 +114,9 @@ def pair_placement(choice: int | None, i: int, lockstep: bool, option: str = "--
 # So pick at random BELOW that range (no port-0 bind is ever given these) and check by binding.
 _PORTS_FROM = 20000  # above PX4 SITL's ports (7447+i, 14540+i, 14550, 18570+i)
 _rng = random.Random()  # its own generator: tests that seed `random` do not repeat our picks
+_given: dict[str, set[int]] = {"udp": set(), "tcp": set()}  # never handed out twice by this
+# process: a fleet picks its N ports before any is bound, so a bind check alone would let
+# two picks of the same number through (seen once in bench_fleet: a Zenoh port in use)
 
 
 def _ephemeral_low() -> int:
@@ -129,14 +132,20 @@ def free_port(kind: str = "udp", host: str = "127.0.0.1") -> int:
     when there is room below it (else from a port-0 bind)."""
     stype = {"udp": socket.SOCK_DGRAM, "tcp": socket.SOCK_STREAM}[kind]
     high = _ephemeral_low()
+    given = _given[kind]
+    if len(given) > (high - _PORTS_FROM) // 2:  # a long-lived process: start afresh
+        given.clear()
     for _ in range(200 if high - _PORTS_FROM >= 1000 else 0):
         port = _rng.randrange(_PORTS_FROM, high)
+        if port in given:
+            continue
         with socket.socket(socket.AF_INET, stype) as s:
             try:
                 s.bind((host, port))
             except OSError:
                 continue
-            return port
+        given.add(port)
+        return port
     with socket.socket(socket.AF_INET, stype) as s:
         s.bind((host, 0))
         return s.getsockname()[1]

@@ -82,6 +82,17 @@ def test_free_port_is_bindable_and_outside_the_ephemeral_range():
                 s.bind(("127.0.0.1", p))  # free, as said
 
 
+def test_free_port_never_gives_the_same_port_twice(monkeypatch):
+    """A fleet picks all its ports before any is bound: a repeated pick must be skipped."""
+    from quadsto_sitl import procs
+
+    first = procs.free_port("tcp")
+    picks = iter([first, first, first])
+    real = procs._rng.randrange
+    monkeypatch.setattr(procs._rng, "randrange", lambda a, b: next(picks, None) or real(a, b))
+    assert procs.free_port("tcp") != first
+
+
 def test_free_port_skips_a_port_in_use(monkeypatch):
     import socket
 
