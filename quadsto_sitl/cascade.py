@@ -41,7 +41,7 @@ from .compensation import KP, NONE, OB, CompensationConfig, compensated_counted,
     config_of as compensation_config_of, observe_after_law, observe_before_law, start_observers
 from .controllers import CONTROLLERS, STC, BsmcGains, StcGains, bsmc_accel, gains_table, \
     paper_inputs, stc_accel
-from .kernel_util import clamp, packed_layout, sign
+from .kernel_util import clamp, field_view, packed_layout, sign
 from .model import STATE_NAMES, thrust_direction
 from .observer import IMPLICIT, KINDS as OBSERVER_KINDS
 from .params import P_G, P_L, P_M, Airframe, ConfigError
@@ -344,21 +344,17 @@ class CascadeController:
         ts = self.airframe.max_thrust_n if self.thrust_scale_n is None else self.thrust_scale_n
         qs = self.airframe.max_torque_nm if self.torque_scale_nm is None else self.torque_scale_nm
         self.thrust_scale_n, self.torque_scale_nm = float(ts), tuple(float(v) for v in qs)
-        self.buf = buf = np.zeros(CB.size)  # every array below is a view of its slot (CB)
-        view = lambda name, n: buf[getattr(CB, name):getattr(CB, name) + n]  # noqa: E731
-        self.cp = view("cp", CP.size)
+        self.buf = np.zeros(CB.size)  # every array below is a view of its slot (CB)
+        v = lambda name: field_view(self.buf, CB, name)  # noqa: E731
+        self.cp, self.lam, self.alpha, self.ap = v("cp"), v("lam"), v("alpha"), v("ap")
+        self.traj_p, self.state, self.y, self.vmeas = v("traj_p"), v("st"), v("y"), v("vmeas")
+        self.r, self.vhat, self.wrench = v("r"), v("vhat"), v("wrench")
+        self.gains = v("gains").reshape(6, 3)
         self.cp[:] = self.config.packed(self.airframe, self.thrust_scale_n, self.torque_scale_nm)
-        self.gains = view("gains", 18).reshape(6, 3)
         self.gains[:] = self.config.gains_array()
-        self.lam, self.alpha = view("lam", 6), view("alpha", 6)
         self.lam[:], self.alpha[:] = self.config.sto_lambda, self.config.sto_alpha
-        self.ap = view("ap", N_AP)
         self.ap[:] = self.airframe.as_array()
-        self.traj_p = view("traj_p", N_TRAJ_P)
         self.set_trajectory(self.trajectory)
-        self.state = view("st", ST.size)
-        self.y, self.vmeas = view("y", 6), view("vmeas", 6)
-        self.r, self.vhat, self.wrench = view("r", 6), view("vhat", 6), view("wrench", 4)
         self.started = False
 
     def set_trajectory(self, trajectory) -> None:

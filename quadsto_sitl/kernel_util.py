@@ -1,6 +1,7 @@
 """Scalar helpers and named packed layouts shared by the compiled kernels (numerics, no I/O).
 
-`sign` and `clamp` are the one copy every kernel uses; `seed_noise` seeds numba's generator
+`sign` and `clamp` are the one copy every kernel uses; `wrap_pi`, `euler_rates_from_body_rates`
+and `quaternion_from_euler` are frames' own functions, compiled; `seed_noise` seeds numba's generator
 for a run with sensor noise. `packed_layout` turns one tuple of field
 names (with widths) into a namedtuple of offsets: a global namedtuple is a compile-time constant
 to numba, so a kernel indexes `st[ST.filt + i]` and the Python side packs and reads the same
@@ -12,7 +13,14 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
+from . import frames
 from .kernel_cache import njit
+
+# frames' scalar functions, compiled from their own code (math only), for the kernels that
+# restate a Python path (the vehicle's and the daemon's lockstep lanes): one definition each
+wrap_pi = njit(cache=True)(frames.wrap_pi)
+euler_rates_from_body_rates = njit(cache=True)(frames.euler_rates_from_body_rates)
+quaternion_from_euler = njit(cache=True)(frames.quaternion_from_euler)
 
 
 @njit(cache=True)
@@ -44,6 +52,13 @@ def packed_layout(name: str, fields: tuple):
     if "size" in names or len(set(names)) != len(names):
         raise ValueError(f"layout {name}: duplicate or reserved field name")
     return namedtuple(name, [*names, "size"])(*offsets, off)
+
+
+def field_view(buf: np.ndarray, layout, name: str) -> np.ndarray:
+    """The slots of field `name` of a packed_layout in `buf`, as a view (up to the next
+    field's offset: the width is the layout's, not restated by the caller)."""
+    i = layout._fields.index(name)
+    return buf[layout[i]:layout[i + 1]]
 
 
 @njit(cache=True)
