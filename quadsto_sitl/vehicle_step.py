@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from .kernel_cache import njit
+from .kernel_util import quaternion_from_euler, wrap_pi  # frames', compiled
 from .rigidbody import advance_rows, measure, mix, table_rows
 
 N_MEASURED = 16  # roll pitch yaw p q r (FRD), x y z vx vy vz (NED), quaternion w x y z
@@ -29,12 +30,6 @@ def _times_minus_one(a):
     if a != a:
         return a
     return -a
-
-
-@njit(cache=True)
-def wrap_pi(a):
-    """quadsto_sitl.frames.wrap_pi, compiled (numba's float ``%`` is Python's)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True)
@@ -59,14 +54,7 @@ def measure_f32(x, meas, partial, out):
     v6 = m[9] + 0.0
     v7 = _times_minus_one(m[10]) + 0.0
     v8 = _times_minus_one(m[11]) + 0.0
-    # frames.quaternion_from_euler(v0, v1, v2)
-    cr, sr = math.cos(v0 / 2), math.sin(v0 / 2)
-    cp, sp = math.cos(v1 / 2), math.sin(v1 / 2)
-    cy, sy = math.cos(v2 / 2), math.sin(v2 / 2)
-    qw = cr * cp * cy + sr * sp * sy
-    qx = sr * cp * cy - cr * sp * sy
-    qy = cr * sp * cy + sr * cp * sy
-    qz = cr * cp * sy - sr * sp * cy
+    qw, qx, qy, qz = quaternion_from_euler(v0, v1, v2)
     out[0] = v0
     out[1] = v1
     out[2] = v2

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..cascade import CB, CP, N_AP, N_TRAJ_P, ST, cascade_step
 from ..kernel_cache import njit
-from ..kernel_util import packed_layout
+from ..kernel_util import clamp, euler_rates_from_body_rates, packed_layout, wrap_pi
 from ..mavwire.dialect import mavlink
 from ..mavwire.step_kernel import crc16  # MAVLink's CRC, compiled (the vehicle's lane's too)
 from ..offboard_core import HALF_PI_TOL, PI_TOL
@@ -43,7 +43,6 @@ _ID_SP = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
 _X_ATT = mavlink.MAVLink_attitude_message.crc_extra
 _X_LPOS = mavlink.MAVLink_local_position_ned_message.crc_extra
 _X_SP = mavlink.MAVLink_set_actuator_control_target_message.crc_extra
-_TWO_PI = 2.0 * math.pi
 
 # The lane's scalars (float64; integers exact below 2**53), loaded from the core by LockstepLane.
 K = packed_layout("K", (
@@ -62,15 +61,6 @@ def _frame_ok(wb, i, mid, extra, target):
     if (wb[i + 7] | (wb[i + 8] << 8) | (wb[i + 9] << 16)) != mid:
         return False
     return crc16(wb, i + 1, i + 38, extra) == (wb[i + 38] | (wb[i + 39] << 8))
-
-
-@njit(cache=True)
-def _clamp(v, lo, hi):
-    if v < lo:
-        return lo
-    if v > hi:
-        return hi
-    return v
 
 
 @njit(cache=True)
@@ -122,18 +112,14 @@ def lane_step(wb, n, seq, cb, k):
     # OffboardCore.process from here: euler_paper_from_ned, unwrap_near, NED -> paper
     phi, theta, psi = r, -p, -w
     prev = k[K.yaw]
-    yaw = prev + ((psi - prev + math.pi) % _TWO_PI - math.pi)
+    yaw = prev + wrap_pi(psi - prev)  # frames.unwrap_near
     k[K.yaw] = yaw
     k[K.last_ms] = ms
     yv = cb[CB.y:CB.y + 6]
     yv[0], yv[1], yv[2], yv[3], yv[4], yv[5] = phi, theta, yaw, x, -y, -z
     vm = cb[CB.vmeas:CB.vmeas + 6]
-    if vel_ok:  # frames.euler_rates_from_body_rates(phi, theta, dr, -dp, -dw)
-        bq, br = -dp, -dw
-        sf, cf = math.sin(phi), math.cos(phi)
-        ct, tt = math.cos(theta), math.tan(theta)
-        vm[0], vm[1], vm[2] = dr + sf * tt * bq + cf * tt * br, cf * bq - sf * br, \
-            (sf * bq + cf * br) / ct
+    if vel_ok:
+        vm[0], vm[1], vm[2] = euler_rates_from_body_rates(phi, theta, dr, -dp, -dw)
         vm[3], vm[4], vm[5] = vx, -vy, -vz
     wr = cb[CB.wrench:CB.wrench + 4]
     cascade_step(cb[CB.cp:CB.cp + CP.size], cb[CB.gains:CB.gains + 18].reshape(6, 3),
@@ -146,10 +132,10 @@ def lane_step(wb, n, seq, cb, k):
         return NON_FINITE
     # actuation.controls_from_wrench (FLU -> FRD), then the frame
     c = k[K.controls:K.controls + 8]
-    c[0] = _clamp(t0 / k[K.torque_max], -1.0, 1.0)
-    c[1] = _clamp(-t1 / k[K.torque_max + 1], -1.0, 1.0)
-    c[2] = _clamp(-t2 / k[K.torque_max + 2], -1.0, 1.0)
-    c[3] = _clamp(thrust / k[K.thrust_max], 0.0, 1.0)
+    c[0] = clamp(t0 / k[K.torque_max], -1.0, 1.0)
+    c[1] = clamp(-t1 / k[K.torque_max + 1], -1.0, 1.0)
+    c[2] = clamp(-t2 / k[K.torque_max + 2], -1.0, 1.0)
+    c[3] = clamp(thrust / k[K.thrust_max], 0.0, 1.0)
     c[4:] = 0.0
     f = wb[TX:TX + SP_BYTES]
     f[0], f[1], f[2], f[3], f[4] = 0xFD, SP_BYTES - 12, 0, 0, seq
