@@ -107,9 +107,7 @@ class Link:
     def send(self, msg: mavlink.MAVLink_message) -> bytes:
         buf = msg.pack(self.mav)
         self._next_seq()
-        self._sendto(buf, self.target)
-        if self.last_sender is not None and self.last_sender != self.target:
-            self._sendto(buf, self.last_sender)
+        self.send_datagram(buf)
         if self.tlog is not None:
             self.tlog.write_frame(buf)
         return buf
@@ -128,13 +126,17 @@ class Link:
             frames = (a, self._lpos_packer.pack(time_boot_ms, *local_ned))
         self._next_seq()
         buf = frames[0] + frames[1]
-        self._sendto(buf, self.target)
-        if self.last_sender is not None and self.last_sender != self.target:
-            self._sendto(buf, self.last_sender)
+        self.send_datagram(buf)
         if self.tlog is not None:  # one record per frame, as send() writes them
             self.tlog.write_frame(frames[0])
             self.tlog.write_frame(frames[1])
         return buf
+
+    def send_datagram(self, buf) -> None:
+        """`buf` (packed frames) to the target and, if another, the latest sender."""
+        self._sendto(buf, self.target)
+        if self.last_sender is not None and self.last_sender != self.target:
+            self._sendto(buf, self.last_sender)
 
     def _sendto(self, buf: bytes, addr) -> None:
         try:

@@ -212,10 +212,7 @@ class FastStep:
         else:
             now = v.now()
             off.mav.seq = (off.mav.seq + 2) % 256
-            frames = held.frames[:size]
-            off._sendto(frames, off.target)
-            if off.last_sender is not None and off.last_sender != off.target:
-                off._sendto(frames, off.last_sender)
+            off.send_datagram(held.frames[:size])
         v.lockstep.published(core.k, now)
         counts["steps"] += 1
         v._last_step_s = now
