@@ -4,7 +4,7 @@ The offline engine, the vehicle (through its Zenoh channel) and the ground tools
 same JSON document and evaluate it with the same compiled function, so a disturbance acts
 identically offline and live at any simulated time.
 
-(About 480 lines, a third of them the schema text below: the schema and the per-field checks
+(About 500 lines, a third of them the schema text below: the schema and the per-field checks
 stay in one module so that every rejection names its field and the JSON Schema export,
 disturbance_schema.py, reads one set of rules.)
 
@@ -43,8 +43,7 @@ Several entries add up. A document is validated whole; any problem rejects all o
 DisturbanceError whose message says what is wrong and where.
 
 The compiled evaluation (the table the loops read and `evaluate`) is
-quadsto_sitl.disturbance_table; a DisturbanceSet carries its table. (About 480 lines: the whole
-schema and its validation, one rule next to its error message.)
+quadsto_sitl.disturbance_table; a DisturbanceSet carries its table, built when first read.
 """
 
 from __future__ import annotations
