@@ -8,3 +8,7 @@ class ConfigError(ValueError):
 
 class DisturbanceError(ValueError):
     """A disturbance document is rejected; the message is the reason, for a person."""
+
+
+class OutputError(ValueError):
+    """An output path is refused (it is an input, exists without --force, or is unusable)."""

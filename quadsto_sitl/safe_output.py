@@ -1,0 +1,178 @@
+"""The one writer behind every file and folder a command writes.
+
+Exports, reports, sweeps, figures, stats files and logs all go through here, so the rules hold
+for each of them at once:
+
+- a finished output is written under a temporary name beside its target and renamed into
+  place when complete (``atomic_file``, ``atomic_dir``): a killed writer leaves the target as
+  it was, plus at most its own hidden ``.NAME.*.tmp`` temporary;
+- an output that is one of the command's inputs, contains one, or lies inside one is refused
+  (``OutputError``), whatever the spelling of the path (symlinks and ``..`` resolved);
+- an existing output is refused unless ``force=True`` (the commands' ``--force``); with it, a
+  file is replaced whole and a folder gets the new files, each replaced whole, while files of
+  the folder this writer does not produce are left alone;
+- nothing this module did not create is unlinked: it removes only its own temporaries.
+
+Streamed logs (a tlog, the daemon's CSV, which must survive a killed process as far as they
+got) are opened with ``open_stream``: created new, or with ``force`` truncated, never silently.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import IO
+
+from .errors import OutputError
+
+__all__ = ["OutputError", "atomic_dir", "atomic_file", "atomic_path", "check_target",
+           "open_stream", "write_bytes", "write_text"]
+
+PathLike = str | os.PathLike
+
+
+def _resolved(p: PathLike) -> Path:
+    return Path(os.path.abspath(os.path.realpath(os.fspath(p))))
+
+
+def _within(inner: Path, outer: Path) -> bool:
+    return inner == outer or outer in inner.parents
+
+
+def check_target(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
+                 kind: str = "file", what: str = "--out") -> Path:
+    """Check that `target` may be written as a `kind` ("file" or "dir") and return it.
+
+    Raises OutputError when it is (or contains, or lies inside) an input, when it exists and
+    `force` is false, when it exists as the other kind, or when its parent is not a folder.
+    Missing parent folders are created (an empty folder destroys nothing)."""
+    if kind not in ("file", "dir"):
+        raise ValueError(f"kind must be 'file' or 'dir', got {kind!r}")
+    target = Path(os.fspath(target))
+    if str(target) in ("", "."):
+        raise OutputError(f"{what} {str(target)!r}: not a usable output path")
+    real = _resolved(target)
+    for src in inputs:
+        src_real = _resolved(src)
+        if _within(src_real, real) or _within(real, src_real):
+            raise OutputError(f"{what} {target}: refusing to write over the input {src}")
+    if target.is_symlink() and not force:
+        raise OutputError(f"{what} {target}: exists (a symlink; use --force to replace it)")
+    if os.path.lexists(target):
+        is_dir = target.is_dir()
+        if kind == "file" and is_dir:
+            raise OutputError(f"{what} {target}: is a folder, not a file")
+        if kind == "dir" and not is_dir:
+            raise OutputError(f"{what} {target}: is a file, not a folder")
+        if not force:
+            raise OutputError(f"{what} {target}: exists (use --force to replace it)")
+    parent = real.parent
+    for anc in [parent, *parent.parents]:
+        if anc.exists():
+            if not anc.is_dir():
+                raise OutputError(f"{what} {target}: {anc} is not a folder")
+            break
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{what} {target}: cannot create {parent} ({exc.strerror})") from None
+    return target
+
+
+def _tmp_name(target: Path) -> tuple[str, str]:
+    # hidden, beside the target, keeping the suffix (matplotlib picks the format from it)
+    return f".{target.stem}.", f".tmp{target.suffix}"
+
+
+@contextlib.contextmanager
+def atomic_file(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
+                mode: str = "wb", what: str = "--out", encoding: str | None = None
+                ) -> Iterator[IO]:
+    """Open a temporary file beside `target` for writing; rename it onto `target` when the
+    block ends without an exception, else delete it (the target is untouched either way)."""
+    if mode not in ("w", "wb"):
+        raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
+    with atomic_path(target, inputs=inputs, force=force, what=what) as tmp:
+        kw = {"encoding": encoding or "utf-8", "newline": ""} if mode == "w" else {}
+        with open(tmp, mode, **kw) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+@contextlib.contextmanager
+def atomic_path(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
+                what: str = "--out") -> Iterator[Path]:
+    """A temporary path beside `target` (created, empty) for a library that wants a file name
+    (matplotlib, pyarrow); renamed onto `target` when the block ends without an exception."""
+    target = check_target(target, inputs=inputs, force=force, kind="file", what=what)
+    prefix, suffix = _tmp_name(target)
+    fd, name = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=_resolved(target).parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()  # ours: created by mkstemp above
+        raise
+
+
+@contextlib.contextmanager
+def atomic_dir(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
+               what: str = "--out") -> Iterator[Path]:
+    """A temporary folder beside `target` to fill; when the block ends without an exception
+    it becomes `target` (renamed whole if `target` did not exist; with `force` into an existing
+    folder each produced file replaces its namesake whole). On an exception it is removed."""
+    target = check_target(target, inputs=inputs, force=force, kind="dir", what=what)
+    prefix, _ = _tmp_name(target)
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=_resolved(target).parent))
+    try:
+        yield tmp
+        if not target.exists():
+            os.rename(tmp, target)
+            return
+        for src in sorted(tmp.rglob("*")):
+            rel = src.relative_to(tmp)
+            dst = target / rel
+            if src.is_dir():
+                if dst.exists() and not dst.is_dir():
+                    raise OutputError(f"{what} {target}: {dst} is a file, not a folder")
+                dst.mkdir(exist_ok=True)
+            else:
+                if dst.is_dir():
+                    raise OutputError(f"{what} {target}: {dst} is a folder, not a file")
+                os.replace(src, dst)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)  # ours: created by mkdtemp above, never the target
+
+
+def write_bytes(target: PathLike, data: bytes, **kw) -> Path:
+    """Write `data` to `target` atomically (the rules of ``atomic_file``)."""
+    with atomic_file(target, mode="wb", **kw) as fh:
+        fh.write(data)
+    return Path(target)
+
+
+def write_text(target: PathLike, text: str, **kw) -> Path:
+    """Write `text` (UTF-8) to `target` atomically (the rules of ``atomic_file``)."""
+    return write_bytes(target, text.encode("utf-8"), **kw)
+
+
+def open_stream(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
+                what: str = "--out", buffering: int = -1) -> IO[bytes]:
+    """Open a log that is written as it goes (binary): a new file, or with `force` an existing
+    file truncated. Refuses an input, a folder and (without `force`) an existing file."""
+    target = check_target(target, inputs=inputs, force=force, kind="file", what=what)
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
+    try:
+        fd = os.open(target, flags, 0o644)
+    except FileExistsError:
+        raise OutputError(f"{what} {target}: exists (use --force to replace it)") from None
+    return os.fdopen(fd, "wb", buffering=buffering)

@@ -1,0 +1,152 @@
+"""The one writer (quadsto_sitl.safe_output): atomic rename, inputs and existing outputs
+refused, nothing it did not create ever removed."""
+
+import json
+import math
+import os
+
+import pytest
+
+from quadsto_sitl.jsonout import NONFINITE_KEY, dumps
+from quadsto_sitl.safe_output import (OutputError, atomic_dir, atomic_file, atomic_path,
+                                      check_target, open_stream, write_text)
+
+
+def _listing(d):
+    return sorted(str(p.relative_to(d)) for p in d.rglob("*"))
+
+
+def test_file_written_whole_and_no_temporary_left(tmp_path):
+    out = tmp_path / "a.mcap"
+    with atomic_file(out) as fh:
+        fh.write(b"x" * 10)
+        assert not out.exists()  # nothing at the target until the block ends
+    assert out.read_bytes() == b"x" * 10
+    assert _listing(tmp_path) == ["a.mcap"]
+
+
+def test_failure_leaves_the_existing_target_as_it_was(tmp_path):
+    out = tmp_path / "keep.json"
+    out.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_file(out, force=True) as fh:
+            fh.write(b"half")
+            raise RuntimeError("killed half way")
+    assert out.read_text() == "old"
+    assert _listing(tmp_path) == ["keep.json"]
+
+
+@pytest.mark.parametrize("spelling", ["same", "dotdot", "symlink"])
+def test_an_input_is_refused_however_spelled(tmp_path, spelling):
+    src = tmp_path / "flight.tlog"
+    src.write_bytes(b"precious")
+    (tmp_path / "sub").mkdir()
+    out = {"same": src, "dotdot": tmp_path / "sub" / ".." / "flight.tlog",
+           "symlink": tmp_path / "link.tlog"}[spelling]
+    if spelling == "symlink":
+        out.symlink_to(src)
+    for force in (False, True):
+        with pytest.raises(OutputError, match="input"):
+            with atomic_file(out, inputs=[src], force=force) as fh:
+                fh.write(b"")
+    assert src.read_bytes() == b"precious"
+
+
+def test_a_folder_holding_an_input_is_refused(tmp_path):
+    src = tmp_path / "d" / "flight.tlog"
+    src.parent.mkdir()
+    src.write_bytes(b"precious")
+    with pytest.raises(OutputError, match="input"):
+        with atomic_dir(tmp_path / "d", inputs=[src], force=True):
+            pass
+    assert src.read_bytes() == b"precious"
+
+
+def test_existing_output_needs_force(tmp_path):
+    out = tmp_path / "r.md"
+    out.write_text("mine")
+    with pytest.raises(OutputError, match="--force"):
+        write_text(out, "new")
+    assert out.read_text() == "mine"
+    write_text(out, "new", force=True)
+    assert out.read_text() == "new"
+
+
+def test_wrong_kind_and_a_file_as_parent(tmp_path):
+    (tmp_path / "afile.txt").write_text("x")
+    with pytest.raises(OutputError, match="not a folder"):
+        check_target(tmp_path / "afile.txt" / "sub", kind="dir")
+    with pytest.raises(OutputError, match="is a file"):
+        check_target(tmp_path / "afile.txt", kind="dir", force=True)
+    (tmp_path / "d").mkdir()
+    with pytest.raises(OutputError, match="is a folder"):
+        check_target(tmp_path / "d", kind="file", force=True)
+    assert (tmp_path / "afile.txt").read_text() == "x"
+
+
+def test_dir_new_is_renamed_whole_and_failure_removes_only_ours(tmp_path):
+    out = tmp_path / "csv"
+    with atomic_dir(out) as d:
+        (d / "a.csv").write_text("1")
+        assert not out.exists()
+    assert _listing(out) == ["a.csv"]
+    with pytest.raises(RuntimeError):
+        with atomic_dir(tmp_path / "csv2") as d:
+            (d / "b.csv").write_text("1")
+            raise RuntimeError
+    assert _listing(tmp_path) == ["csv", "csv/a.csv"]
+
+
+def test_dir_force_replaces_its_files_and_keeps_the_users(tmp_path):
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "notes.txt").write_text("the user's")
+    (out / "report.md").write_text("old")
+    with atomic_dir(out, force=True) as d:
+        (d / "report.md").write_text("new")
+    assert (out / "notes.txt").read_text() == "the user's"
+    assert (out / "report.md").read_text() == "new"
+    assert _listing(tmp_path) == ["report", "report/notes.txt", "report/report.md"]
+
+
+def test_atomic_path_keeps_the_suffix(tmp_path):
+    with atomic_path(tmp_path / "fig.png") as tmp:
+        assert tmp.suffix == ".png" and tmp.parent == tmp_path
+        tmp.write_bytes(b"png")
+    assert (tmp_path / "fig.png").read_bytes() == b"png"
+
+
+def test_open_stream_never_truncates_without_force(tmp_path):
+    log = tmp_path / "run.tlog"
+    log.write_bytes(b"old frames")
+    with pytest.raises(OutputError, match="--force"):
+        open_stream(log)
+    assert log.read_bytes() == b"old frames"
+    with open_stream(log, force=True) as fh:
+        fh.write(b"new")
+    assert log.read_bytes() == b"new"
+    with open_stream(tmp_path / "new.tlog") as fh:
+        fh.write(b"n")
+    assert (tmp_path / "new.tlog").read_bytes() == b"n"
+
+
+def test_empty_path_refused():
+    with pytest.raises(OutputError):
+        check_target("")
+
+
+@pytest.mark.parametrize("value, word", [(math.nan, "nan"), (math.inf, "inf"),
+                                         (-math.inf, "-inf")])
+def test_json_nonfinite_is_null_with_a_reason(value, word):
+    import numpy as np
+    text = dumps({"ok": 1.5, "m": {"x": [1.0, value]}, "a": np.array([value]),
+                  "s": np.float64(value)})
+    doc = json.loads(text)  # strict: json.loads accepts NaN, so check the text too
+    assert "NaN" not in text and "Infinity" not in text
+    assert doc["m"]["x"] == [1.0, None] and doc["a"] == [None] and doc["s"] is None
+    assert doc[NONFINITE_KEY] == {"m.x[1]": word, "a[0]": word, "s": word}
+    assert doc["ok"] == 1.5
+
+
+def test_json_finite_has_no_reason_key():
+    assert json.loads(dumps({"a": [1, 2.5, True, None, "x"]})) == {"a": [1, 2.5, True, None, "x"]}
