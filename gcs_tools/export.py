@@ -32,9 +32,10 @@ from typing import Iterator
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from quadsto_sitl import frames
+from quadsto_sitl import frames, jsonout
 from quadsto_sitl.mavwire.tlog import TlogError, TlogStats, iter_tlog
 from quadsto_sitl.model import STATE_NAMES
+from quadsto_sitl.safe_output import OutputError, atomic_dir, atomic_file, sigterm_as_exit
 
 __all__ = ["Record", "records", "write_mcap", "write_csv", "add_arguments", "run"]
 
@@ -168,13 +169,23 @@ def _schema_for(rec: Record, cls) -> dict:
     return mavlink_schema(cls) if cls is not None else _derived_schemas()[rec.schema_name]
 
 
-def write_mcap(tlog: str | Path, out: str | Path, sysid: int | None = None) -> dict:
-    """Write the MCAP file; return {"messages": {topic: count}, "tlog": reader counters}."""
+def _no_frames(tlog, st: TlogStats) -> TlogError:
+    return TlogError(f"{tlog}: no MAVLink frame in this file (nothing written; "
+                     f"{st.skipped_bytes} bytes skipped)")
+
+
+def write_mcap(tlog: str | Path, out: str | Path, sysid: int | None = None,
+               force: bool = False) -> dict:
+    """Write the MCAP file; return {"messages": {topic: count}, "tlog": reader counters}.
+
+    Written beside `out` and renamed when complete (quadsto_sitl.safe_output): `out` equal to
+    `tlog` or existing (without `force`) is refused (OutputError), and a log without a frame
+    raises TlogError with `out` untouched."""
     from mcap.writer import Writer
     st = TlogStats()
     counts: dict[str, int] = {}
     channels: dict[str, int] = {}
-    with open(out, "wb") as f:
+    with atomic_file(out, inputs=[tlog], force=force) as f:
         w = Writer(f)
         w.start(profile="", library="quadsto-sitl export")
         for rec, cls in records(tlog, st, sysid):
@@ -187,6 +198,8 @@ def write_mcap(tlog: str | Path, out: str | Path, sysid: int | None = None) -> d
                           data=json.dumps(rec.data, allow_nan=False).encode(),
                           sequence=counts.get(rec.topic, 0))
             counts[rec.topic] = counts.get(rec.topic, 0) + 1
+        if not counts:
+            raise _no_frames(tlog, st)
         w.finish()
     return _summary(counts, st)
 
@@ -206,10 +219,17 @@ def csv_name(topic: str) -> str:
     return topic.strip("/").replace("/", "_") + ".csv"
 
 
-def write_csv(tlog: str | Path, out_dir: str | Path, sysid: int | None = None) -> dict:
-    """One CSV per topic in `out_dir`; columns log_time_s then the (flattened) fields."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+def write_csv(tlog: str | Path, out_dir: str | Path, sysid: int | None = None,
+              force: bool = False) -> dict:
+    """One CSV per topic in `out_dir`; columns log_time_s then the (flattened) fields.
+
+    Filled as a temporary folder beside `out_dir`, which becomes it when complete (with
+    `force`, an existing `out_dir` gets each file replaced whole); refusals as write_mcap's."""
+    with atomic_dir(out_dir, inputs=[tlog], force=force) as tmp:
+        return _write_csv_into(tlog, tmp, sysid)
+
+
+def _write_csv_into(tlog, out_dir: Path, sysid: int | None) -> dict:
     st = TlogStats()
     counts: dict[str, int] = {}
     files: dict[str, tuple] = {}
@@ -217,7 +237,8 @@ def write_csv(tlog: str | Path, out_dir: str | Path, sysid: int | None = None) -
         for rec, cls in records(tlog, st, sysid):
             row = {"log_time_s": f"{rec.log_time_ns * 1e-9:.6f}", **_flat(rec.data)}
             if rec.topic not in files:
-                fh = open(out_dir / csv_name(rec.topic), "w", newline="")
+                # a new file in the writer's own temporary folder (safe_output.atomic_dir)
+                fh = open(out_dir / csv_name(rec.topic), "x", newline="")
                 cols = ["log_time_s"] + list(_flat(_columns(rec, cls)))
                 wr = csv.DictWriter(fh, cols, extrasaction="ignore", restval="")
                 wr.writeheader()
@@ -227,6 +248,8 @@ def write_csv(tlog: str | Path, out_dir: str | Path, sysid: int | None = None) -
     finally:
         for fh, _ in files.values():
             fh.close()
+    if not counts:
+        raise _no_frames(tlog, st)
     return _summary(counts, st)
 
 
@@ -257,6 +280,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sysid", type=int, default=None,
                    help="vehicle whose paper-frame state is derived (default: the first "
                         "autopilot in the log)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out (never the input tlog)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -268,24 +293,18 @@ def run(args) -> int:
     out = Path(args.out) if args.out else tlog.with_name(
         tlog.stem + (".mcap" if args.to == "mcap" else "_csv"))
     try:
-        doc = (write_mcap if args.to == "mcap" else write_csv)(tlog, out, args.sysid)
-    except TlogError as exc:
+        with sigterm_as_exit():  # a stopped export removes its temporary, as on Ctrl-C
+            doc = (write_mcap if args.to == "mcap" else write_csv)(tlog, out, args.sysid,
+                                                                  force=args.force)
+    except (TlogError, OutputError) as exc:
         print(f"quadsto-gcs export: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as exc:
         print(f"quadsto-gcs export: {exc.filename or out}: {exc.strerror}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if not doc["messages"]:
-        print(f"quadsto-gcs export: {tlog}: no MAVLink frame in this file (nothing written)",
-              file=sys.stderr)
-        if out.is_dir():
-            out.rmdir()  # write_csv created it, and it is empty
-        else:
-            out.unlink(missing_ok=True)
-        return EXIT_BAD_INPUT
     doc["out"] = str(out)
     if args.json:
-        print(json.dumps(doc))
+        print(jsonout.dumps(doc))
     else:
         n = sum(doc["messages"].values())
         print(f"{out}: {n} messages on {len(doc['messages'])} topics "

@@ -22,13 +22,15 @@ Applied thrust while the vehicle is disarmed or in failsafe (its landing) is no 
 log with no controller setpoint at all is said so plainly and exits 4 (with --t0 auto|setpoint).
 
 Output: report.md, metrics.json and PNG figures (the same figure functions as the offline
-runs, quadsto_sitl.figures) in --out; --json prints the metrics document.
+runs, quadsto_sitl.figures) in --out, a folder written whole beside its target and renamed
+when complete (quadsto_sitl.safe_output: an existing --out is refused unless --force, an --out
+holding the tlog always); --json prints the metrics document. A metric over an empty window
+(the position RMS after 5 s of a shorter flight) is null with its reason, never NaN.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from dataclasses import dataclass
@@ -36,8 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from quadsto_sitl import figures, frames
+from quadsto_sitl import figures, frames, jsonout
 from quadsto_sitl.metrics import position_rms_m, tracking_metrics
+from quadsto_sitl.safe_output import OutputError, atomic_dir, sigterm_as_exit, write_text
 from quadsto_sitl.model import STATE_NAMES
 from quadsto_sitl.trajectories import KINDS, Trajectory, by_name
 
@@ -49,6 +52,7 @@ G_MPS2 = 9.81
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_SETPOINTS = 0, 2, 4
 STO_ARRAY_NAME = "sto"  # offboard daemon: [0:6] v_hat, [6:12] z1_hat, [12:18] references
 STO_VHAT = slice(0, 6)
+POSITION_RMS_FROM_S = 5.0  # the position RMS is over t >= this (the transient excluded)
 
 
 @dataclass(frozen=True)
@@ -65,7 +69,7 @@ class FlightAnalysis:
     attitude_reference: str
     trajectory: str
     metrics: dict
-    position_rms_m: float
+    position_rms_m: float | None  # None: no sample at t >= POSITION_RMS_FROM_S
     flight: Flight
 
     def document(self) -> dict:
@@ -76,6 +80,8 @@ class FlightAnalysis:
                 "samples": int(self.t_s.size),
                 "duration_s": float(self.t_s[-1]) if self.t_s.size else 0.0,
                 "metrics": self.metrics, "position_rms_m": self.position_rms_m,
+                **({} if self.position_rms_m is not None else {
+                    "position_rms_note": _RMS_NA}),
                 "max_abs_error": {n: float(np.max(np.abs(self.r[:, j] - self.q[:, j])))
                                   for j, n in enumerate(STATE_NAMES)},
                 "observer_estimates": self.vhat is not None,
@@ -187,16 +193,26 @@ def analyse(fl: Flight, trajectory: Trajectory, t0: str = "auto",
         r[:, :2] = sto[:, 12:14]
     q[:, 2] += 2 * math.pi * np.round((r[0, 2] - q[0, 2]) / (2 * math.pi))  # yaw branch
     err = r - q
+    late = t_rel >= POSITION_RMS_FROM_S  # an empty window is n/a, never NaN
     return FlightAnalysis(
         t_rel, q, v, r, None if sto is None else sto[:, STO_VHAT], t0_boot, source,
         "controller (DEBUG_FLOAT_ARRAY sto)" if sto is not None else "flatness (from ddr)",
         trajectory.kind, tracking_metrics(t_rel, err),
-        position_rms_m(t_rel, err[:, 3:]), fl)
+        position_rms_m(t_rel, err[:, 3:], POSITION_RMS_FROM_S) if late.any() else None, fl)
+
+
+_RMS_NA = (f"n/a: no sample at t >= {POSITION_RMS_FROM_S:g} s after the time origin (the "
+           f"flight is shorter)")
+
+
+def rms_text(rms_m: float | None, unit_m: float = 1.0, fmt: str = ".4f", unit: str = "m") -> str:
+    """The position RMS for a person: the number, or "n/a" with the reason."""
+    return f"{rms_m / unit_m:{fmt}} {unit}" if rms_m is not None else _RMS_NA
 
 
 def write_figures(an: FlightAnalysis, out: Path, title: str) -> list[Path]:
-    """tracking.png, path3d.png, errors.png and (with estimates) sto.png in `out`."""
-    out.mkdir(parents=True, exist_ok=True)
+    """tracking.png, path3d.png, errors.png and (with estimates) sto.png in the folder `out`
+    (new files: quadsto_sitl.figures refuses to replace one)."""
     paths = [figures.tracking(out / "tracking.png", an.t_s, an.q, an.r, f"Tracking: {title}"),
              figures.path3d(out / "path3d.png", an.q[:, 3:], an.r[:, 3:], f"3-D path: {title}"),
              figures.errors(out / "errors.png", an.t_s, an.r - an.q, f"Tracking errors: {title}")]
@@ -214,7 +230,8 @@ def markdown(an: FlightAnalysis, source: str, figure_paths: list[Path], extra: s
              f"- time origin: {d['t0_source']} at boot time {d['t0_boot_s']:.3f} s; "
              f"{d['samples']} samples over {d['duration_s']:.2f} s",
              f"- roll/pitch reference: {d['attitude_reference']}",
-             f"- 3-D position RMS error after 5 s: {d['position_rms_m']:.4f} m",
+             f"- 3-D position RMS error after {POSITION_RMS_FROM_S:g} s: "
+             f"{rms_text(d['position_rms_m'])}",
              f"- tlog: {d['tlog']['frames']} frames, {d['tlog']['unknown_frames']} of unknown "
              f"type, {d['tlog']['skipped_bytes']} bytes skipped", ""]
     if extra:
@@ -235,15 +252,24 @@ def markdown(an: FlightAnalysis, source: str, figure_paths: list[Path], extra: s
 
 
 def write_report(an: FlightAnalysis, out: str | Path, source: str, extra: str = "",
-                 extra_doc: dict | None = None) -> dict:
-    """Write report.md, metrics.json and the figures; return the JSON document written."""
+                 extra_doc: dict | None = None, *, force: bool = False,
+                 inputs: tuple = ()) -> dict:
+    """Write report.md, metrics.json and the figures into the folder `out`; return the JSON
+    document written (strict JSON: quadsto_sitl.jsonout).
+
+    The files are made in a temporary folder beside `out`, which becomes `out` when all are
+    written (quadsto_sitl.safe_output.atomic_dir): an `out` that exists is refused unless
+    `force` (then each file is replaced whole, other files left alone), one that is or holds
+    one of `inputs` always (OutputError); a failure leaves `out` as it was."""
     out = Path(out)
-    paths = write_figures(an, out, source)
-    doc = an.document() | (extra_doc or {})
-    doc["figures"] = [str(p) for p in paths]
-    doc["report"] = str(out / "report.md")
-    (out / "report.md").write_text(markdown(an, source, paths, extra))
-    (out / "metrics.json").write_text(json.dumps(doc, indent=2))
+    with atomic_dir(out, inputs=inputs, force=force) as tmp:
+        made = write_figures(an, tmp, source)
+        paths = [out / p.name for p in made]
+        doc = an.document() | (extra_doc or {})
+        doc["figures"] = [str(p) for p in paths]
+        doc["report"] = str(out / "report.md")
+        write_text(tmp / "report.md", markdown(an, source, paths, extra))
+        write_text(tmp / "metrics.json", jsonout.dumps(doc, indent=2))
     return doc
 
 
@@ -254,6 +280,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="directory for report.md, metrics.json and figures (default: RUN_report)")
     p.add_argument("--json", action="store_true", help="print the metrics document as JSON")
+    p.add_argument("--force", action="store_true",
+                   help="write into an existing --out (each file replaced whole)")
     p.add_argument("--trajectory", default="helix", choices=tuple(KINDS),
                    help="reference the flight is compared with, as `quadsto-sitl offboard "
                         "--trajectory` flies it (default helix)")
@@ -292,9 +320,18 @@ def run(args) -> int:
         print(f"quadsto-gcs report: note: {tlog} holds no controller setpoints; compared from "
               f"{an.t0_source} as asked", file=sys.stderr)
     out = Path(args.out) if args.out else tlog.with_name(tlog.stem + "_report")
-    doc = write_report(an, out, tlog.name, extra_doc={"source": str(tlog)})
+    try:
+        with sigterm_as_exit():  # a stopped report removes its temporary folder
+            doc = write_report(an, out, tlog.name, extra_doc={"source": str(tlog)},
+                               force=args.force, inputs=(tlog,))
+    except OutputError as exc:
+        print(f"quadsto-gcs report: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        print(f"quadsto-gcs report: {exc.filename or out}: {exc.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if args.json:
-        print(json.dumps(doc))
+        print(jsonout.dumps(doc))
     else:
         _print_table(doc)
     return EXIT_OK
@@ -305,8 +342,8 @@ def _print_table(doc: dict) -> None:
     from rich.table import Table
 
     t = Table(title=f"{doc['trajectory']} from {doc['t0_source']}: {doc['samples']} samples, "
-                    f"{doc['duration_s']:.2f} s; position RMS after 5 s "
-                    f"{doc['position_rms_m']:.4f} m")
+                    f"{doc['duration_s']:.2f} s; position RMS after "
+                    f"{POSITION_RMS_FROM_S:g} s {rms_text(doc['position_rms_m'])}")
     for col in ("state", "ISE", "IAE", "RMS"):
         t.add_column(col, justify="right")
     for s, m in doc["metrics"].items():

@@ -6,6 +6,7 @@ The tlog format itself (writer, framing reader) is quadsto_sitl.mavwire.tlog. `l
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -125,27 +126,33 @@ def _pick_sysid(path, stats) -> int | None:
 def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
     """Collect the telemetry of vehicle `sysid` (default: the first autopilot heard)."""
     if sysid is None:
-        sysid = _pick_sysid(path, TlogStats())
+        seen = TlogStats()
+        sysid = _pick_sysid(path, seen)
+        if sysid is None and not seen.frames:
+            raise TlogError(f"{path}: no MAVLink frame in this file ({seen.skipped_bytes} bytes "
+                            f"skipped)")
         if sysid is None:
             raise TlogError(f"{path}: no HEARTBEAT from a vehicle (component 1) in this tlog")
     st = TlogStats()
-    att_t, att, pos_t, pos, act_t, act, cmd_t, cmd = [], [], [], [], [], [], [], []
+    # flat float64 buffers, not lists of tuples: ~8 bytes a value, not ~40 (a long log's
+    # samples are what a report holds; the file itself is streamed)
+    att_t, att, pos_t, pos, act_t, act, cmd_t, cmd = (array("d") for _ in range(8))
     fl = Flight(sysid, *(np.empty(0),) * 8, stats=st)
-    darr: dict[str, tuple[list, list]] = {}
+    darr: dict[str, tuple[array, array, int]] = {}
     last_t = 0.0
     texts = StatusTextAssembler()
     first_wall = last_wall = None
     for wall, m in iter_tlog(path, st):
         kind = m.get_type()
         if kind == "DEBUG_FLOAT_ARRAY":  # the controller's (any system): it has no target
-            ts, vs = darr.setdefault(m.name, ([], []))
+            ts, vs, _ = darr.setdefault(m.name, (array("d"), array("d"), len(m.data)))
             ts.append(m.time_usec * 1e-6)
-            vs.append(tuple(m.data))
+            vs.extend(m.data)
             continue
         if kind == "SET_ACTUATOR_CONTROL_TARGET":  # the controller's, to this vehicle
             if m.group_mlx == 0 and m.target_system in (0, sysid):
                 cmd_t.append(m.time_usec * 1e-6)
-                cmd.append(tuple(m.controls[:4]))
+                cmd.extend(m.controls[:4])
             continue
         if m.get_srcSystem() != sysid:
             continue
@@ -155,14 +162,14 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
         if kind == "ATTITUDE":
             last_t = m.time_boot_ms * 1e-3
             att_t.append(last_t)
-            att.append((m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed))
+            att.extend((m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed))
         elif kind == "LOCAL_POSITION_NED":
             last_t = m.time_boot_ms * 1e-3
             pos_t.append(last_t)
-            pos.append((m.x, m.y, m.z, m.vx, m.vy, m.vz))
+            pos.extend((m.x, m.y, m.z, m.vx, m.vy, m.vz))
         elif kind == "ACTUATOR_CONTROL_TARGET" and m.group_mlx == 0:
             act_t.append(m.time_usec * 1e-6)
-            act.append(tuple(m.controls[:4]))
+            act.extend(m.controls[:4])
         elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
             armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             fl.armed.append((last_t, armed, int(m.system_status)))
@@ -173,6 +180,7 @@ def load_flight(path: str | Path, sysid: int | None = None) -> Flight:
     fl.pos_t_s, fl.pos = np.array(pos_t), np.array(pos).reshape(-1, 6)
     fl.act_t_s, fl.act = np.array(act_t), np.array(act).reshape(-1, 4)
     fl.cmd_t_s, fl.cmd = np.array(cmd_t), np.array(cmd).reshape(-1, 4)
-    fl.debug_arrays = {k: (np.array(t), np.array(v)) for k, (t, v) in darr.items()}
+    fl.debug_arrays = {k: (np.array(t), np.array(v).reshape(-1, w))
+                       for k, (t, v, w) in darr.items()}
     fl.wall_span_s = (last_wall - first_wall) if first_wall is not None else 0.0
     return fl

@@ -2,7 +2,10 @@
 
 Every function takes plain arrays (time, states, references...) so the offline paper report,
 the demo and `quadsto-gcs report` (from a tlog) draw the same figures. Matplotlib's Agg backend
-writes PNG files; nothing is shown on screen.
+writes PNG files; nothing is shown on screen. Each file is written through
+quadsto_sitl.safe_output (under a temporary name, renamed when complete): a figure never
+replaces an existing file, and a failed one leaves nothing behind. Commands draw them into a
+folder of their own (safe_output.atomic_dir), which --out then becomes.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from .safe_output import atomic_path  # noqa: E402
 
 LABELS = (r"$\phi$ [rad]", r"$\theta$ [rad]", r"$\psi$ [rad]", "x [m]", "y [m]", "z [m]")
 RATE_LABELS = (r"$\dot\phi$ [rad/s]", r"$\dot\theta$ [rad/s]", r"$\dot\psi$ [rad/s]",
@@ -35,9 +40,12 @@ def _finish(fig, axes, path, legend_loc: str = "best") -> Path:
 
 
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.tight_layout()
+        with atomic_path(path, what="figure") as tmp:
+            fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return path
 
 

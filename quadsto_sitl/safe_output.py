@@ -22,6 +22,8 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
+import threading
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -30,7 +32,7 @@ from typing import IO
 from .errors import OutputError
 
 __all__ = ["OutputError", "atomic_dir", "atomic_file", "atomic_path", "check_target",
-           "open_stream", "write_bytes", "write_text"]
+           "open_stream", "sigterm_as_exit", "write_bytes", "write_text"]
 
 PathLike = str | os.PathLike
 
@@ -176,3 +178,23 @@ def open_stream(target: PathLike, *, inputs: Iterable[PathLike] = (), force: boo
     except FileExistsError:
         raise OutputError(f"{what} {target}: exists (use --force to replace it)") from None
     return os.fdopen(fd, "wb", buffering=buffering)
+
+
+@contextlib.contextmanager
+def sigterm_as_exit(code: int = 128 + signal.SIGTERM) -> Iterator[None]:
+    """Within the block SIGTERM raises SystemExit(`code`) in the main thread, so a command
+    stopped by `kill PID` unwinds like Ctrl-C: its temporaries are removed and the target is
+    left as it was (SIGKILL cannot be caught: it leaves the hidden temporary beside the
+    target, never a partial target). Elsewhere than in the main thread, a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _exit(signum, frame):
+        raise SystemExit(code)
+
+    previous = signal.signal(signal.SIGTERM, _exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

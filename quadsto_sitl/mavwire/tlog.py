@@ -103,51 +103,98 @@ def _next_checked_record(buf: memoryview, i: int, mav) -> int | None:
     return None
 
 
-def iter_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[tuple[float, object]]:
+# The reader holds one chunk and the record straddling it: memory is independent of the
+# file's size (an 8 GB log reads in a few MB), and bytes that cannot start a record (no
+# magic byte where a record's frame would begin) are passed over with bytes.find, at disk
+# speed (a sparse file of zeros costs its reading, not a Python loop per byte).
+CHUNK_BYTES = 1 << 20
+_MAX_RECORD = 8 + 10 + 255 + 2 + _SIGNATURE_LEN  # time + the longest MAVLink 2 frame
+_LOOKAHEAD = _MAX_RECORD + 16  # a whole record and the head of the next (the unknown-id check)
+
+
+def iter_tlog(path: str | Path, stats: TlogStats | None = None,
+              chunk_bytes: int = CHUNK_BYTES) -> Iterator[tuple[float, object]]:
     """Yield (unix_time_s, message) for every intact frame of a tlog, in file order.
 
     Frames with an id outside the dialect are counted in `stats.unknown` and skipped;
-    bytes that do not form a checked record are counted in `stats.skipped_bytes`.
+    bytes that do not form a checked record are counted in `stats.skipped_bytes`. The file
+    is read in chunks of `chunk_bytes` (never whole).
     """
     st = stats if stats is not None else TlogStats()
     try:
-        data = Path(path).read_bytes()
+        f = open(path, "rb")
     except OSError as exc:
         raise TlogError(f"{path}: {exc.strerror or exc}") from None
-    buf = memoryview(data)
+    with f:
+        try:
+            yield from _records(f, st, max(int(chunk_bytes), _LOOKAHEAD))
+        except OSError as exc:  # e.g. a folder, or an I/O error mid-file
+            raise TlogError(f"{path}: {exc.strerror or exc}") from None
+
+
+def _records(f, st: TlogStats, chunk_bytes: int) -> Iterator[tuple[float, object]]:
     mav = mavlink2.MAVLink(None)
     mav.robust_parsing = True
-    i, n = 0, len(data)
-    while i + 8 + 8 <= n:  # timestamp + the smallest frame (v1, empty payload)
-        flen = _frame_len(buf, i + 8)
-        ts_us = _TS.unpack_from(buf, i)[0]
-        if flen == 0 or not (_TS_MIN_US <= ts_us <= _TS_MAX_US):
-            i += 1
-            st.skipped_bytes += 1
+    buf, i, eof = b"", 0, False
+    buf_mv = memoryview(buf)
+    nxt = {_V2: -1, _V1: -1}  # next offset of each magic byte in buf (n: none), per chunk
+
+    def next_candidate(p: int) -> int:
+        """First offset >= p-8 whose frame would begin with a magic byte (the bytes before it
+        cannot start a record); at most len(buf) - 15, where a scan of the file's end stops
+        (what lies beyond is the end's to count, or the next chunk's)."""
+        n = len(buf)
+        for magic in (_V2, _V1):
+            if nxt[magic] < p:
+                k = buf.find(magic, p)
+                nxt[magic] = n if k < 0 else k
+        return min(nxt[_V2] - 8, nxt[_V1] - 8, n - 15)
+
+    while True:
+        n = len(buf)
+        if not eof and n - i < _LOOKAHEAD:
+            chunk = f.read(chunk_bytes)
+            eof = not chunk
+            buf = buf[i:] + chunk
+            buf_mv.release()
+            buf_mv = memoryview(buf)
+            i = 0
+            nxt[_V2] = nxt[_V1] = -1
             continue
-        if i + 8 + flen > n:
+        if i + 8 + 8 > n:  # (only at the end) timestamp + the smallest frame (v1, empty)
+            break
+        flen = _frame_len(buf_mv, i + 8)
+        ts_us = _TS.unpack_from(buf_mv, i)[0]
+        if flen == 0 or not (_TS_MIN_US <= ts_us <= _TS_MAX_US):
+            j = next_candidate(i + 9)
+            st.skipped_bytes += j - i
+            i = j
+            continue
+        if i + 8 + flen > n:  # (only at the end: the look-ahead holds a whole record)
             # A frame running past the end is a cut tail, unless a checked record follows:
             # then its length byte was corrupted and the reader resynchronises there.
-            j = _next_checked_record(buf, i + 1, mav)
+            j = _next_checked_record(buf_mv, i + 1, mav)
             if j is None:
                 st.truncated_tail_bytes = n - i
                 return
             st.skipped_bytes += j - i
             i = j
             continue
-        frame = bytearray(buf[i + 8:i + 8 + flen])
+        frame = bytearray(buf_mv[i + 8:i + 8 + flen])
         try:
             msg = mav.decode(frame)
         except Exception:  # bad CRC or length: not a record boundary
-            i += 1
-            st.skipped_bytes += 1
+            j = next_candidate(i + 9)
+            st.skipped_bytes += j - i
+            i = j
             continue
         if isinstance(msg, mavlink2.MAVLink_unknown):
             # No CRC to check for an unknown id: accept it only if a record follows it.
             j = i + 8 + flen
-            if j != n and not _record_at(buf, j):
-                i += 1
-                st.skipped_bytes += 1
+            if j != n and not _record_at(buf_mv, j):
+                j = next_candidate(i + 9)
+                st.skipped_bytes += j - i
+                i = j
                 continue
             st.unknown += 1
             i = j

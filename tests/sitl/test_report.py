@@ -175,7 +175,7 @@ def test_bad_inputs_give_one_line_and_exit_2(tmp_path, capsys):
     assert "missing.tlog" in capsys.readouterr().err
     (tmp_path / "noise.tlog").write_bytes(os.urandom(4096))
     assert gcs_main(["report", str(tmp_path / "noise.tlog")]) == 2
-    assert "no HEARTBEAT" in capsys.readouterr().err
+    assert "no MAVLink frame" in capsys.readouterr().err
     synthetic_tlog(tmp_path / "f.tlog")
     assert gcs_main(["report", str(tmp_path / "f.tlog"), "--t0", "soon"]) == 2
     assert "--t0" in capsys.readouterr().err
