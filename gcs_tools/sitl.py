@@ -22,7 +22,6 @@ is bounded.
 
 from __future__ import annotations
 
-import json
 import socket
 import subprocess
 import sys
@@ -32,11 +31,13 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from quadsto_sitl import jsonout
 from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
 from quadsto_sitl.mavwire.statustext import StatusTextAssembler
 from quadsto_sitl.mavwire.tlog import TlogWriter
 from quadsto_sitl.offboard_launch import OffboardHandle, launch_offboard
 from quadsto_sitl.procs import free_port
+from quadsto_sitl.safe_output import write_text
 from quadsto_sitl.trajectories import by_name as trajectory_by_name
 from vehicle.launch import Peer, VehicleHandle, free_udp_port, launch_vehicle
 
@@ -73,16 +74,18 @@ class GcsRecorder:
     forward_to : (host, port) or None
         Also relay the vehicle's datagrams there (e.g. QGroundControl on 127.0.0.1:14550) and
         that peer's datagrams back to the vehicle, so a ground station can watch and talk.
+    force : bool
+        Replace an existing `tlog_path` (else refused: safe_output.OutputError).
     """
 
     def __init__(self, tlog_path: str | Path | None = None, max_messages: int = 500_000,
-                 forward_to: tuple[str, int] | None = None) -> None:
+                 forward_to: tuple[str, int] | None = None, force: bool = False) -> None:
+        self.tlog = TlogWriter(tlog_path, force=force, what="gcs tlog") if tlog_path else None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
         self.port = self.sock.getsockname()[1]
-        self.tlog = TlogWriter(tlog_path) if tlog_path else None
         self.max_messages = max_messages
         self.messages: list = []
         self.vehicle_addr: tuple[str, int] | None = None
@@ -203,15 +206,16 @@ class SitlVehicle:
 def start_vehicle(*args: str, out_dir: str | Path, offboard_port: int | None = None,
                   zenoh: bool = False, name: str = "quad1", ready_timeout_s: float = 60.0,
                   forward_gcs_to: tuple[str, int] | None = None,
-                  zenoh_endpoint: str | None = None) -> SitlVehicle:
+                  zenoh_endpoint: str | None = None, force: bool = False) -> SitlVehicle:
     """Start `quadsto-vehicle ARGS` on loopback: GCS link to a new recorder (gcs.tlog in
     out_dir; relaying to `forward_gcs_to` if given), its own tlog (vehicle.tlog), offboard
-    link to `offboard_port`, Zenoh if asked (on `zenoh_endpoint`, default a free port)."""
+    link to `offboard_port`, Zenoh if asked (on `zenoh_endpoint`, default a free port).
+    Existing tlogs in out_dir are refused (safe_output.OutputError) unless `force`."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    gcs = GcsRecorder(out / "gcs.tlog", forward_to=forward_gcs_to)
+    gcs = GcsRecorder(out / "gcs.tlog", forward_to=forward_gcs_to, force=force)
     tlog = out / "vehicle.tlog"
-    extra = ["--tlog", str(tlog), "--vehicle-name", name]
+    extra = ["--tlog", str(tlog), "--vehicle-name", name, *(["--force"] if force else [])]
     endpoint = None
     if zenoh:
         endpoint = zenoh_endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -239,7 +243,7 @@ class Disturber:
 
     def send(self, document, timeout_s: float = 10.0, applied: bool = False) -> dict:
         """Put a document (dict, str or bytes); the vehicle's answer event (SitlError if none)."""
-        payload = (json.dumps(document) if isinstance(document, dict) else document)
+        payload = (jsonout.dumps(document) if isinstance(document, dict) else document)
         payload = payload.encode() if isinstance(payload, str) else payload
         corr = document.get("id") if isinstance(document, dict) else None
         ev = self.client.send(payload, timeout_s=timeout_s, applied=applied, corr_id=corr)
@@ -262,12 +266,13 @@ class Disturber:
 
 
 def push_disturbance_process(vehicle: SitlVehicle, document: dict, path: str | Path,
-                             timeout_s: float = 30.0) -> dict:
+                             timeout_s: float = 30.0, force: bool = False) -> dict:
     """Put `document` with a `quadsto-gcs disturb file` process (a real Zenoh client); returns
-    {"event": "accepted"|"rejected", "output": ...}. The process is killed by PID on timeout."""
+    {"event": "accepted"|"rejected", "output": ...}. The process is killed by PID on timeout.
+    The document is written to `path` first (an existing file refused unless `force`)."""
     if vehicle.zenoh_endpoint is None:
         raise SitlError("this vehicle runs without Zenoh: start it with zenoh=True")
-    Path(path).write_text(json.dumps(document, indent=2))
+    write_text(path, jsonout.dumps(document, indent=2), force=force, what="disturbance file")
     cmd = [sys.executable, "-m", "gcs_tools.cli", "disturb", "file", str(path),
            "--zenoh-endpoint", vehicle.zenoh_endpoint, "--vehicle-name", vehicle.name,
            "--timeout-s", str(timeout_s / 2)]
@@ -336,7 +341,7 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
         zenoh: bool | None = None, timeout_s: float = 180.0, on_vehicle=None,
         on_running=None, keep_vehicle: bool = False, disturb_process: bool = False,
         forward_gcs_to: tuple[str, int] | None = None,
-        zenoh_endpoint: str | None = None) -> Flight:
+        zenoh_endpoint: str | None = None, force: bool = False) -> Flight:
     """Fly one trajectory with the offboard daemon; return when the daemon exits.
 
     disturbance : a document accepted by the vehicle before the daemon starts (give it a
@@ -348,6 +353,7 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
         in-process Zenoh session.
     forward_gcs_to : relay the GCS link to this (host, port), e.g. ("127.0.0.1", 14550).
     zenoh_endpoint : the vehicle's Zenoh listen endpoint (default: a free port).
+    force : replace the files of an earlier flight in out_dir (else safe_output.OutputError).
     """
     out = Path(out_dir)
     zenoh = bool(disturbance) if zenoh is None else zenoh
@@ -362,15 +368,17 @@ def fly(out_dir: str | Path, *, duration_s: float = 6.0, trajectory: str = "heli
             daemon = launch_offboard(*dargs)
             vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=daemon.port,
                                     zenoh=zenoh, forward_gcs_to=forward_gcs_to,
-                                    zenoh_endpoint=zenoh_endpoint)
+                                    zenoh_endpoint=zenoh_endpoint, force=force)
             if on_vehicle is not None:
                 on_vehicle(vehicle)
         else:
             port = free_udp_port()
             vehicle = start_vehicle(*vehicle_args, out_dir=out, offboard_port=port, zenoh=True,
-                                    forward_gcs_to=forward_gcs_to, zenoh_endpoint=zenoh_endpoint)
+                                    forward_gcs_to=forward_gcs_to, zenoh_endpoint=zenoh_endpoint,
+                                    force=force)
             if disturb_process:
-                event = push_disturbance_process(vehicle, disturbance, out / "disturbance.json")
+                event = push_disturbance_process(vehicle, disturbance, out / "disturbance.json",
+                                                 force=force)
             else:
                 d = Disturber(vehicle)
                 try:

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from .cli_vocab import NoAbbrevParser
-from .errors import ConfigError, DisturbanceError
+from .errors import ConfigError, DisturbanceError, OutputError
 
 EXIT_USAGE = 2
 
@@ -30,6 +30,7 @@ def _add_simulate(sub) -> None:
                    help="rms_settled covers t >= this (default 5 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write run.json, the logged trajectories and figures")
+    p.add_argument("--force", action="store_true", help="write into an existing --out")
     p.add_argument("--engine", choices=("paper", "cascade"), default="paper",
                    help="with --sweep-metrics: the sweep engine to run (default paper)")
     p.add_argument("--sweep-metrics", metavar="DIVERGE_ABS_ERROR", type=float,
@@ -44,6 +45,7 @@ def _add_paper(sub) -> None:
                    help="override every case, e.g. --set controller.compensation=eso (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write report.md and the PNG figures 2-16")
+    p.add_argument("--force", action="store_true", help="write into an existing --out")
     p.set_defaults(func=cmd_paper)
 
 
@@ -56,6 +58,10 @@ def cmd_simulate(args) -> int:
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
+    from .safe_output import check_target
+    inputs = [p for p in (args.scenario, args.disturbance) if p and Path(p).exists()]
+    if args.out:  # before the run: a refused --out costs nothing
+        check_target(args.out, kind="dir", inputs=inputs, force=args.force)
     release_gc()  # the start-up's imports are done (main held the collector)
     if args.sweep_metrics is not None and args.disturbance:
         raise ConfigError("--sweep-metrics takes the disturbance from the scenario, not --disturbance")
@@ -82,7 +88,7 @@ def cmd_simulate(args) -> int:
     if sweep_row is not None:
         doc["sweep_metrics"] = sweep_row
     if args.out:
-        doc["out"] = str(_write_run(Path(args.out), sc, res, doc))
+        doc["out"] = str(_write_run(Path(args.out), sc, res, doc, inputs, args.force))
     if args.json:
         print(json.dumps(doc))
     else:
@@ -90,13 +96,20 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def _write_run(out: Path, sc, res, doc) -> Path:
+def _write_run(final: Path, sc, res, doc, inputs, force: bool) -> Path:
+    from .safe_output import atomic_dir
+    with atomic_dir(final, inputs=inputs, force=force) as out:  # whole, or not at all
+        _write_run_files(out, sc, res, doc)
+    return final
+
+
+def _write_run_files(out: Path, sc, res, doc) -> None:
     import numpy as np
 
-    from . import figures
+    from . import figures, jsonout
+    from .safe_output import write_text
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "run.json").write_text(json.dumps(doc, indent=2))
+    write_text(out / "run.json", jsonout.dumps(doc, indent=2))
     np.savez_compressed(out / "trajectories.npz", t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
     q, v = figures.split_state(res.x)
     figures.tracking(out / "tracking.png", res.t, q, res.r, f"Tracking: {sc.description or sc.name}")
@@ -110,7 +123,6 @@ def _write_run(out: Path, sc, res, doc) -> Path:
                                       applied_disturbance(sc.disturbance.table, res.t), res.dhat,
                                       f"Disturbance and its {sc.controller.compensation} estimate: "
                                       f"{sc.name}")
-    return out
 
 
 
@@ -135,6 +147,9 @@ def cmd_paper(args) -> int:
 
     from . import paper
     release_gc()
+    from .safe_output import atomic_dir, check_target, write_text
+    if args.out:  # before the runs: a refused --out costs nothing
+        check_target(args.out, kind="dir", force=args.force)
 
     results = paper.run_all(overrides=args.overrides)
     tables = {c: paper.comparison_rows(c, results[c][1]) for c in ("case1", "case2", "case3")}
@@ -145,12 +160,14 @@ def cmd_paper(args) -> int:
     doc = {"tables": tables, "compensation": comp_rows, "stc_comparison": cmp_,
            "loop_wall_s": {c: r.loop_wall_s for c, (_, r) in results.items()}}
     if args.out:
+        from . import jsonout
         out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "report.md").write_text(paper.markdown_report(results, comp_rows))
-        (out / "paper.json").write_text(json.dumps(doc, indent=2))
-        doc["figures"] = [str(p) for p in paper.write_figures(results, out)]
-        doc["figures"].append(str(paper.write_compensation_figure(comp_results, out)))
+        with atomic_dir(out, force=args.force) as tmp:  # whole, or not at all
+            write_text(tmp / "report.md", paper.markdown_report(results, comp_rows))
+            write_text(tmp / "paper.json", jsonout.dumps(doc, indent=2))
+            made = [*paper.write_figures(results, tmp),
+                    paper.write_compensation_figure(comp_results, tmp)]
+        doc["figures"] = [str(out / p.name) for p in made]
         doc["out"] = str(out)
     if args.json:
         print(json.dumps(doc))
@@ -270,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
             # called as a function, where later collections must still see those objects.
             gc.freeze()
         return code
-    except (ConfigError, DisturbanceError) as exc:
+    except (ConfigError, DisturbanceError, OutputError) as exc:
         print(f"quadsto-sitl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

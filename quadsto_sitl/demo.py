@@ -10,11 +10,15 @@ tracking.png, path3d.png, errors.png, sto.png (gcs_tools.report on the vehicle's
 
 Every process is stopped by its PID on success, failure and Ctrl-C. With --realtime the GCS
 link is relayed to 127.0.0.1:14550, where QGroundControl or MAVProxy can watch.
+
+The run folder is checked before anything starts (quadsto_sitl.safe_output): an existing one
+is refused unless --force (then its files are replaced, each whole). The tlogs are streamed
+into it (a failed run leaves them, as far as they got, to look at); the report files are
+written whole (gcs_tools.report.write_report).
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from datetime import datetime
@@ -26,9 +30,11 @@ from rich.table import Table
 
 from gcs_tools import report, sitl
 
+from . import jsonout
 from .disturbances import case3_document
 from .params import ConfigError
 from .procs import pair_placement, parse_cpu_choice
+from .safe_output import OutputError, check_target
 
 EXIT_OK, EXIT_FAILED = 0, 1
 GCS_WATCH_ADDR = ("127.0.0.1", 14550)
@@ -43,6 +49,8 @@ def add_demo_parser(subparsers) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="run folder (default runs/demo-YYYYmmdd-HHMMSS)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.add_argument("--force", action="store_true",
+                   help="write into an existing run folder (its files replaced)")
     p.add_argument("--duration-s", type=float, default=15.0, help="helix length (default 15 s)")
     p.add_argument("--no-disturbance", action="store_true", help="fly case 2 conditions instead")
     p.add_argument("--cpu", default="auto", metavar="auto|none|N",
@@ -84,6 +92,10 @@ def run_demo(args) -> int:
         raise ConfigError(str(exc)) from None
     con = Console(stderr=args.json)
     out = Path(args.out or f"runs/demo-{datetime.now():%Y%m%d-%H%M%S}")
+    try:
+        check_target(out, kind="dir", force=args.force)
+    except OutputError as exc:
+        raise ConfigError(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
     doc = None if args.no_disturbance else case3_document(start_s=0.0, doc_id="demo-case3")
     vehicle_args = ("--clock", "realtime" if args.realtime else "lockstep")
@@ -108,7 +120,7 @@ def run_demo(args) -> int:
                           disturbance=doc, disturb_process=True,
                           forward_gcs_to=GCS_WATCH_ADDR if args.realtime else None,
                           on_running=_progress_until_done(con, args.duration_s, args.json),
-                          timeout_s=args.duration_s * 4 + 120)
+                          timeout_s=args.duration_s * 4 + 120, force=args.force)
     except KeyboardInterrupt:
         con.print("[yellow]interrupted: every process stopped[/]")
         raise
@@ -125,7 +137,8 @@ def run_demo(args) -> int:
              f"{'real time' if args.realtime else 'lockstep'}, STO + BSMC cascade, "
              + ("case-3 disturbance 0.5 sin(t) on all six channels from sim t = 0 s (Zenoh)"
                 if doc else "no disturbance") + ".")
-    mdoc = report.write_report(an, out, "quadsto-sitl demo", extra, {
+    # force: the run folder is this run's own (checked above: new, or --force)
+    mdoc = report.write_report(an, out, "quadsto-sitl demo", extra, force=True, extra_doc={
         "demo": {"realtime": args.realtime, "duration_s": args.duration_s,
                  "disturbance": doc, "disturbance_event": flight.disturbance_event,
                  "flight_wall_s": flight_wall_s, "cpu": cpu,
@@ -133,7 +146,7 @@ def run_demo(args) -> int:
                           "disturb": (flight.disturbance_event or {}).get("pid")}},
         "daemon": flight.summary, "vehicle_stats": flight.vehicle_stats})
     if args.json:
-        print(json.dumps(mdoc))
+        print(jsonout.dumps(mdoc))
     else:
         _print_results(con, mdoc, flight.summary, out)
         con.print(f"total {time.monotonic() - t0:.1f} s wall")
@@ -161,7 +174,8 @@ def _print_results(con, mdoc: dict, summary: dict, out: Path) -> None:
                   f"{mdoc['max_abs_error'][s]:.4f}")
     con.print(t)
     d = mdoc["demo"]
-    con.print(f"3-D position RMS after 5 s: {mdoc['position_rms_m'] * 100:.2f} cm; "
+    con.print(f"3-D position RMS after {report.POSITION_RMS_FROM_S:g} s: "
+              f"{report.rms_text(mdoc['position_rms_m'], 0.01, '.2f', 'cm')}; "
               f"telemetry lost {summary.get('telemetry_lost', 0)}, rejected "
               f"{summary.get('telemetry_rejected', 0)}; flight {d['flight_wall_s']:.1f} s wall")
     con.print(f"[bold green]results in {out}[/]: report.md, metrics.json, vehicle.tlog, "

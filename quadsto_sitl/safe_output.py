@@ -23,6 +23,7 @@ import contextlib
 import os
 import shutil
 import signal
+import stat
 import threading
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -85,6 +86,16 @@ def check_target(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bo
     return target
 
 
+def _umask() -> int:
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+# mkstemp/mkdtemp make 0600/0700; an output gets the mode a plain open() would have given it
+_FILE_MODE, _DIR_MODE = 0o666 & ~_umask(), 0o777 & ~_umask()
+
+
 def _tmp_name(target: Path) -> tuple[str, str]:
     # hidden, beside the target, keeping the suffix (matplotlib picks the format from it)
     return f".{target.stem}.", f".tmp{target.suffix}"
@@ -114,6 +125,7 @@ def atomic_path(target: PathLike, *, inputs: Iterable[PathLike] = (), force: boo
     target = check_target(target, inputs=inputs, force=force, kind="file", what=what)
     prefix, suffix = _tmp_name(target)
     fd, name = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=_resolved(target).parent)
+    os.fchmod(fd, _FILE_MODE)
     os.close(fd)
     tmp = Path(name)
     try:
@@ -134,6 +146,7 @@ def atomic_dir(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool
     target = check_target(target, inputs=inputs, force=force, kind="dir", what=what)
     prefix, _ = _tmp_name(target)
     tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=_resolved(target).parent))
+    os.chmod(tmp, _DIR_MODE)
     try:
         yield tmp
         if not target.exists():
@@ -170,7 +183,16 @@ def write_text(target: PathLike, text: str, **kw) -> Path:
 def open_stream(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
                 what: str = "--out", buffering: int = -1) -> IO[bytes]:
     """Open a log that is written as it goes (binary): a new file, or with `force` an existing
-    file truncated. Refuses an input, a folder and (without `force`) an existing file."""
+    file truncated. Refuses an input, a folder and (without `force`) an existing file. An
+    existing device or pipe (/dev/null, a FIFO a viewer reads) holds no data to lose: it is
+    opened as it is, not truncated."""
+    try:
+        st_mode = os.stat(target).st_mode
+    except OSError:
+        st_mode = None
+    if st_mode is not None and (stat.S_ISCHR(st_mode) or stat.S_ISFIFO(st_mode)):
+        check_target(target, inputs=inputs, force=True, kind="file", what=what)
+        return open(target, "wb", buffering=buffering)  # a device: nothing truncated
     target = check_target(target, inputs=inputs, force=force, kind="file", what=what)
     flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
     try:

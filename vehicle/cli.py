@@ -17,7 +17,7 @@ import sys
 import traceback
 
 from quadsto_sitl.cli_vocab import NoAbbrevParser, check_zenoh_endpoint
-from quadsto_sitl.errors import ConfigError
+from quadsto_sitl.errors import ConfigError, OutputError
 
 from .instances import add_instance_options, check_addresses, split_instances
 
@@ -75,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
       help="rotated tlogs kept with --tlog-max-mb (default 3; older are deleted, counted)")
     a("--signing-key", metavar="HEX|FILE", help="MAVLink 2 signing key (64 hex digits or file)")
     a("--stats-file", metavar="PATH", help="JSON counters, rewritten every second and at exit")
+    a("--force", action="store_true",
+      help="replace an existing --tlog (and its rotated files) or --stats-file (else refused)")
     a("--zenoh-config", metavar="JSON5", help="Zenoh config file for the disturbance channel")
     a("--zenoh-endpoint", metavar="ENDPOINT",
       help="Zenoh listen endpoint (default tcp/127.0.0.1:7447+i)")
@@ -145,7 +147,7 @@ def config_from_args(ns: argparse.Namespace):
         instance=ns.instance, clock=ns.clock, speed_factor=ns.speed_factor, core=core,
         airframe_path=ns.airframe, gcs_bind=addr(ns.gcs_bind), gcs_target=addr(ns.gcs_target),
         offboard_bind=addr(ns.offboard_bind), offboard_target=addr(ns.offboard_target),
-        tlog_path=ns.tlog, tlog_max_mb=ns.tlog_max_mb, tlog_keep=ns.tlog_keep, signing_key=key, stats_file=ns.stats_file, zenoh=not ns.no_zenoh,
+        tlog_path=ns.tlog, tlog_max_mb=ns.tlog_max_mb, tlog_keep=ns.tlog_keep, signing_key=key, stats_file=ns.stats_file, force_outputs=ns.force, zenoh=not ns.no_zenoh,
         zenoh_endpoint=ns.zenoh_endpoint, zenoh_config=ns.zenoh_config,
         vehicle_name=ns.vehicle_name, disturbance_bounds_path=ns.disturbance_bounds, home=home, setpoint_timeout_s=ns.setpoint_timeout_s,
         failsafe_action=ns.failsafe, resend_s=ns.resend_s, max_steps=ns.max_steps,
@@ -197,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             from .host import build_host
             proc = build_host(cfgs, airframe, out=sys.stdout)
         jit_target.release_gc()  # every kernel loaded: the start-up is over
-    except ConfigError as exc:
+    except (ConfigError, OutputError) as exc:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -37,6 +37,7 @@ class VehicleConfig:
     tlog_keep: int = 3                # rotated tlogs kept
     signing_key: bytes | None = None
     stats_file: str | None = None
+    force_outputs: bool = False       # --force: replace an existing --tlog / --stats-file
     zenoh: bool = True
     zenoh_endpoint: str | None = None
     zenoh_config: str | None = None

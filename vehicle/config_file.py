@@ -30,7 +30,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "failsafe": ("setpoint_timeout_s", "failsafe"),
     "zenoh": ("no_zenoh", "zenoh_endpoint", "zenoh_config", "vehicle_name",
               "disturbance_bounds"),
-    "logs": ("tlog", "tlog_max_mb", "tlog_keep", "stats_file"),
+    "logs": ("tlog", "tlog_max_mb", "tlog_keep", "stats_file", "force"),
 }
 _NOT_IN_FILE = {"help", "config", "dump_config"}
 

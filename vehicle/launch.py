@@ -8,12 +8,17 @@
 The vehicle binds free ports itself (``--gcs-bind 127.0.0.1:0``) and reports them in its ready
 line, so nothing here races for a port. ``free_udp_port`` exists only for third-party peers
 that insist on binding a number themselves (MAVProxy's ``udpin``).
+
+The vehicle's stderr goes to a temporary file this module creates; ``stop()`` keeps its text
+(``stderr()``) and removes the file, unless the vehicle failed (exited non-zero by itself, or
+had to be killed) and said something: then the file is kept and its path printed to stderr.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -48,6 +53,8 @@ class VehicleHandle:
         self.proc = proc
         self.pid = proc.pid
         self.err_path = err_path
+        self.err_kept: str | None = None  # the stderr file, when kept after a failure
+        self._err_text: str | None = None  # its text once the file is released
         self.instances = instances  # vehicles hosted (--instances): ready once all have said so
         self.lines: list[str] = []
         self.ready: dict | None = None      # the first vehicle's ready line
@@ -80,7 +87,7 @@ class VehicleHandle:
         if not self._ready_evt.wait(timeout_s) or len(self.readies) < self.instances:
             self._reader.join(1.0)  # its stdout closed: the process is exiting, let it finish
             rc = self.proc.poll() if self._reader.is_alive() else _wait(self.proc, 5.0)
-            self.stop()
+            self.stop(keep_failed_stderr=False)  # its stderr goes into the error raised
             why = f"exited with status {rc}" if rc is not None else \
                 f"was not ready within {timeout_s} s"
             raise RuntimeError(f"vehicle {why}; stderr:\n" + self.stderr()[-3000:])
@@ -97,6 +104,8 @@ class VehicleHandle:
         return (h if h != "0.0.0.0" else "127.0.0.1", p)
 
     def stderr(self) -> str:
+        if self._err_text is not None:
+            return self._err_text
         try:
             with open(self.err_path, errors="replace") as fh:
                 return fh.read()
@@ -106,21 +115,38 @@ class VehicleHandle:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self, timeout_s: float = 10.0) -> dict | None:
-        """SIGTERM the process (by PID), wait, SIGKILL if needed; returns its stats line."""
-        stop_process(self.proc, timeout_s)
+    def stop(self, timeout_s: float = 10.0, keep_failed_stderr: bool = True) -> dict | None:
+        """SIGTERM the process (by PID), wait, SIGKILL if needed; returns its stats line.
+        Then the stderr file is released (see the module docstring). Idempotent."""
+        running = self.proc.poll() is None
+        rc = stop_process(self.proc, timeout_s)
         self._reader.join(timeout_s)
+        if rc is not None:
+            # failed: it exited non-zero by itself, or SIGTERM was not enough
+            failed = rc == -signal.SIGKILL if running else rc != 0
+            self._release_stderr(keep_failed_stderr and failed)
         return self.final_stats
+
+    def _release_stderr(self, failed: bool) -> None:
+        if self._err_text is not None:
+            return
+        text = self.stderr()
+        self._err_text = text
+        if failed and text.strip():
+            self.err_kept = self.err_path
+            print(f"vehicle (pid {self.pid}) failed (exit {self.proc.returncode}); its stderr "
+                  f"is kept in {self.err_path}", file=sys.stderr)
+            return
+        try:
+            os.unlink(self.err_path)  # ours: made by launch_vehicle's mkstemp
+        except OSError:
+            pass
 
     def __enter__(self) -> VehicleHandle:
         return self
 
     def __exit__(self, *exc) -> None:
         self.stop()
-        try:
-            os.unlink(self.err_path)
-        except OSError:
-            pass
 
 
 def launch_vehicle(*args: str, gcs_target: int | None = None,

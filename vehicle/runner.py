@@ -23,8 +23,10 @@ import sys
 import time
 from typing import TextIO
 
+from quadsto_sitl import jsonout
 from quadsto_sitl.mavwire.rotating_tlog import RotatingTlogWriter
 from quadsto_sitl.params import Airframe
+from quadsto_sitl.safe_output import check_target, write_text
 
 from . import telemetry as tm
 from .clock import LockstepClock, RealtimeClock
@@ -68,9 +70,17 @@ class VehicleProcess:
                                                cfg.core.physics_hz, cfg.setpoint_timeout_s,
                                                action))
         self.core = VehicleCore(airframe, cfg.core, self.params)
+        # The outputs are checked before the ready line (safe_output.OutputError: an input, a
+        # folder, or an existing file without --force); the stats file is then ours to rewrite.
+        inputs = [p for p in (cfg.airframe_path, cfg.disturbance_bounds_path, cfg.zenoh_config)
+                  if p]
+        if cfg.stats_file:
+            check_target(cfg.stats_file, inputs=[p for p in (*inputs, cfg.tlog_path) if p],
+                         force=cfg.force_outputs, what="--stats-file")
         self.tlog = RotatingTlogWriter(
             cfg.tlog_path, None if cfg.tlog_max_mb is None else int(cfg.tlog_max_mb * 1e6),
-            cfg.tlog_keep) if cfg.tlog_path else None
+            cfg.tlog_keep, force=cfg.force_outputs,
+            inputs=[p for p in (*inputs, cfg.stats_file) if p]) if cfg.tlog_path else None
         gb, gt, ob, ot = cfg.resolved()
         self.gcs = Link("gcs", gb, gt, cfg.sysid, 1, self.counters, self.tlog, cfg.signing_key, 0)
         self.offboard = Link("offboard", ob, ot, cfg.sysid, 1, self.counters, self.tlog,
@@ -300,12 +310,13 @@ class VehicleProcess:
         return d
 
     def write_stats_file(self) -> None:
-        if not self.cfg.stats_file:
-            return
-        tmp = self.cfg.stats_file + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(self.stats(), fh)
-        os.replace(tmp, self.cfg.stats_file)
+        """Replace the stats file whole (a reader never sees half of it); checked at start."""
+        if self.cfg.stats_file:
+            try:
+                write_text(self.cfg.stats_file, jsonout.dumps(self.stats()), force=True,
+                           what="--stats-file")
+            except (OSError, ValueError) as exc:  # its folder went away: say so, fly on
+                self.counters.note("stats_file_error", str(exc))
 
     def run(self) -> int:
         signal.signal(signal.SIGTERM, self.stop)

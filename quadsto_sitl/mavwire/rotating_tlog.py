@@ -4,7 +4,11 @@ Records are the tlog's (8-byte big-endian Unix time in microseconds + the frame 
 travelled), so each file, rotated or not, is a whole tlog that mavlogdump and
 `quadsto-gcs report` read. When a record would take the live file past `max_bytes`, the file
 is closed and renamed PATH.1.tlog (PATH.1 -> PATH.2 ... up to `keep`; the oldest beyond `keep`
-is deleted) and a new PATH starts: a record is never split. Counted in `stats`:
+is deleted) and a new PATH starts: a record is never split. The files go through
+quadsto_sitl.safe_output: an existing PATH (or, with a cap, an existing PATH.n.tlog of an
+earlier run) is refused unless `force`, and rotation deletes only rotated files this writer
+created (an earlier run's, allowed by `force`, are replaced only when a newer one takes their
+name). Counted in `stats`:
 
     frames, bytes_written      everything on disk (live + rotated files)
     rotations, bytes_rotated   how often, and how many bytes moved into rotated files
@@ -17,10 +21,14 @@ so bytes_written == (bytes in PATH and its rotated files) + bytes_deleted at any
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 import time
+from collections.abc import Iterable
 from pathlib import Path
+
+from ..safe_output import OutputError, open_stream
 
 __all__ = ["RotatingTlogWriter", "rotated_path", "tlog_time_us"]
 
@@ -43,7 +51,8 @@ class RotatingTlogWriter:
     """Append frames to `path`; rotate at `max_bytes` (None: no cap), keeping `keep` files."""
 
     def __init__(self, path: str | Path, max_bytes: int | None = None, keep: int = 3,
-                 buffer_bytes: int = 65536) -> None:
+                 buffer_bytes: int = 65536, *, force: bool = False,
+                 inputs: Iterable[str | Path] = (), what: str = "--tlog") -> None:
         if max_bytes is not None and max_bytes < 64:
             raise ValueError(f"tlog cap must be >= 64 bytes, got {max_bytes}")
         if keep < 0:
@@ -52,7 +61,15 @@ class RotatingTlogWriter:
         self.max_bytes = max_bytes
         self.keep = int(keep)
         self.buffer_bytes = int(buffer_bytes)
-        self._f = open(self.path, "wb", buffering=0)  # our own buffer: every byte accounted
+        self._what = what
+        self._mine: set[Path] = set()  # rotated files this writer made: the only ones it deletes
+        if max_bytes is not None and not force:
+            for n in range(1, self.keep + 1):
+                if os.path.lexists(old := rotated_path(self.path, n)):
+                    raise OutputError(f"{what} {self.path}: {old} exists (an earlier run's "
+                                      f"rotated log; use --force to let rotation replace it)")
+        # our own buffer (unbuffered file): every byte accounted
+        self._f = open_stream(self.path, inputs=inputs, force=force, what=what, buffering=0)
         self._buf = bytearray()
         self._lens: list[int] = []  # record lengths in the buffer, to count whole frames
         self._size = 0  # bytes of the live file, buffered ones included
@@ -115,22 +132,29 @@ class RotatingTlogWriter:
         try:
             if self.keep == 0:
                 st["bytes_deleted"] += self._size
-                os.unlink(self.path)
+                os.unlink(self.path)  # the live file: this writer's (created, or --force)
             else:
                 oldest = rotated_path(self.path, self.keep)
-                if oldest.exists():
+                if oldest in self._mine:  # never an earlier run's file
                     st["bytes_deleted"] += oldest.stat().st_size
                     oldest.unlink()
+                    self._mine.discard(oldest)
                 for n in range(self.keep - 1, 0, -1):
-                    src = rotated_path(self.path, n)
-                    if src.exists():
-                        src.rename(rotated_path(self.path, n + 1))
-                self.path.rename(rotated_path(self.path, 1))
+                    if (src := rotated_path(self.path, n)) in self._mine:
+                        os.replace(src, dst := rotated_path(self.path, n + 1))
+                        self._mine.discard(src)
+                        self._mine.add(dst)
+                os.replace(self.path, dst := rotated_path(self.path, 1))
+                self._mine.add(dst)
         except OSError as exc:
             st["last_error"] = f"{self.path}: rotation failed ({exc.strerror or exc})"
         st["rotations"] += 1
         st["bytes_rotated"] += self._size
-        self._f = open(self.path, "wb", buffering=0)
+        try:  # a new live file (the old one was renamed away: anything there now is not ours)
+            self._f = open_stream(self.path, what=self._what, buffering=0)
+        except (OSError, OutputError) as exc:
+            st["last_error"] = f"{self.path}: {exc}"
+            self._f = _Refused(str(exc))  # later records are dropped and counted, not raised
         self._size = 0
 
     def files(self) -> list[Path]:
@@ -155,3 +179,17 @@ class RotatingTlogWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _Refused:
+    """The live file when it could not be reopened after a rotation: every write fails, so
+    _drain counts the records dropped (write_frame's path stays as it is)."""
+
+    def __init__(self, why: str) -> None:
+        self.why = why
+
+    def write(self, data) -> int:
+        raise OSError(errno.EEXIST, self.why)
+
+    def close(self) -> None:
+        pass

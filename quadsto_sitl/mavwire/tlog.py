@@ -42,11 +42,13 @@ class TlogWriter(RotatingTlogWriter):
     Parameters
     ----------
     path : path
-        File to create (truncated if it exists).
+        File to create; an existing one is refused (safe_output.OutputError) unless `force`
+        (then truncated).
     """
 
-    def __init__(self, path: str | Path) -> None:
-        super().__init__(path, max_bytes=None)
+    def __init__(self, path: str | Path, *, force: bool = False, inputs=(),
+                 what: str = "tlog") -> None:
+        super().__init__(path, max_bytes=None, force=force, inputs=inputs, what=what)
 
     def write_message(self, msg, t_unix_s: float | None = None) -> None:
         """Record a pymavlink message (packed already, e.g. received or after `pack`)."""

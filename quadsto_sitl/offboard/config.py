@@ -46,6 +46,7 @@ class DaemonConfig:
     on_vehicle_restart: str = "rearm"
     max_vehicle_restarts: int = 10
     log_path: str | None = None
+    force: bool = False                  # --force: replace an existing --log
     json: bool = False
     config_path: str | None = None       # --config TOML ([airframe], [cascade])
     estimator: str | None = None         # command-line choices over the TOML's [cascade]
@@ -105,7 +106,8 @@ class DaemonConfig:
                    source_system=ns.source_system, source_component=ns.source_component,
                    signing_key=key, estimates_rate_hz=ns.estimates_rate_hz, estimates_to=est_to,
                    on_vehicle_restart=ns.on_vehicle_restart,
-                   max_vehicle_restarts=ns.max_vehicle_restarts, log_path=ns.log, json=ns.json,
+                   max_vehicle_restarts=ns.max_vehicle_restarts, log_path=ns.log, force=ns.force,
+                   json=ns.json,
                    config_path=ns.config, estimator=ns.estimator, controller=ns.controller,
                    observer=ns.observer, compensation=ns.compensation,
                    differentiator=ns.differentiator, cpu=ns.cpu)
@@ -183,6 +185,7 @@ def add_parser(subparsers, run) -> None:
     p.add_argument("--max-vehicle-restarts", type=int, default=10,
                    help="with rearm: give up (status 3) after this many")
     p.add_argument("--log", metavar="FILE.csv", help="write the run log (every control step)")
+    p.add_argument("--force", action="store_true", help="replace an existing --log")
     p.add_argument("--json", action="store_true", help="print one JSON object on exit")
     p.add_argument("--cpu", type=int, default=None, metavar="N",
                    help="run on CPU N only (Linux); give a lockstep vehicle the same N (they "

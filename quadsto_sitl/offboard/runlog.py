@@ -1,14 +1,21 @@
 """The daemon's --log CSV: one row per control step, written (buffered) as it goes.
 
 Nothing is kept in memory: 10 minutes at 1 kHz would otherwise be ~200 MB of rows. The text is
-what np.savetxt(fmt="%.9g", delimiter=",") writes. An unwritable path is reported once and
-the flight goes on without a log.
+what np.savetxt(fmt="%.9g", delimiter=",") writes. The path is checked when the log is made,
+before the flight (quadsto_sitl.safe_output: an input, a folder or an existing file without
+--force is refused, OutputError); it is opened with safe_output.open_stream at the first row,
+so a killed daemon leaves the rows it wrote. A path that fails then is reported once and the
+flight goes on without a log.
 """
 
 from __future__ import annotations
 
+import io
 import sys
 import time
+from collections.abc import Iterable
+
+from ..safe_output import OutputError, check_target, open_stream
 
 _N = ("phi", "theta", "psi", "x", "y", "z")
 LOG_HEADER = ("t_s,time_boot_ms," + ",".join(f"y_{n}" for n in _N) + ","
@@ -21,8 +28,11 @@ BUFFER_BYTES = 1 << 16
 class RunLog:
     """Rows to `path`, opened at the first row; `rows` counts what was written."""
 
-    def __init__(self, path: str) -> None:
+    def __init__(self, path: str, *, force: bool = False, inputs: Iterable[str] = ()) -> None:
         self.path = path
+        self.force = force
+        self.inputs = tuple(inputs)
+        check_target(path, inputs=self.inputs, force=force, what="--log")
         self.rows = 0
         self.disabled = False
         self._f = None
@@ -34,9 +44,12 @@ class RunLog:
             if self.disabled or self.rows:  # unwritable, or closed at exit: nothing appended
                 return
             try:
-                f = self._f = open(self.path, "w", buffering=BUFFER_BYTES)
-            except OSError as exc:
-                print(f"offboard: --log {self.path}: {exc.strerror or exc}; run log disabled",
+                raw = open_stream(self.path, inputs=self.inputs, force=self.force,
+                                  what="--log", buffering=BUFFER_BYTES)
+                f = self._f = io.TextIOWrapper(raw, encoding="ascii", newline="")
+            except (OSError, OutputError) as exc:
+                why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+                print(f"offboard: --log {self.path}: {why}; run log disabled",
                       file=sys.stderr, flush=True)
                 self.disabled = True
                 return

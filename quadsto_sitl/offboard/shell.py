@@ -120,7 +120,9 @@ class OffboardShell:
         self.mav = new_parser(cfg.source_system, cfg.source_component, cfg.signing_key)
         self.fast = cfg.signing_key is None  # signed frames need pymavlink's verification
         self._sp_packer = FramePacker(SET_ACTUATOR_CONTROL_TARGET, self.mav)
-        self.runlog = RunLog(cfg.log_path) if cfg.log_path else None
+        self.runlog = RunLog(cfg.log_path, force=cfg.force,
+                             inputs=[cfg.config_path] if cfg.config_path else ()) \
+            if cfg.log_path else None
         self.flight_wall: list = [None, None, None, None]  # perf and CPU time at start/end
         self._flying = False
         self.stop_requested: str | None = None

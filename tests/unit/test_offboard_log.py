@@ -13,12 +13,14 @@ import math
 import tracemalloc
 
 import numpy as np
+import pytest
 
 from quadsto_sitl.mavwire.dialect import mavlink
 from quadsto_sitl.offboard import events as ev
 from quadsto_sitl.offboard.config import DaemonConfig, load_config
 from quadsto_sitl.offboard.runlog import LOG_HEADER, RunLog
 from quadsto_sitl.offboard.supervisor import CMD_ARM, PERIOD_PARAM, SCALE_PARAMS, OffboardSupervisor
+from quadsto_sitl.safe_output import OutputError
 
 NAN = math.nan
 PREARM = 20
@@ -118,8 +120,25 @@ def test_log_rows_match_savetxt_format(tmp_path):
     assert path.read_text().splitlines()[-1] == ref.read_text().splitlines()[0]
 
 
+def test_a_refused_log_path_fails_before_the_flight(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(OutputError, match="not a folder"):
+        RunLog(str(tmp_path / "afile" / "run.csv"))
+    (tmp_path / "old.csv").write_text("an earlier run\n")
+    with pytest.raises(OutputError, match="exists"):
+        RunLog(str(tmp_path / "old.csv"))
+    assert (tmp_path / "old.csv").read_text() == "an earlier run\n"  # nothing lost
+    log = RunLog(str(tmp_path / "old.csv"), force=True)  # --force: replaced
+    log.write([1.0, 2.0])
+    log.close()
+    assert (tmp_path / "old.csv").read_text().splitlines()[1] == "1,2"
+
+
 def test_unwritable_log_is_reported_and_the_flight_goes_on(tmp_path, capsys):
-    f = Flight(tmp_path / "no" / "such" / "dir.csv")
+    folder = tmp_path / "logs"
+    f = Flight(folder / "dir.csv")  # checked and fine when the daemon starts...
+    folder.rmdir()
+    folder.write_text("")  # ...then its folder is gone before the first row
     try:
         f.feed(0, PREARM)
         f.arm()
