@@ -48,9 +48,10 @@ def per_record_us(make, n: int = 200_000) -> float:
 def main() -> None:
     d = Path(tempfile.mkdtemp())
     runs = {"plain file (baseline)": lambda: PlainWriter(d / "a.tlog"),
-            "RotatingTlogWriter, no cap": lambda: RotatingTlogWriter(d / "b.tlog"),
+            "RotatingTlogWriter, no cap": lambda: RotatingTlogWriter(d / "b.tlog", force=True),
             "RotatingTlogWriter, 1 MB cap, keep 2":
-                lambda: RotatingTlogWriter(d / "c.tlog", max_bytes=1_000_000, keep=2)}
+                lambda: RotatingTlogWriter(d / "c.tlog", max_bytes=1_000_000, keep=2,
+                                           force=True)}
     res = {name: [] for name in runs}
     for _ in range(5):
         for name, make in runs.items():

@@ -283,6 +283,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sc.add_argument("--disturbance-bounds", default=None, metavar="TOML",
                     help="the bounds the vehicle was started with (default: the built-in ones)")
     sc.add_argument("--out", default=None, metavar="FILE", help="write it here, not to stdout")
+    sc.add_argument("--overwrite", action="store_true",
+                    help="replace an existing --out (--force names a force axis here)")
     sub.add_parser("clear", parents=[common], allow_abbrev=False,
                    help="remove every active disturbance")
     sub.add_parser("show", parents=[common], allow_abbrev=False,
@@ -357,8 +359,13 @@ def _schema(args) -> int:
     if args.out is None:
         sys.stdout.write(text)
         return EXIT_OK
+    from quadsto_sitl.safe_output import OutputError, write_text
+    inputs = [args.disturbance_bounds] if args.disturbance_bounds else []
     try:
-        Path(args.out).write_text(text)
+        write_text(args.out, text, inputs=inputs, force=args.overwrite)
+    except OutputError as exc:
+        print(f"quadsto-gcs disturb schema: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except OSError as exc:
         print(f"quadsto-gcs disturb schema: {args.out}: {exc.strerror}", file=sys.stderr)
         return EXIT_USAGE

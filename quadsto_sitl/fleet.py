@@ -20,6 +20,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from . import jsonout
 from .errors import ConfigError
 from .formation import home_arg
 from .fleet_plan import FORMATIONS, PORT_MODES, Member, disturbed, plan, summary_rows
@@ -54,6 +55,8 @@ def add_fleet_parser(subparsers) -> None:
     p.add_argument("--disturb-vehicle", default="all", metavar="all|I",
                    help="which instance gets the disturbance (default all)")
     p.add_argument("--out", metavar="DIR", help="write fleet.json and each vehicle's tlog here")
+    p.add_argument("--force", action="store_true",
+                   help="write into an existing --out (its tlogs and fleet.json replaced)")
     p.add_argument("--timeout-s", type=float, default=None,
                    help="give up on the daemons after this long (default 4 x duration + 120 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -108,6 +111,8 @@ def _vehicle_args(ms: list[Member], args, zenoh_endpoints: list[str], daemon_por
         a += ["--physics-hz", str(args.physics_hz)]
     if out is not None:
         a += ["--tlog", each(lambda i, m: str(out / f"vehicle{m.instance}.tlog"))]
+        if args.force:  # the run folder was checked (new, or --force) before the launch
+            a.append("--force")
     if cpu is not None:
         a += ["--cpu", str(cpu)]
     return a
@@ -190,13 +195,15 @@ def fly_fleet(args) -> dict:
     from vehicle.launch import free_udp_port
 
     from .offboard_launch import launch_offboard
+    from .safe_output import check_target, write_text
 
     members = plan(args.vehicles, args.formation, args.spacing_m, args.ports)
     cpus = _placements(args, len(members))
     doc = _document(args.disturbance)
     targets = {m.instance for m in disturbed(members, args.disturb_vehicle)} if doc else set()
     out = Path(args.out) if args.out else None
-    if out is not None:
+    if out is not None:  # refused before anything starts: an existing folder without --force
+        check_target(out, kind="dir", force=args.force)
         out.mkdir(parents=True, exist_ok=True)
     timeout_s = args.timeout_s or args.duration_s * 4 + 120
     # Ports the daemons will listen on: PX4's, or just-freed ones (the vehicles must know them
@@ -259,7 +266,8 @@ def fly_fleet(args) -> dict:
     doc_out["fleet"]["vehicle_cpu_us_per_step"] = (  # the vehicle side, while the daemons flew
         (cpu1 - cpu0) / steps * 1e6 if None not in (cpu0, cpu1) and steps else None)
     if out is not None:
-        (out / "fleet.json").write_text(json.dumps(doc_out, indent=2))
+        # force: the folder is this run's own (checked above)
+        write_text(out / "fleet.json", jsonout.dumps(doc_out, indent=2), force=True)
     return doc_out
 
 
@@ -268,8 +276,8 @@ def run_fleet(args) -> int:
         raise ConfigError("--duration-s must be in (0, 600] s")
     _per_process(args)  # conflicting options: one line before anything starts
     doc = fly_fleet(args)
-    if args.json:
-        print(json.dumps(doc))
+    if args.json:  # the same strict JSON as fleet.json (NaN as null, "nonfinite" says why)
+        print(jsonout.dumps(doc))
     else:
         _print(doc)
     return EXIT_OK if doc["fleet"]["all_ok"] else EXIT_FAILED

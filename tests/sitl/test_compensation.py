@@ -174,13 +174,13 @@ def test_simulate_json_has_rms_settled_and_settle_s(tmp_path):
     args = ("simulate", "--scenario", "case2", "--disturbance", paper.suite_file("step"),
             "--set", "sim.duration_s=8", "--set", "controller.compensation=eso", "--json")
     a = json.loads(run_cli(*args).stdout)
-    b = json.loads(run_cli(*args, "--settle-s", "7", "--out", str(tmp_path)).stdout)
+    b = json.loads(run_cli(*args, "--settle-s", "7", "--out", str(tmp_path / "out")).stdout)
     assert a["settle_s"] == 5.0 and b["settle_s"] == 7.0
     for s in ("phi", "x", "z"):
         assert 0 < a["metrics"][s]["rms_settled"] < a["metrics"][s]["rms"]
         assert a["metrics"][s]["rms_settled"] != b["metrics"][s]["rms_settled"]
     assert a["scenario"]["controller"]["compensation"] == "eso"
-    png = tmp_path / "disturbance.png"
+    png = tmp_path / "out" / "disturbance.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     bad = run_cli("simulate", "--settle-s", "-1")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "settle_s" in bad.stderr

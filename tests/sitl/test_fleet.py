@@ -117,7 +117,7 @@ def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode, processe
     try:
         r = _fleet("--vehicles", str(n), "--duration-s", "2", "--ports", "free", "--gcs-target",
                    f"127.0.0.1:{gcs.port}", "--disturbance", "case3", "--disturb-vehicle", "1",
-                   "--out", str(tmp_path), "--json", *mode)
+                   "--out", str(tmp_path / "fleet"), "--json", *mode)
         assert r.returncode == 0, r.stderr
         doc = json.loads(r.stdout.strip().splitlines()[-1])
         hb = {m.get_srcSystem() for m in gcs.of("HEARTBEAT") if m.get_srcComponent() == 1}
@@ -152,9 +152,9 @@ def test_fleet_one_gcs_sees_all_and_one_is_disturbed(tmp_path, n, mode, processe
     if n > 2:  # the line: vehicle 3 is 10 m east, at the home the fleet's plan gives it
         lat, lon, _ = (float(v) for v in home_arg(plan(n, ports="free")[2].home).split(","))
         assert (homes[3].lat, homes[3].lon) == (round(lat * 1e7), round(lon * 1e7))
-    assert {p.name for p in tmp_path.iterdir()} >= {"fleet.json"} | {
+    assert {p.name for p in (tmp_path / "fleet").iterdir()} >= {"fleet.json"} | {
         f"vehicle{i}.tlog" for i in range(n)}
-    saved = json.loads((tmp_path / "fleet.json").read_text())
+    saved = json.loads((tmp_path / "fleet" / "fleet.json").read_text())
     assert saved["vehicles"] == rows
 
 

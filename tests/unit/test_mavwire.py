@@ -123,3 +123,38 @@ def test_tlog_reader_resynchronises_after_a_corrupted_length_byte(tmp_path):
     st = TlogStats()
     assert [m.get_msgbuf() for _, m in iter_tlog(path, st)] == frames[1:2]
     assert st.truncated_tail_bytes == 8 + len(frames[2]) - 5
+
+
+def tlog_record(frame: bytes, k: int) -> bytes:
+    """One tlog record: big-endian Unix time in microseconds, then the frame."""
+    return int((1.7e9 + k) * 1e6).to_bytes(8, "big") + frame
+
+
+def test_tlog_reader_reads_the_same_whatever_its_chunk(tmp_path):
+    """The reader streams (quadsto_sitl.mavwire.tlog: one chunk and the record straddling it):
+    records cut by a chunk boundary, junk, zeros, an unknown id and a cut tail read the same
+    with a chunk of 305 bytes (the smallest: one whole record and the next one's head) as
+    with the default 1 MiB: the same frames, the same counters."""
+    import random
+    mav = mavlink.MAVLink(None, 1, 1)
+    rng = random.Random(20)
+    path = tmp_path / "mixed.tlog"
+    raw = bytearray()
+    for k in range(400):
+        raw += tlog_record(mavlink.MAVLink_statustext_message(6, b"x" * (k % 50)).pack(mav), k)
+        if k % 37 == 0:  # junk, zeros and a frame of an id no dialect knows
+            raw += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 400)))
+            raw += bytes(rng.randrange(1, 3000))
+            raw += tlog_record(bytes([0xFD, 1, 0, 0, 0, 1, 1, 0x10, 0x27, 0x00, 7, 1, 2]), k)
+    for _ in range(30):
+        raw[rng.randrange(len(raw))] ^= 0x5A
+    path.write_bytes(bytes(raw[:-7]))
+    runs = []
+    for chunk in (305, 1000, 4096, 1 << 20):
+        st = TlogStats()
+        got = [(t, m.get_msgbuf()) for t, m in iter_tlog(path, st, chunk_bytes=chunk)]
+        runs.append((got, vars(st)))
+    assert all(r == runs[-1] for r in runs)
+    got, st = runs[-1]
+    assert len(got) > 350 and st["skipped_bytes"] > 0 and st["unknown"] > 0
+    assert st["truncated_tail_bytes"] > 0
