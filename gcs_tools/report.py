@@ -307,24 +307,20 @@ def run(args) -> int:
         print("quadsto-gcs report: --duration-s must be > 0", file=sys.stderr)
         return EXIT_BAD_INPUT
     tlog = Path(args.tlog)
+    out = Path(args.out) if args.out else tlog.with_name(tlog.stem + "_report")
     try:
         an = analyse(load_flight(tlog, args.sysid), by_name(args.trajectory), args.t0,
                      args.duration_s)
-    except NoSetpointsError as exc:
-        print(f"quadsto-gcs report: {tlog}: {exc}", file=sys.stderr)
-        return EXIT_NO_SETPOINTS
-    except TlogError as exc:
-        print(f"quadsto-gcs report: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    if an.flight.first_setpoint_time_s() is None:
-        print(f"quadsto-gcs report: note: {tlog} holds no controller setpoints; compared from "
-              f"{an.t0_source} as asked", file=sys.stderr)
-    out = Path(args.out) if args.out else tlog.with_name(tlog.stem + "_report")
-    try:
+        if an.flight.first_setpoint_time_s() is None:
+            print(f"quadsto-gcs report: note: {tlog} holds no controller setpoints; compared "
+                  f"from {an.t0_source} as asked", file=sys.stderr)
         with sigterm_as_exit():  # a stopped report removes its temporary folder
             doc = write_report(an, out, tlog.name, extra_doc={"source": str(tlog)},
                                force=args.force, inputs=(tlog,))
-    except OutputError as exc:
+    except NoSetpointsError as exc:
+        print(f"quadsto-gcs report: {tlog}: {exc}", file=sys.stderr)
+        return EXIT_NO_SETPOINTS
+    except (TlogError, OutputError) as exc:
         print(f"quadsto-gcs report: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as exc:
