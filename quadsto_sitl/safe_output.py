@@ -14,7 +14,11 @@ for each of them at once:
 - nothing this module did not create is unlinked: it removes only its own temporaries.
 
 Streamed logs (a tlog, the daemon's CSV, which must survive a killed process as far as they
-got) are opened with ``open_stream``: created new, or with ``force`` truncated, never silently.
+got) are opened with ``open_stream``: created new, or with ``force`` truncated, never silently
+(a device or a FIFO, which holds nothing to lose, is opened as it is). A command wraps its
+writing in ``sigterm_as_exit`` so that ``kill PID`` unwinds like Ctrl-C and removes the
+temporary; only SIGKILL can leave one (hidden, beside the target; never a partial target).
+Outputs get the mode a plain ``open`` would give them (the umask's), not mkstemp's 0600.
 """
 
 from __future__ import annotations

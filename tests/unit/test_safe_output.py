@@ -150,3 +150,31 @@ def test_json_nonfinite_is_null_with_a_reason(value, word):
 
 def test_json_finite_has_no_reason_key():
     assert json.loads(dumps({"a": [1, 2.5, True, None, "x"]})) == {"a": [1, 2.5, True, None, "x"]}
+
+
+def test_sigterm_unwinds_an_atomic_write(tmp_path):
+    """`kill PID` during a command's write: SystemExit, the temporary removed, no target."""
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signals are delivered to the main thread only")
+    from quadsto_sitl.safe_output import sigterm_as_exit
+    with pytest.raises(SystemExit) as exc:
+        with sigterm_as_exit(), atomic_file(tmp_path / "out.bin") as fh:
+            fh.write(b"half")
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert exc.value.code == 128 + signal.SIGTERM
+    assert list(tmp_path.iterdir()) == []
+    assert signal.getsignal(signal.SIGTERM) is not None  # the previous handler is back
+
+
+def test_outputs_get_the_umask_mode_and_devices_are_not_refused(tmp_path):
+    old = os.umask(0o022)
+    os.umask(old)
+    write_text(tmp_path / "a.txt", "x")
+    with atomic_dir(tmp_path / "d") as d:
+        write_text(d / "b.txt", "y")
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o666 & ~old
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o777 & ~old
+    with open_stream(os.devnull) as fh:  # exists, but a device: nothing to lose
+        fh.write(b"gone")
