@@ -30,8 +30,10 @@ import zenoh
 from quadsto_sitl.cli_vocab import (NoAbbrevParser, add_alias, check_instance, check_zenoh_endpoint,
                                     vehicle_name_for, zenoh_endpoint_for)
 from quadsto_sitl.disturbances import DisturbanceBounds, DisturbanceError, parse_document
-from vehicle.zenoh_channel import (ChannelError, endpoints_of, keys, make_config, wait_alive,
-                                   zenoh_error_text)
+from quadsto_sitl.jsonout import dumps
+from vehicle.zenoh_channel import ChannelError, endpoints_of, keys, make_config, zenoh_error_text
+from vehicle.zenoh_identity import (OPEN_NETWORK_HINT, IdentityError, identified_replies,
+                                    vehicle_id, wait_alive)
 
 __all__ = ["DisturbClient", "build_entry", "add_arguments", "run", "DEFAULT_CONNECT"]
 
@@ -75,6 +77,7 @@ class DisturbClient:
         self.events_dropped = 0
         self._session = None
         self._sub = None
+        self.foreign_repliers: tuple[str, ...] = ()  # sessions whose replies show() ignored
 
     def open(self) -> DisturbClient:
         try:
@@ -175,11 +178,16 @@ class DisturbClient:
         return self.wait_for(corr, timeout_s, applied=applied)
 
     def show(self, timeout_s: float = 5.0) -> dict | None:
-        """The queryable's reply: active set, simulated time, pending count, counters."""
-        for reply in self._session.get(self.keys["disturbance"], timeout=timeout_s):
-            if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
-        return None
+        """The vehicle's own reply: active set, simulated time, pending count, counters.
+
+        Only a reply from the session the vehicle's id token names counts (zenoh_identity);
+        replies from other sessions are ignored, their ids left in `foreign_repliers`. None
+        when the vehicle did not answer; IdentityError when its identity is unclear.
+        """
+        vid = vehicle_id(self._session, self.vehicle_name, timeout_s)
+        got = identified_replies(self._session, self.keys["disturbance"], vid, timeout_s)
+        self.foreign_repliers = got.foreign_ids
+        return json.loads(got.payloads[0]) if got.payloads else None
 
 
 # ---------------------------------------------------------------------------- documents
@@ -393,12 +401,7 @@ def run(args) -> int:
                   f"{alive_s:g} s" + alive_hint(scan, name), file=sys.stderr)
             return EXIT_NO_ANSWER
         if args.action == "show":
-            reply = client.show(timeout_s)
-            if reply is None:
-                print("quadsto-gcs disturb: the vehicle did not answer the query", file=sys.stderr)
-                return EXIT_NO_ANSWER
-            print(json.dumps(reply, indent=2))
-            return EXIT_OK
+            return _show(client, name, timeout_s)
         if args.action == "clear":
             ev = client.send(b"", timeout_s=timeout_s, clear=True)
         else:
@@ -440,6 +443,24 @@ def _checked(args) -> tuple[str, str | None, float | None, tuple | None]:
     return name, connect, timeout_s, payload
 
 
+def _show(client: DisturbClient, name: str, timeout_s: float) -> int:
+    try:
+        reply = client.show(timeout_s)
+    except IdentityError as exc:
+        print(f"quadsto-gcs disturb: {exc}", file=sys.stderr)
+        return EXIT_NO_ANSWER
+    if client.foreign_repliers:
+        print(f"quadsto-gcs disturb: ignored {len(client.foreign_repliers)} reply(ies) from "
+              f"Zenoh session(s) {', '.join(client.foreign_repliers)}, not vehicle {name!r}'s: "
+              f"someone else answers on {client.keys['disturbance']} ({OPEN_NETWORK_HINT})",
+              file=sys.stderr)
+    if reply is None:
+        print("quadsto-gcs disturb: the vehicle did not answer the query", file=sys.stderr)
+        return EXIT_NO_ANSWER
+    print(dumps(reply, indent=2))
+    return EXIT_OK
+
+
 def _report(ev: dict | None, timeout_s: float) -> int:
     if ev is None:
         print(f"quadsto-gcs disturb: no answer from the vehicle within {timeout_s:g} s (with "
@@ -464,6 +485,6 @@ def _watch(client: DisturbClient, count: int | None, timeout_s: float | None) ->
         ev = client.next_event(min(left, 1.0))
         if ev is None:
             continue
-        print(json.dumps(ev), flush=True)
+        print(dumps(ev), flush=True)
         n += 1
     return EXIT_OK

@@ -1,8 +1,11 @@
 """`quadsto-gcs vehicles`: the vehicles alive, by Zenoh liveliness and by MAVLink HEARTBEAT.
 
 Zenoh: each vehicle holds the liveliness token quadsto/<v>/alive on its own endpoint (instance
-N listens on tcp/127.0.0.1:(7447+N)); every endpoint given with --zenoh-endpoint, else those
-of instances 0..--max-instance, is asked in turn (a closed port answers at once).
+N listens on tcp/127.0.0.1:(7447+N)) and quadsto/<v>/alive/<its session id>; every endpoint
+given with --zenoh-endpoint, else those the --zenoh-config file names, else those of instances
+0..--max-instance, is asked in turn (a closed port answers at once). A token without one
+session id behind it is listed with a warning (with the shipped access control only the
+vehicle can declare one; on an open network anyone can).
 MAVLink: HEARTBEATs from autopilots heard on --connect (default udpin:0.0.0.0:14550, where
 every instance sends its ground-station link) for --listen-s. A port another ground station
 holds is reported, not fatal. `disturb` and `monitor` use `zenoh_alive` in their errors.
@@ -11,13 +14,13 @@ holds is reported, not fatal. `disturb` and `monitor` use `zenoh_alive` in their
 from __future__ import annotations
 
 import argparse
-import json
-import socket
 import sys
 import time
+from dataclasses import dataclass
 
 from quadsto_sitl.cli_vocab import (check_instance, check_mavlink_connect, check_zenoh_endpoint,
                                     open_error, zenoh_endpoint_for)
+from quadsto_sitl.jsonout import dumps
 
 CLI_DESCRIPTION = __doc__.rsplit(" `disturb` and", 1)[0]
 
@@ -27,30 +30,56 @@ EXIT_OK, EXIT_USAGE, EXIT_NONE = 0, 2, 3
 _ALIVE_KEY = "quadsto/*/alive"
 
 
+@dataclass(frozen=True)
+class AliveVehicle:
+    """A vehicle's liveliness token seen through `endpoint`, and the session ids it claims."""
+    name: str
+    endpoint: str
+    zenoh_ids: tuple[str, ...]
+
+    @property
+    def warning(self) -> str | None:
+        """Why this token may not be a genuine vehicle (None when one session claims it)."""
+        if len(self.zenoh_ids) == 1:
+            return None
+        if not self.zenoh_ids:
+            return "advertises no Zenoh session id (not a quadsto vehicle, or forged)"
+        return f"claimed by {len(self.zenoh_ids)} Zenoh sessions (one is an impostor)"
+
+
 def zenoh_alive(endpoints: list[str], timeout_s: float = 1.0,
-                config_path: str | None = None) -> list[tuple[str, str]]:
-    """[(vehicle name, endpoint)] of the tokens visible through each endpoint (errors skipped)."""
+                config_path: str | None = None) -> list[AliveVehicle]:
+    """The vehicle tokens visible through each endpoint (errors skipped).
+
+    With `config_path`, each session is that file's (credentials, TLS) connecting to one
+    endpoint and listening nowhere (a peer config must not take the vehicle's port).
+    """
     import zenoh
 
     from vehicle.zenoh_channel import make_config
-    found: list[tuple[str, str]] = []
+    from vehicle.zenoh_identity import alive_tokens
+    found: list[AliveVehicle] = []
     for ep in endpoints:
         try:
-            session = zenoh.open(make_config(mode="client", connect=[ep],
-                                             config_path=config_path))
+            session = zenoh.open(make_config(mode="client", connect=[ep], config_path=config_path,
+                                             listen=None if config_path is None else []))
         except Exception:
             continue  # nothing listens there, or it refused us
         try:
-            for reply in session.liveliness().get(_ALIVE_KEY, timeout=timeout_s):
-                if reply.ok is not None:
-                    parts = str(reply.ok.key_expr).split("/")
-                    if len(parts) == 3 and (parts[1], ep) not in found:
-                        found.append((parts[1], ep))
+            for name, ids in alive_tokens(session, timeout_s).items():
+                found.append(AliveVehicle(name, ep, tuple(ids)))
         except Exception:
             pass
         finally:
             session.close()
     return found
+
+
+def config_endpoints(config_path: str) -> list[str]:
+    """The endpoints a --zenoh-config file names: its connect ones, else its listen ones."""
+    from vehicle.zenoh_channel import endpoints_of, make_config
+    cfg = make_config(config_path=config_path)
+    return endpoints_of(cfg, "connect") or endpoints_of(cfg, "listen")
 
 
 def alive_hint(endpoints: list[str], wanted: str | None = None) -> str:
@@ -59,7 +88,7 @@ def alive_hint(endpoints: list[str], wanted: str | None = None) -> str:
     if not alive:
         span = endpoints[0] if len(endpoints) == 1 else f"{endpoints[0]} .. {endpoints[-1]}"
         return f"; no vehicle is alive on {span} (quadsto-gcs vehicles lists them)"
-    listed = ", ".join(f"{n} at {e}" for n, e in alive)
+    listed = ", ".join(f"{v.name} at {v.endpoint}" for v in alive)
     return f"; alive: {listed}" + ("" if wanted is None else
                                    " (choose with --vehicle-name and --zenoh-endpoint, or "
                                    "--instance)")
@@ -134,24 +163,46 @@ def run(args) -> int:
     if err:
         print(f"quadsto-gcs vehicles: {err}", file=sys.stderr)
         return EXIT_USAGE
-    endpoints = args.zenoh_endpoint or [zenoh_endpoint_for(i)
-                                        for i in range(args.max_instance + 1)]
+    endpoints = _endpoints(args)
+    if isinstance(endpoints, str):
+        print(f"quadsto-gcs vehicles: {endpoints}", file=sys.stderr)
+        return EXIT_USAGE
     alive = zenoh_alive(endpoints, args.timeout_s, args.zenoh_config)
     hbs, mav_err = ({}, None) if args.connect == "none" else \
         mavlink_heartbeats(args.connect, args.listen_s)
     rows: dict[str, dict] = {}
-    for name, ep in alive:
-        rows[name] = {"name": name, "zenoh": ep, "mavlink": None}
+    for v in alive:
+        rows[v.name] = {"name": v.name, "zenoh": v.endpoint,
+                        "zenoh_id": v.zenoh_ids[0] if len(v.zenoh_ids) == 1 else None,
+                        "mavlink": None}
+        if v.warning:
+            rows[v.name]["warning"] = v.warning
     for sysid, info in sorted(hbs.items()):
         name = f"quad{sysid}"  # the vehicles' naming convention (--vehicle-name may differ)
-        rows.setdefault(name, {"name": name, "zenoh": None})["mavlink"] = info
+        rows.setdefault(name, {"name": name, "zenoh": None, "zenoh_id": None})["mavlink"] = info
     out = sorted(rows.values(), key=lambda r: r["name"])
     if args.json:
-        print(json.dumps({"vehicles": out, "mavlink_error": mav_err,
-                          "zenoh_endpoints_asked": len(endpoints)}))
+        print(dumps({"vehicles": out, "mavlink_error": mav_err,
+                     "zenoh_endpoints_asked": len(endpoints)}))
     else:
         _print(out, mav_err)
     return EXIT_OK if out else EXIT_NONE
+
+
+def _endpoints(args) -> list[str] | str:
+    """--zenoh-endpoint's, else the --zenoh-config file's, else the default instances' (or why
+    not, as a message)."""
+    if args.zenoh_endpoint:
+        return list(args.zenoh_endpoint)
+    if args.zenoh_config is None:
+        return [zenoh_endpoint_for(i) for i in range(args.max_instance + 1)]
+    from vehicle.zenoh_channel import ChannelError
+    try:
+        eps = config_endpoints(args.zenoh_config)
+    except ChannelError as exc:
+        return str(exc)
+    return eps or (f"--zenoh-config {args.zenoh_config} names no connect or listen endpoint "
+                   f"(give one with --zenoh-endpoint)")
 
 
 def _print(rows: list[dict], mav_err: str | None) -> None:
@@ -162,7 +213,7 @@ def _print(rows: list[dict], mav_err: str | None) -> None:
         t.add_column(col)
     for r in rows:
         m = r.get("mavlink") or {}
-        t.add_row(r["name"], r.get("zenoh") or "-", str(m.get("sysid", "-")),
+        t.add_row(r["name"] + (f" ({r['warning']})" if r.get("warning") else ""), r.get("zenoh") or "-", str(m.get("sysid", "-")),
                   m.get("type", "-").replace("MAV_TYPE_", ""), str(m.get("armed", "-")),
                   m.get("status", "-").replace("MAV_STATE_", ""), m.get("address") or "-")
     con = Console()

@@ -8,6 +8,8 @@ what happens to its documents. Key expressions for vehicle name ``<v>``:
     quadsto/<v>/disturbance/clear  subscriber: any payload clears the active set
     quadsto/<v>/events             vehicle puts JSON events (below)
     quadsto/<v>/alive              liveliness token while the channel is open
+    quadsto/<v>/alive/<zid>        the same, naming this session's ZenohId: tools accept query
+                                   replies only from it (vehicle/zenoh_identity.py)
 
 Threads: Zenoh callbacks validate documents on Zenoh's threads and append accepted ones to a
 bounded pending list (excess documents are dropped, counted and rejected with a reason). The
@@ -262,8 +264,17 @@ class DisturbanceChannel:
             s.declare_subscriber(self.keys["clear"], self._on_clear),
             s.declare_queryable(self.keys["disturbance"], self._on_query),
         ]
-        # Last: a tool that sees the token knows the subscribers are declared.
+        # Last: a tool that sees a token knows the subscribers are declared. The id token comes
+        # first, so a tool that sees quadsto/<v>/alive also finds who the vehicle is.
+        self._entities.append(s.liveliness().declare_token(
+            f"{self.keys['alive']}/{self.zenoh_id}"))
         self._entities.append(s.liveliness().declare_token(self.keys["alive"]))
+
+    @property
+    def zenoh_id(self) -> str | None:
+        """This session's ZenohId (hex), the identity tools accept replies from; None closed."""
+        s = self._session
+        return None if s is None else str(s.info.zid())
 
     def close(self) -> None:
         """Undeclare everything and close the session; safe to call twice."""
@@ -486,16 +497,3 @@ def merge_events(batch: list[dict], max_ids: int = 1000) -> list[dict]:
         out.append(msg)
     return out
 
-
-def wait_alive(session, vehicle_name: str, timeout_s: float) -> bool:
-    """True once the vehicle's liveliness token is visible from `session` (bounded in time)."""
-    key = keys(vehicle_name)["alive"]
-    deadline = time.monotonic() + timeout_s
-    while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return False
-        for reply in session.liveliness().get(key, timeout=min(left, 1.0)):
-            if reply.ok is not None:
-                return True
-        time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
