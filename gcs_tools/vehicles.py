@@ -79,7 +79,9 @@ def config_endpoints(config_path: str) -> list[str]:
     """The endpoints a --zenoh-config file names: its connect ones, else its listen ones."""
     from vehicle.zenoh_channel import endpoints_of, make_config
     cfg = make_config(config_path=config_path)
-    return endpoints_of(cfg, "connect") or endpoints_of(cfg, "listen")
+    # a listen port 0 (Zenoh's default for a peer) names no place to ask
+    return endpoints_of(cfg, "connect") or [e for e in endpoints_of(cfg, "listen")
+                                            if not e.endswith(":0")]
 
 
 def alive_hint(endpoints: list[str], wanted: str | None = None) -> str:
@@ -213,7 +215,8 @@ def _print(rows: list[dict], mav_err: str | None) -> None:
         t.add_column(col)
     for r in rows:
         m = r.get("mavlink") or {}
-        t.add_row(r["name"] + (f" ({r['warning']})" if r.get("warning") else ""), r.get("zenoh") or "-", str(m.get("sysid", "-")),
+        name = r["name"] + (f" ({r['warning']})" if r.get("warning") else "")
+        t.add_row(name, r.get("zenoh") or "-", str(m.get("sysid", "-")),
                   m.get("type", "-").replace("MAV_TYPE_", ""), str(m.get("armed", "-")),
                   m.get("status", "-").replace("MAV_STATE_", ""), m.get("address") or "-")
     con = Console()

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -72,3 +74,18 @@ def wait_until(cond, timeout_s: float, poll_s: float = 0.01) -> bool:
             return True
         time.sleep(poll_s)
     return bool(cond())
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "zenoh"
+
+
+def shipped_config(tmp: Path, name: str, endpoint: str, **paths: str) -> Path:
+    """A shipped examples/zenoh config with its endpoint and file paths made this test's."""
+    text = (EXAMPLES / name).read_text()
+    text = text.replace("tcp/127.0.0.1:7447", endpoint).replace("tls/localhost:7447", endpoint)
+    text = text.replace("examples/zenoh/credentials.txt", str(EXAMPLES / "credentials.txt"))
+    for old, new in paths.items():
+        text = text.replace(f'"{old}"', json.dumps(new))
+    out = tmp / name
+    out.write_text(text)
+    return out

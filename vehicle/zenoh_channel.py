@@ -107,8 +107,12 @@ def endpoints_of(cfg: zenoh.Config, what: str = "connect") -> list[str]:
         v = json.loads(cfg.get_json(f"{what}/endpoints"))
     except Exception:
         return []
-    if isinstance(v, dict):  # per-mode form {"peer": [...], "client": [...]}
-        v = [e for lst in v.values() for e in (lst or [])]
+    if isinstance(v, dict):  # per-mode form {"peer": [...], "client": [...]}: this mode's
+        try:
+            mode = json.loads(cfg.get_json("mode")) or "peer"
+        except Exception:
+            mode = "peer"
+        v = v.get(mode) or []
     return [str(e) for e in v] if isinstance(v, list) else []
 
 

@@ -92,7 +92,7 @@ def test_instance_new_and_old_names_and_the_alive_list():
         r = gcs("vehicles", "--zenoh-endpoint", ep, "--connect", "none", "--json")
         assert r.returncode == 0, r.stderr
         assert json.loads(r.stdout)["vehicles"] == [
-            {"name": "quad10", "zenoh": ep, "mavlink": None}]
+            {"name": "quad10", "zenoh": ep, "zenoh_id": ch.zenoh_id, "mavlink": None}]
 
 
 def test_vehicles_lists_zenoh_and_mavlink(tmp_path):

@@ -23,26 +23,13 @@ from pathlib import Path
 import pytest
 
 from vehicle.launch import launch_vehicle
-from zenoh_support import free_port
+from zenoh_support import free_port, shipped_config
 
 pytestmark = pytest.mark.sitl
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "zenoh"
 RUST_LOG = ("zenoh_transport::unicast::establishment::accept=debug,"
             "zenoh::net::routing::interceptor::access_control=trace")
 STEP = ["step", "--channel", "z", "--amplitude", "0.3", "--start-s", "0"]
-
-
-def _config(tmp: Path, name: str, endpoint: str, **paths: str) -> Path:
-    """A shipped config with its endpoint and file paths made this test's."""
-    text = (EXAMPLES / name).read_text()
-    text = text.replace("tcp/127.0.0.1:7447", endpoint).replace("tls/localhost:7447", endpoint)
-    text = text.replace("examples/zenoh/credentials.txt", str(EXAMPLES / "credentials.txt"))
-    for old, new in paths.items():
-        text = text.replace(f'"{old}"', json.dumps(new))
-    out = tmp / name
-    out.write_text(text)
-    return out
 
 
 def _gcs(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
@@ -65,9 +52,9 @@ def _active(operator_cfg: Path) -> dict:
 
 def test_usrpwd_and_acl_let_only_the_operator_put(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    vcfg = _config(tmp_path, "vehicle-secure.json5", ep)
-    operator = _config(tmp_path, "gcs-operator.json5", ep)
-    viewer = _config(tmp_path, "gcs-viewer.json5", ep)
+    vcfg = shipped_config(tmp_path, "vehicle-secure.json5", ep)
+    operator = shipped_config(tmp_path, "gcs-operator.json5", ep)
+    viewer = shipped_config(tmp_path, "gcs-viewer.json5", ep)
     wrong = tmp_path / "wrong.json5"
     wrong.write_text(operator.read_text().replace("change-me-operator", "guess"))
     with _vehicle(vcfg) as v:
@@ -134,9 +121,11 @@ def _certificates(tmp: Path) -> dict[str, str]:
 def test_tls_with_credentials_from_a_certificate_made_here(tmp_path):
     certs = _certificates(tmp_path)
     ep = f"tls/localhost:{free_port()}"
-    vcfg = _config(tmp_path, "vehicle-tls.json5", ep, **{"vehicle.key": certs["vehicle.key"],
-                                                          "vehicle.pem": certs["vehicle.pem"]})
-    operator = _config(tmp_path, "gcs-operator-tls.json5", ep, **{"ca.pem": certs["ca.pem"]})
+    vcfg = shipped_config(tmp_path, "vehicle-tls.json5", ep,
+                          **{"vehicle.key": certs["vehicle.key"],
+                             "vehicle.pem": certs["vehicle.pem"]})
+    operator = shipped_config(tmp_path, "gcs-operator-tls.json5", ep,
+                              **{"ca.pem": certs["ca.pem"]})
     stranger = tmp_path / "stranger.json5"
     stranger.write_text(operator.read_text().replace(certs["ca.pem"], certs["other-ca.pem"]))
     with _vehicle(vcfg):
