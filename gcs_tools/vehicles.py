@@ -125,10 +125,11 @@ def mavlink_heartbeats(connect: str, listen_s: float) -> tuple[dict, str | None]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-endpoint", action="append", default=None, metavar="ENDPOINT",
-                   help="Zenoh endpoint to ask (repeatable; default those of instances "
-                        "0..--max-instance)")
+                   help="Zenoh endpoint to ask (repeatable; default --zenoh-config's, else "
+                        "those of instances 0..--max-instance)")
     p.add_argument("--zenoh-config", default=None, metavar="JSON5",
-                   help="Zenoh JSON5 config for the sessions (credentials, TLS)")
+                   help="Zenoh JSON5 config for the sessions (credentials, TLS); its connect "
+                        "(else listen) endpoints are asked unless --zenoh-endpoint is given")
     p.add_argument("--max-instance", type=int, default=15,
                    help="highest instance whose default endpoint is asked (default 15)")
     p.add_argument("--connect", default="udpin:0.0.0.0:14550", metavar="ADDR",
