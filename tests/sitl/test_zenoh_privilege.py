@@ -4,6 +4,7 @@ With the shipped access control (examples/zenoh/vehicle-secure.json5) a viewer t
 queryable on quadsto/<v>/disturbance and liveliness tokens (the vehicle's and a ghost's) is
 refused by the vehicle's ACL: the operator's `disturb show` returns the real vehicle's set and
 `vehicles` lists no ghost; the viewer still reads (show, watch) and the operator still pushes.
+Through a router (router-secure.json5) only the vehicle identity serves its own key space.
 Without authentication (the open default session) the tools check the replier instead: a reply
 from a session other than the one the vehicle's id token names is ignored and named, and two
 sessions claiming one vehicle are refused. `vehicles --zenoh-config F` asks F's endpoints.
@@ -53,6 +54,11 @@ class Impostor:
         self._ents += [live.declare_token(k) for k in (
             f"quadsto/{name}/alive", f"quadsto/{name}/alive/{self.zid}",
             "quadsto/ghost/alive", f"quadsto/ghost/alive/{self.zid}")]
+
+    def sync(self) -> None:
+        """One round trip: what this session declared before has reached its peer (one link,
+        in order), refused or not."""
+        list(self.session.liveliness().get(f"quadsto/{self.name}/alive", timeout=10.0))
 
     def _answer(self, query) -> None:
         self.queries += 1
@@ -193,3 +199,39 @@ def test_vehicles_asks_the_endpoints_of_its_zenoh_config(tmp_path):
         assert r.returncode == 2 and "missing.json5" in r.stderr and "Traceback" not in r.stderr
     finally:
         ch.close()
+
+
+def test_through_the_router_only_the_vehicle_identity_serves_its_key_space(tmp_path):
+    ep = endpoint(free_port())
+    router = zenoh.open(make_config(config_path=shipped_config(tmp_path, "router-secure.json5",
+                                                               ep)))
+    ch = DisturbanceChannel("quad1", config_path=shipped_config(tmp_path,
+                                                                "vehicle-via-router.json5", ep))
+    impostors = []
+    try:
+        ch.start()
+        operator = shipped_config(tmp_path, "gcs-operator.json5", ep)
+        # a viewer and an operator answering for quad1; the vehicle identity quad1 for quad2
+        for cfg, name in ((shipped_config(tmp_path, "gcs-viewer.json5", ep), "quad1"),
+                          (operator, "quad1"),
+                          (tmp_path / "vehicle-via-router.json5", "quad2")):
+            impostors.append(Impostor(make_config(config_path=cfg), name))
+            impostors[-1].sync()
+        with StepLoop(ch), DisturbClient("quad1", connect=None, config_path=operator) as cl:
+            assert cl.wait_alive(10.0)
+            ev = cl.send(json.dumps({"version": 1, "id": "routed", "disturbances": []}).encode(),
+                         timeout_s=10.0, applied=True, corr_id="routed")
+            assert ev is not None and ev["event"] == "applied", ev
+            assert cl.show(10.0)["active"]["id"] == "routed" and cl.foreign_repliers == ()
+            assert vehicle_ids(cl._session, "quad1", 5.0) == [ch.zenoh_id]
+            assert vehicle_ids(cl._session, "quad2", 5.0) == []
+        r = gcs("vehicles", "--zenoh-config", str(operator), "--connect", "none", "--json")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["vehicles"] == [
+            {"name": "quad1", "zenoh": ep, "zenoh_id": ch.zenoh_id, "mavlink": None}]
+        assert [imp.queries for imp in impostors] == [0, 0, 0]
+    finally:
+        for imp in impostors:
+            imp.close()
+        ch.close()
+        router.close()
