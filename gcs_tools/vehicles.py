@@ -27,7 +27,6 @@ CLI_DESCRIPTION = __doc__.rsplit(" `disturb` and", 1)[0]
 __all__ = ["zenoh_alive", "mavlink_heartbeats", "add_arguments", "run", "alive_hint"]
 
 EXIT_OK, EXIT_USAGE, EXIT_NONE = 0, 2, 3
-_ALIVE_KEY = "quadsto/*/alive"
 
 
 @dataclass(frozen=True)

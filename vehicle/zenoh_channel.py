@@ -64,7 +64,7 @@ from quadsto_sitl.disturbances import (EMPTY, DisturbanceBounds, DisturbanceErro
                                        DisturbanceSet, parse_document)
 
 __all__ = ["DisturbanceChannel", "ChannelError", "default_endpoint", "default_vehicle_name",
-           "keys"]
+           "keys", "id_token_key"]
 
 BASE_PORT = 7447
 MAX_ID_CHARS = 128
@@ -130,6 +130,11 @@ def keys(vehicle_name: str) -> dict[str, str]:
     base = f"quadsto/{vehicle_name}"
     return {"disturbance": f"{base}/disturbance", "clear": f"{base}/disturbance/clear",
             "events": f"{base}/events", "alive": f"{base}/alive"}
+
+
+def id_token_key(vehicle_name: str, zid: str) -> str:
+    """The token that says which Zenoh session is vehicle `vehicle_name` (zenoh_identity)."""
+    return f"{keys(vehicle_name)['alive']}/{zid}"
 
 
 def make_config(*, mode: str = "peer", listen: list[str] | None = None,
@@ -271,7 +276,7 @@ class DisturbanceChannel:
         # Last: a tool that sees a token knows the subscribers are declared. The id token comes
         # first, so a tool that sees quadsto/<v>/alive also finds who the vehicle is.
         self._entities.append(s.liveliness().declare_token(
-            f"{self.keys['alive']}/{self.zenoh_id}"))
+            id_token_key(self.vehicle_name, self.zenoh_id)))
         self._entities.append(s.liveliness().declare_token(self.keys["alive"]))
 
     @property

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import zenoh
 
-from vehicle.zenoh_channel import ChannelError, keys
+from vehicle.zenoh_channel import ChannelError, id_token_key, keys
 
-__all__ = ["IdentityError", "IdentifiedReplies", "id_token_key", "vehicle_ids", "vehicle_id",
+__all__ = ["IdentityError", "IdentifiedReplies", "vehicle_ids", "vehicle_id",
            "identified_replies", "alive_tokens", "wait_alive"]
 
 OPEN_NETWORK_HINT = ("on a network without authentication anyone can declare it; start the "
@@ -46,11 +46,6 @@ class IdentifiedReplies:
     foreign_ids: tuple[str, ...]
 
 
-def id_token_key(vehicle_name: str, zid: str) -> str:
-    """The token that says which Zenoh session is vehicle `vehicle_name`."""
-    return f"{keys(vehicle_name)['alive']}/{zid}"
-
-
 def _zid_of(replier) -> str | None:
     """The hex ZenohId of a reply's replier (an EntityGlobalId), or None when Zenoh gave none."""
     zid = getattr(replier, "zid", None)
@@ -60,8 +55,7 @@ def _zid_of(replier) -> str | None:
 def vehicle_ids(session, vehicle_name: str, timeout_s: float) -> list[str]:
     """The session ids that hold quadsto/<v>/alive/<zid> (one for a genuine, alone vehicle)."""
     ids: list[str] = []
-    for reply in session.liveliness().get(f"{keys(vehicle_name)['alive']}/*",
-                                          timeout=timeout_s):
+    for reply in session.liveliness().get(id_token_key(vehicle_name, "*"), timeout=timeout_s):
         if reply.ok is not None:
             zid = str(reply.ok.key_expr).rsplit("/", 1)[-1]
             if zid not in ids:
@@ -76,7 +70,7 @@ def vehicle_id(session, vehicle_name: str, timeout_s: float) -> str:
         return ids[0]
     if not ids:
         raise IdentityError(f"vehicle {vehicle_name!r} does not advertise its Zenoh session id "
-                            f"({keys(vehicle_name)['alive']}/<id>): not a quadsto vehicle, or "
+                            f"({id_token_key(vehicle_name, '<id>')}): not a quadsto vehicle, or "
                             f"not this version; its replies cannot be told from an impostor's")
     raise IdentityError(f"{len(ids)} Zenoh sessions claim to be vehicle {vehicle_name!r} "
                         f"({', '.join(ids)}): refusing to trust any; {OPEN_NETWORK_HINT}")
