@@ -1,4 +1,5 @@
-"""Shared helpers for the Zenoh channel tests: free loopback ports and a stand-in vehicle loop."""
+"""Shared helpers for the Zenoh channel tests: free loopback ports, a stand-in vehicle loop and
+the shipped examples/zenoh configs made a test's (its endpoint, absolute paths)."""
 
 from __future__ import annotations
 
