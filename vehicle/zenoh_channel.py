@@ -8,6 +8,8 @@ what happens to its documents. Key expressions for vehicle name ``<v>``:
     quadsto/<v>/disturbance/clear  subscriber: any payload clears the active set
     quadsto/<v>/events             vehicle puts JSON events (below)
     quadsto/<v>/alive              liveliness token while the channel is open
+    quadsto/<v>/alive/<zid>        the same, naming this session's ZenohId: tools accept query
+                                   replies only from it (vehicle/zenoh_identity.py)
 
 Threads: Zenoh callbacks validate documents on Zenoh's threads and append accepted ones to a
 bounded pending list (excess documents are dropped, counted and rejected with a reason). The
@@ -62,7 +64,7 @@ from quadsto_sitl.disturbances import (EMPTY, DisturbanceBounds, DisturbanceErro
                                        DisturbanceSet, parse_document)
 
 __all__ = ["DisturbanceChannel", "ChannelError", "default_endpoint", "default_vehicle_name",
-           "keys"]
+           "keys", "id_token_key"]
 
 BASE_PORT = 7447
 MAX_ID_CHARS = 128
@@ -105,8 +107,12 @@ def endpoints_of(cfg: zenoh.Config, what: str = "connect") -> list[str]:
         v = json.loads(cfg.get_json(f"{what}/endpoints"))
     except Exception:
         return []
-    if isinstance(v, dict):  # per-mode form {"peer": [...], "client": [...]}
-        v = [e for lst in v.values() for e in (lst or [])]
+    if isinstance(v, dict):  # per-mode form {"peer": [...], "client": [...]}: this mode's
+        try:
+            mode = json.loads(cfg.get_json("mode")) or "peer"
+        except Exception:
+            mode = "peer"
+        v = v.get(mode) or []
     return [str(e) for e in v] if isinstance(v, list) else []
 
 
@@ -124,6 +130,11 @@ def keys(vehicle_name: str) -> dict[str, str]:
     base = f"quadsto/{vehicle_name}"
     return {"disturbance": f"{base}/disturbance", "clear": f"{base}/disturbance/clear",
             "events": f"{base}/events", "alive": f"{base}/alive"}
+
+
+def id_token_key(vehicle_name: str, zid: str) -> str:
+    """The token that says which Zenoh session is vehicle `vehicle_name` (zenoh_identity)."""
+    return f"{keys(vehicle_name)['alive']}/{zid}"
 
 
 def make_config(*, mode: str = "peer", listen: list[str] | None = None,
@@ -262,8 +273,17 @@ class DisturbanceChannel:
             s.declare_subscriber(self.keys["clear"], self._on_clear),
             s.declare_queryable(self.keys["disturbance"], self._on_query),
         ]
-        # Last: a tool that sees the token knows the subscribers are declared.
+        # Last: a tool that sees a token knows the subscribers are declared. The id token comes
+        # first, so a tool that sees quadsto/<v>/alive also finds who the vehicle is.
+        self._entities.append(s.liveliness().declare_token(
+            id_token_key(self.vehicle_name, self.zenoh_id)))
         self._entities.append(s.liveliness().declare_token(self.keys["alive"]))
+
+    @property
+    def zenoh_id(self) -> str | None:
+        """This session's ZenohId (hex), the identity tools accept replies from; None closed."""
+        s = self._session
+        return None if s is None else str(s.info.zid())
 
     def close(self) -> None:
         """Undeclare everything and close the session; safe to call twice."""
@@ -486,16 +506,3 @@ def merge_events(batch: list[dict], max_ids: int = 1000) -> list[dict]:
         out.append(msg)
     return out
 
-
-def wait_alive(session, vehicle_name: str, timeout_s: float) -> bool:
-    """True once the vehicle's liveliness token is visible from `session` (bounded in time)."""
-    key = keys(vehicle_name)["alive"]
-    deadline = time.monotonic() + timeout_s
-    while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return False
-        for reply in session.liveliness().get(key, timeout=min(left, 1.0)):
-            if reply.ok is not None:
-                return True
-        time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
