@@ -24,7 +24,9 @@ from pathlib import Path
 from quadsto_sitl.cli_vocab import (NoAbbrevParser, add_alias, check_instance, check_zenoh_endpoint,
                                     vehicle_name_for, zenoh_endpoint_for)
 from quadsto_sitl.disturbances import DisturbanceBounds, DisturbanceError, parse_document
+from quadsto_sitl.errors import OutputError
 from quadsto_sitl.jsonout import dumps
+from quadsto_sitl.safe_output import write_text
 from vehicle.zenoh_identity import OPEN_NETWORK_HINT, IdentityError
 
 from .disturb_client import DEFAULT_CONNECT, DisturbClient
@@ -135,6 +137,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sc.add_argument("--disturbance-bounds", default=None, metavar="TOML",
                     help="the bounds the vehicle was started with (default: the built-in ones)")
     sc.add_argument("--out", default=None, metavar="FILE", help="write it here, not to stdout")
+    sc.add_argument("--force", action="store_true", dest="overwrite",
+                    help="replace an existing --out file")
     sub.add_parser("clear", parents=[common], allow_abbrev=False,
                    help="remove every active disturbance")
     sub.add_parser("show", parents=[common], allow_abbrev=False,
@@ -210,7 +214,11 @@ def _schema(args) -> int:
         sys.stdout.write(text)
         return EXIT_OK
     try:
-        Path(args.out).write_text(text)
+        write_text(args.out, text, inputs=[args.disturbance_bounds] if args.disturbance_bounds
+                   else [], force=args.overwrite)
+    except OutputError as exc:
+        print(f"quadsto-gcs disturb schema: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except OSError as exc:
         print(f"quadsto-gcs disturb schema: {args.out}: {exc.strerror}", file=sys.stderr)
         return EXIT_USAGE

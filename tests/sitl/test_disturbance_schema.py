@@ -165,3 +165,22 @@ def test_schema_and_validator_agree_on_generated_documents(doc, bounds):
     if isinstance(id_, str) and any(ord(c) > 0xFFFF for c in id_):
         return  # the printable pattern is exact on the BMP only (module docstring)
     assert python_accepts(doc, bounds) == ds.validator(bounds).is_valid(doc), doc
+
+
+def test_cli_schema_out_never_writes_over_its_input_or_an_existing_file(tmp_path):
+    b = tmp_path / "b.toml"
+    b.write_text("[disturbance_bounds]\nmax_accel = 2\n")
+    cmd = [sys.executable, "-m", "gcs_tools.cli", "disturb", "schema", "--disturbance-bounds",
+           str(b), "--out"]
+    out = subprocess.run(cmd + [str(b)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "input" in out.stderr and "Traceback" not in out.stderr
+    assert b.read_text() == "[disturbance_bounds]\nmax_accel = 2\n"
+    target = tmp_path / "schema.json"
+    target.write_text("mine")
+    out = subprocess.run(cmd + [str(target)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--force" in out.stderr and target.read_text() == "mine"
+    out = subprocess.run(cmd + [str(target), "--force"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(target.read_text()) == ds.document_schema(DisturbanceBounds(max_accel=2.0))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml", "schema.json"]
