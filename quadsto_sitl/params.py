@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError  # noqa: F401  (defined import-free for the CLIs)
+from .tomlfile import MAX_CONFIG_BYTES, load_toml  # noqa: F401  (the one TOML reader)
 
 
 @dataclass(frozen=True)
@@ -122,18 +123,6 @@ def from_mapping(cls, data: dict, where: str):
 def _has_defaults(cls) -> bool:
     return all(f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
                for f in fields(cls))
-
-
-def load_toml(path: str | Path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def load_airframe(path: str | Path | None = None) -> Airframe:

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import tomllib
 
 from quadsto_sitl.cli_vocab import did_you_mean
 from quadsto_sitl.errors import ConfigError
+from quadsto_sitl.tomlfile import load_toml
 
 __all__ = ["TABLES", "config_defaults", "dump_config", "options"]
 
@@ -71,15 +71,7 @@ def _checked(action: argparse.Action, value, where: str):
 
 def config_defaults(parser: argparse.ArgumentParser, path: str) -> dict:
     """{dest: value} from the TOML file at `path`, checked against the parser's options."""
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"--config {path}: no such file") from None
-    except OSError as exc:
-        raise ConfigError(f"--config {path}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"--config {path}: not valid TOML ({exc})") from None
+    data = load_toml(path, "--config")
     opts = options(parser)
     out: dict = {}
 
