@@ -15,7 +15,6 @@ behind MAVProxy `--out`). --duration-s ends it for scripts; --json prints the fi
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -32,6 +31,7 @@ from rich.table import Table  # noqa: E402
 
 from quadsto_sitl.cli_vocab import (add_alias, check_instance, check_mavlink_connect,  # noqa: E402
                                     check_zenoh_endpoint, open_error)
+from quadsto_sitl.jsonout import dumps  # noqa: E402
 from quadsto_sitl.mavwire.tlog import TlogError, iter_tlog  # noqa: E402
 
 from .monitor_state import MonitorState  # noqa: E402
@@ -276,7 +276,7 @@ def run(args) -> int:
             print(f"quadsto-gcs monitor: {exc}", file=sys.stderr)
             return EXIT_USAGE
         if args.json:
-            print(json.dumps(st.snapshot(end), default=str))
+            print(dumps(st.snapshot(end), default=str))
         else:
             console = Console()
             console.print(render(st, end, args.connect, console.width))
@@ -310,7 +310,7 @@ def run(args) -> int:
             zen.close()
     now = time.monotonic()
     if args.json:
-        print(json.dumps(st.snapshot(now), default=str))
+        print(dumps(st.snapshot(now), default=str))
     elif not console.is_terminal:
         console.print(render(st, now, args.connect, console.width))
     if st.heartbeat is None:

@@ -24,7 +24,6 @@ sysid 255 / compid 190:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -32,6 +31,8 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from quadsto_sitl.jsonout import dumps  # noqa: E402
 
 QGC_MIN_VERSION = (1, 4, 1)
 # PX4 custom modes QGroundControl offers a multicopter, (name, main, sub).
@@ -195,5 +196,5 @@ def run(args: argparse.Namespace) -> int:
         return 2
     steps = replay(args.connect, modes, args.timeout_s)
     for s in steps:
-        print(json.dumps(s), flush=True)
+        print(dumps(s), flush=True)
     return 0 if steps and all(s["ok"] for s in steps) else 1

@@ -10,12 +10,12 @@ from __future__ import annotations
 import argparse
 import gc
 import importlib
-import json
 import sys
 from pathlib import Path
 
 from .cli_vocab import NoAbbrevParser
-from .errors import ConfigError, DisturbanceError
+from .errors import ConfigError, DisturbanceError, OutputError
+from .jsonout import dumps
 
 EXIT_USAGE = 2
 
@@ -69,7 +69,7 @@ def cmd_simulate(args) -> int:
     if args.engine != "paper":
         doc = {"scenario": sc.resolved(), "engine": args.engine, "settle_s": args.settle_s,
                "sweep_metrics": sweep_row}
-        print(json.dumps(doc) if args.json else json.dumps(sweep_row, indent=2))
+        print(dumps(doc) if args.json else dumps(sweep_row, indent=2))
         return 0
     res = run_scenario(sc, args.settle_s)
     metrics = metrics_from_sums(res.ise, res.iae, res.rms)
@@ -84,7 +84,7 @@ def cmd_simulate(args) -> int:
     if args.out:
         doc["out"] = str(_write_run(Path(args.out), sc, res, doc))
     if args.json:
-        print(json.dumps(doc))
+        print(dumps(doc))
     else:
         _print_metrics(sc.name, doc)
     return 0
@@ -96,7 +96,7 @@ def _write_run(out: Path, sc, res, doc) -> Path:
     from . import figures
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "run.json").write_text(json.dumps(doc, indent=2))
+    (out / "run.json").write_text(dumps(doc, indent=2))
     np.savez_compressed(out / "trajectories.npz", t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
     q, v = figures.split_state(res.x)
     figures.tracking(out / "tracking.png", res.t, q, res.r, f"Tracking: {sc.description or sc.name}")
@@ -148,12 +148,12 @@ def cmd_paper(args) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "report.md").write_text(paper.markdown_report(results, comp_rows))
-        (out / "paper.json").write_text(json.dumps(doc, indent=2))
+        (out / "paper.json").write_text(dumps(doc, indent=2))
         doc["figures"] = [str(p) for p in paper.write_figures(results, out)]
         doc["figures"].append(str(paper.write_compensation_figure(comp_results, out)))
         doc["out"] = str(out)
     if args.json:
-        print(json.dumps(doc))
+        print(dumps(doc))
         return 0
     from rich.console import Console
     from rich.table import Table
@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             # called as a function, where later collections must still see those objects.
             gc.freeze()
         return code
-    except (ConfigError, DisturbanceError) as exc:
+    except (ConfigError, DisturbanceError, OutputError) as exc:
         print(f"quadsto-sitl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -21,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .errors import ConfigError
+from .jsonout import dumps
 from .formation import home_arg
 from .fleet_plan import FORMATIONS, PORT_MODES, Member, disturbed, plan, summary_rows
 
@@ -180,7 +181,7 @@ def _disturb(m: Member, endpoint: str, doc: dict) -> dict:
     with DisturbClient(m.name, connect=endpoint) as client:
         if not client.wait_alive(20.0):
             return {"event": "no_answer", "reason": f"{m.name} not reachable at {endpoint}"}
-        ev = client.send(json.dumps(doc).encode(), timeout_s=10.0, corr_id=doc.get("id"))
+        ev = client.send(dumps(doc).encode(), timeout_s=10.0, corr_id=doc.get("id"))
     return ev or {"event": "no_answer", "reason": "no answer within 10 s"}
 
 
@@ -259,7 +260,7 @@ def fly_fleet(args) -> dict:
     doc_out["fleet"]["vehicle_cpu_us_per_step"] = (  # the vehicle side, while the daemons flew
         (cpu1 - cpu0) / steps * 1e6 if None not in (cpu0, cpu1) and steps else None)
     if out is not None:
-        (out / "fleet.json").write_text(json.dumps(doc_out, indent=2))
+        (out / "fleet.json").write_text(dumps(doc_out, indent=2))
     return doc_out
 
 
@@ -269,7 +270,7 @@ def run_fleet(args) -> int:
     _per_process(args)  # conflicting options: one line before anything starts
     doc = fly_fleet(args)
     if args.json:
-        print(json.dumps(doc))
+        print(dumps(doc))
     else:
         _print(doc)
     return EXIT_OK if doc["fleet"]["all_ok"] else EXIT_FAILED

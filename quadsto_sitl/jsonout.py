@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from typing import Any
 
 __all__ = ["NONFINITE_KEY", "dumps", "sanitize"]
@@ -22,8 +23,9 @@ def _word(x: float) -> str:
     return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
 
 
-def sanitize(doc: Any) -> tuple[Any, dict[str, str]]:
-    """(a copy of `doc` with every non-finite float as None, {json path: "nan"|"inf"|"-inf"})."""
+def sanitize(doc: Any, default: Callable[[Any], Any] | None = None) -> tuple[Any, dict[str, str]]:
+    """(a copy of `doc` with every non-finite float as None, {json path: "nan"|"inf"|"-inf"}).
+    `default`, as json's, turns any other object into something serialisable (e.g. str)."""
     found: dict[str, str] = {}
 
     def walk(v: Any, path: str) -> Any:
@@ -45,6 +47,8 @@ def sanitize(doc: Any) -> tuple[Any, dict[str, str]]:
             return walk(tolist(), path)
         if hasattr(v, "__float__"):
             return walk(float(v), path)
+        if default is not None:
+            return walk(default(v), path)
         raise TypeError(f"not JSON-serialisable at {path or '$'}: {type(v).__name__}")
 
     return walk(doc, ""), found
@@ -52,7 +56,7 @@ def sanitize(doc: Any) -> tuple[Any, dict[str, str]]:
 
 def dumps(doc: Any, **kw) -> str:
     """``json.dumps`` that never writes NaN/Infinity (see the module doc); `kw` as json's."""
-    clean, found = sanitize(doc)
+    clean, found = sanitize(doc, kw.pop("default", None))
     if found:
         if isinstance(clean, dict):
             clean = {**clean, NONFINITE_KEY: found}

@@ -15,12 +15,13 @@ SIGTERM/SIGINT stops and closes them all.
 
 from __future__ import annotations
 
-import json
 import select
 import signal
 import sys
 import time
 from typing import TextIO
+
+from quadsto_sitl.jsonout import dumps
 
 from .runner import MAX_POLL_S, VehicleProcess
 
@@ -46,7 +47,7 @@ class VehicleHost:
             for v in self.vehicles:
                 v.start_channel()
             for v in self.vehicles:
-                print(json.dumps(v.ready_info()), file=self.out, flush=True)
+                print(dumps(v.ready_info()), file=self.out, flush=True)
             self._loop()
         finally:
             for i in range(len(self.vehicles)):

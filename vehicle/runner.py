@@ -14,7 +14,6 @@ together; the decisions live in core, modes, handlers, mission and the clocks.)
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import select
@@ -24,6 +23,7 @@ import time
 from typing import TextIO
 
 from quadsto_sitl.mavwire.rotating_tlog import RotatingTlogWriter
+from quadsto_sitl.jsonout import dumps
 from quadsto_sitl.params import Airframe
 
 from . import telemetry as tm
@@ -304,7 +304,7 @@ class VehicleProcess:
             return
         tmp = self.cfg.stats_file + ".tmp"
         with open(tmp, "w") as fh:
-            json.dump(self.stats(), fh)
+            fh.write(dumps(self.stats()))
         os.replace(tmp, self.cfg.stats_file)
 
     def run(self) -> int:
@@ -312,7 +312,7 @@ class VehicleProcess:
         signal.signal(signal.SIGINT, self.stop)
         try:
             self.start_channel()
-            print(json.dumps(self.ready_info()), file=self.out, flush=True)
+            print(dumps(self.ready_info()), file=self.out, flush=True)
             self._loop()
         finally:
             self.close()
@@ -322,7 +322,7 @@ class VehicleProcess:
         if self.tlog is not None:
             self.tlog.flush()  # so the stats count the tlog's last bytes
         try:
-            print(json.dumps(self.stats()), file=self.out, flush=True)
+            print(dumps(self.stats()), file=self.out, flush=True)
         except (OSError, ValueError):
             pass
         try:

@@ -11,7 +11,6 @@ become a Stop event.
 
 from __future__ import annotations
 
-import json
 import select
 import signal
 import socket
@@ -25,6 +24,7 @@ from ..mavwire.fastpath import ID_ATTITUDE, ID_LPOS, decode_telemetry
 from ..mavwire.parser import new_parser, parse_datagram
 from ..jit_target import init as init_jit_target
 from ..jit_target import release_gc
+from ..jsonout import dumps
 from ..params import ConfigError
 from ..procs import pin_to_cpu
 from ..trajectories import by_name
@@ -317,7 +317,7 @@ def run_offboard(args) -> int:
         if doc.get("error"):
             log(f"error: {doc['error']}")
         if cfg.json:
-            print(json.dumps(doc), flush=True)
+            print(dumps(doc), flush=True)
         else:
             print_summary(doc)
     finally:

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from ..jit_target import init as init_jit_target
+from ..errors import ConfigError
 from ..scenario import Scenario, load_scenario
 from .spec import STATES
 
@@ -62,9 +63,17 @@ def success(row: dict, criteria) -> bool:
     return True
 
 
-def run_one(base: str, overrides, engine: str, settle_s: float, diverge: float) -> tuple[dict, float]:
-    """(metric columns, loop wall time) of one run."""
-    sc = load_scenario(base, list(overrides))
+def run_one(base: str, overrides, engine: str, settle_s: float, diverge: float,
+            run: int | None = None, values=()) -> tuple[dict, float]:
+    """(metric columns, loop wall time) of one run. A scenario that cannot be built (a draw
+    that no up-front check reached) is a ConfigError naming the run and its values."""
+    try:
+        sc = load_scenario(base, list(overrides))
+    except ConfigError as exc:
+        if run is None:
+            raise
+        vals = ", ".join(f"{k}={x!r}" for k, x in values)
+        raise ConfigError(f"run {run} ({vals}): {exc}") from None
     m, wall = ENGINE_KERNELS[engine](sc, settle_s, diverge)
     return metrics_row(m), wall
 
@@ -91,7 +100,7 @@ def run_chunk(task: dict) -> dict:
         cols[k] = []
     for run, sample, seed, values, overrides in task["runs"]:
         row, wall = run_one(task["base"], overrides, task["engine"], task["settle_s"],
-                            task["diverge_abs_error"])
+                            task["diverge_abs_error"], run, list(zip(keys, values)))
         row["success"] = success(row, task["criteria"])
         row["wall_s"] = wall
         cols["run"].append(run)
@@ -104,19 +113,26 @@ def run_chunk(task: dict) -> dict:
     return {"chunk": task["chunk"], "columns": cols}
 
 
-def make_tasks(spec, runs, chunk_runs: int) -> list[dict]:
-    """Cut the planned runs into tasks of `chunk_runs` consecutive runs."""
-    crit = [(c.metric, c.max, c.min) for c in spec.criteria]
-    keys = [v.key for v in spec.vary]
-    tasks = []
-    for c, lo in enumerate(range(0, len(runs), chunk_runs)):
-        part = runs[lo:lo + chunk_runs]
-        tasks.append({"chunk": c, "base": spec.base, "engine": spec.engine,
-                      "settle_s": spec.settle_s, "diverge_abs_error": spec.diverge_abs_error,
-                      "criteria": crit, "vary_keys": keys,
-                      "runs": [(p.run, p.sample, p.seed, [v for _, v in p.values], list(p.overrides))
-                               for p in part]})
-    return tasks
+def n_chunks(runs: int, chunk_runs: int) -> int:
+    return -(-runs // chunk_runs)
+
+
+def chunk_range(spec, chunk_runs: int, chunk: int) -> range:
+    """The run indices of chunk `chunk`: consecutive, chunk_runs of them (the last may be short)."""
+    lo = chunk * chunk_runs
+    return range(lo, min(lo + chunk_runs, spec.runs))
+
+
+def make_task(spec, planner, chunk_runs: int, chunk: int) -> dict:
+    """The task of one chunk, planned now (O(chunk_runs)): the sweep cuts its tasks lazily, so
+    no run list is ever held whole."""
+    runs = chunk_range(spec, chunk_runs, chunk)
+    return {"chunk": chunk, "base": spec.base, "engine": spec.engine,
+            "settle_s": spec.settle_s, "diverge_abs_error": spec.diverge_abs_error,
+            "criteria": [(c.metric, c.max, c.min) for c in spec.criteria],
+            "vary_keys": [v.key for v in spec.vary],
+            "runs": [(p.run, p.sample, p.seed, [v for _, v in p.values], list(p.overrides))
+                     for p in planner.runs(runs.start, runs.stop)]}
 
 
 def auto_chunk(runs: int, workers: int) -> int:

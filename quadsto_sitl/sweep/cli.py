@@ -1,13 +1,14 @@
 """`quadsto-sitl sweep SPEC.toml [--out DIR] [--workers N] [--dask tcp://HOST:PORT] [--resume] [--json]`.
 
 Bad input (the spec, the folder, the options) is a ConfigError: one line, exit 2, and nothing
-is written. An unreachable or lost Dask scheduler exits 3. Heavy imports stay inside the
+is written. The sweep streams: chunks are planned as the workers free up (a few in flight), so
+the first progress comes after O(1) chunks whatever `runs` is, and memory stays O(chunk); more
+than max_runs runs (default 10^7) is refused up front. An unreachable or lost Dask scheduler exits 3. Heavy imports stay inside the
 command so `quadsto-sitl --help` stays quick.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,9 @@ def add_sweep_parser(sub) -> None:
                    help="how long to try to reach the scheduler (default 10)")
     p.add_argument("--resume", action="store_true", help="continue the same sweep in DIR")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
+    p.add_argument("--max-runs", type=int, metavar="N",
+                   help="refuse a sweep of more runs than this (default: the spec's max_runs, "
+                        "else 10000000)")
     p.set_defaults(func=cmd_sweep)
 
 
@@ -44,40 +48,61 @@ def _progress(total: int, done: int, quiet: bool):
 
 
 def cmd_sweep(args) -> int:
+    from ..jsonout import dumps
     from ..params import ConfigError
     from . import batch, executors, report, sampling, store
     from .spec import load_spec
 
-    spec = load_spec(args.spec)
-    plans = sampling.plan(spec)
-    sampling.validate(spec, plans)
+    if args.max_runs is not None and args.max_runs < 1:
+        raise ConfigError(f"--max-runs must be >= 1, got {args.max_runs}")
+    spec = load_spec(args.spec, max_runs=args.max_runs)
+    planner = sampling.validate(spec)  # O(spec size): the first runs, grid values, extremes
     if args.dask and args.workers is not None:
         raise ConfigError("--workers is for the local pool; a Dask cluster has its own workers")
     if args.dask:
         executors.check_address(args.dask)
     workers = executors.local_workers(args.workers)
     out = Path(args.out) if args.out else Path("sweeps") / spec.name
+    inputs = [args.spec] + ([spec.base] if spec.base.endswith(".toml") else [])
     spec_hash = spec.spec_hash()
     client = None
     try:
         client = executors.connect(args.dask, args.dask_timeout_s) if args.dask else None
         n_workers = executors.dask_workers(client) if client else workers
         chunk = spec.chunk_runs or batch.auto_chunk(spec.runs, n_workers)
-        st = store.open_store(out, spec_hash, spec.to_dict(), chunk, args.resume)
-        tasks = batch.make_tasks(spec, plans, st.chunk_runs)
-        done = st.done(tasks)
-        pending = [t for t in tasks if t["chunk"] not in done]
-        n_done = sum(len(t["runs"]) for t in tasks if t["chunk"] in done)
-        results = executors.run_dask(pending, client) if client else executors.run_local(pending, workers)
-        prog, bar = _progress(spec.runs, n_done, quiet=not sys.stderr.isatty())
+        st = store.open_store(out, spec_hash, spec.to_dict(), chunk, args.resume, inputs)
+        n_chunks = batch.n_chunks(spec.runs, st.chunk_runs)
+        # Resumed chunks are counted from the listing and checked one by one as the sweep
+        # reaches them (a file that is not its chunk's is taken off the count and run again).
+        last = batch.chunk_range(spec, st.chunk_runs, n_chunks - 1)
+        counted = min(st.n_present(), n_chunks) * st.chunk_runs
+        if st.chunk_path(n_chunks - 1).exists():
+            counted -= st.chunk_runs - len(last)
+        prog, bar = _progress(spec.runs, max(0, min(spec.runs, counted)),
+                              quiet=not sys.stderr.isatty())
+
+        def pending():
+            for c in range(n_chunks):
+                runs = batch.chunk_range(spec, st.chunk_runs, c)
+                if st.is_done(c, runs):
+                    continue
+                if st.chunk_path(c).exists():
+                    prog.update(bar, advance=-len(runs))
+                yield batch.make_task(spec, planner, st.chunk_runs, c)
+
         t0 = time.perf_counter()
         ran = ran_steps = 0
         with prog:
-            for res in results:
-                st.write_chunk(res)
-                ran += len(res["columns"]["run"])
-                ran_steps += sum(res["columns"]["steps"])
-                prog.advance(bar, len(res["columns"]["run"]))
+            results = (executors.run_dask(pending(), client) if client
+                       else executors.run_local(pending(), workers))
+            try:
+                for res in results:
+                    st.write_chunk(res)
+                    ran += len(res["columns"]["run"])
+                    ran_steps += sum(res["columns"]["steps"])
+                    prog.advance(bar, len(res["columns"]["run"]))
+            finally:
+                results.close()  # ^C or an error here: the workers stop now
         wall = time.perf_counter() - t0
     except executors.ClusterError as exc:
         print(f"quadsto-sitl sweep: error: {exc}", file=sys.stderr)
@@ -85,13 +110,14 @@ def cmd_sweep(args) -> int:
     finally:
         if client is not None:
             client.close(timeout=5)
-    table = st.finish(len(tasks))
+    runs_path = st.finish(n_chunks)
+    table = report.read_table(spec, runs_path)
     executor = f"dask {args.dask} ({n_workers} workers)" if args.dask else f"local pool ({workers} processes)"
-    summary = report.summarize(spec, spec_hash, table, plans, wall, executor, ran, ran_steps)
+    summary = report.summarize(spec, spec_hash, table, planner, wall, executor, ran, ran_steps)
     report.write(out, spec, summary, table)
     summary["out"] = str(out)
     if args.json:
-        print(json.dumps(summary, default=str))
+        print(dumps(summary, default=str))
     else:
         _print(summary)
     return 0

@@ -1,18 +1,23 @@
 """Where the chunks run: a local process pool (default, all cores) or a Dask distributed cluster.
 
-Both take the same task dicts (batch.make_tasks) and yield batch.run_chunk's results as they
-finish, in any order; the caller writes each chunk once, by its index, so a task that runs twice
-(a Dask worker lost mid-task and its task rescheduled) still gives one row per run.
+Both take an iterator of task dicts (batch.make_task, cut lazily) and yield batch.run_chunk's
+results as they finish, in any order; the caller writes each chunk once, by its index, so a task
+that runs twice (a Dask worker lost mid-task and its task rescheduled) still gives one row per
+run. Both keep at most `window` tasks in flight (a few per worker): a sweep of 10^7 runs holds a
+few chunks, not its run list. Local workers die with the sweep: each asks the kernel for SIGKILL
+when its parent dies (PR_SET_PDEATHSIG), and the pool is terminated when the sweep stops early.
 """
 
 from __future__ import annotations
 
+import ctypes
+import itertools
 import logging
 import os
 import re
 import uuid
-from collections.abc import Iterator
-from concurrent.futures import CancelledError, ProcessPoolExecutor, as_completed
+from collections.abc import Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, CancelledError, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 
 from ..params import ConfigError
@@ -33,19 +38,53 @@ def local_workers(requested: int | None) -> int:
     return n
 
 
-def run_local(tasks: list[dict], workers: int) -> Iterator[dict]:
-    """A pool of `workers` processes (spawned: no state inherited from this one)."""
-    if not tasks:
+PER_WORKER_IN_FLIGHT = 2  # one running, one queued: a worker never waits for the parent
+_PR_SET_PDEATHSIG = 1
+_SIGKILL = 9
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Pool initializer: SIGKILL this process when its parent dies (Linux prctl), so a killed
+    sweep leaves no worker behind; exits at once if the parent is already gone."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, _SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the pool's own shutdown still applies
+        pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def run_local(tasks: Iterable[dict], workers: int) -> Iterator[dict]:
+    """A pool of `workers` processes (spawned: no state inherited from this one), fed from
+    `tasks` as results come back."""
+    tasks = iter(tasks)
+    first = list(itertools.islice(tasks, workers * PER_WORKER_IN_FLIGHT))
+    if not first:
         return
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
-                             mp_context=get_context("spawn")) as pool:
-        futs = [pool.submit(run_chunk, t) for t in tasks]
-        try:
-            for f in as_completed(futs):
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(first)),
+                               mp_context=get_context("spawn"), initializer=die_with_parent,
+                               initargs=(os.getpid(),))
+    running = {pool.submit(run_chunk, t) for t in first}
+    finished = False
+    try:
+        while running:
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            for f in done:
+                nxt = next(tasks, None)
+                if nxt is not None:
+                    running.add(pool.submit(run_chunk, nxt))
                 yield f.result()
-        finally:
-            for f in futs:
+        finished = True
+    finally:
+        if finished:
+            pool.shutdown(wait=True)
+        else:  # an error, ^C or the consumer gone: stop the workers now, not after their chunk
+            for f in running:
                 f.cancel()
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def check_address(address: str) -> str:
@@ -76,25 +115,43 @@ def dask_workers(client) -> int:
     return max(1, len(client.scheduler_info().get("workers", {})))
 
 
-def run_dask(tasks: list[dict], client, retries: int = 3) -> Iterator[dict]:
-    """Submit every task to the cluster; a worker lost mid-task has its task rescheduled."""
+def run_dask(tasks: Iterable[dict], client, retries: int = 3, window: int | None = None
+             ) -> Iterator[dict]:
+    """Submit the tasks to the cluster, `window` at a time (default 2 per worker); a worker
+    lost mid-task has its task rescheduled."""
     from distributed import as_completed as dask_completed
 
-    if not tasks:
-        return
+    tasks = iter(tasks)
+    window = window or PER_WORKER_IN_FLIGHT * dask_workers(client)
     token = uuid.uuid4().hex[:8]
-    futs = [client.submit(run_chunk, t, key=f"quadsto-sweep-{token}-{t['chunk']}",
-                          retries=retries, pure=False) for t in tasks]
+
+    def submit(t):
+        return client.submit(run_chunk, t, key=f"quadsto-sweep-{token}-{t['chunk']}",
+                             retries=retries, pure=False)
+
+    first = [submit(t) for t in itertools.islice(tasks, window)]
+    if not first:
+        return
+    live = set(first)
+    queue = dask_completed(first, loop=client.loop)
     try:
-        for f in dask_completed(futs, loop=client.loop):
+        for f in queue:
+            live.discard(f)
+            nxt = next(tasks, None)
+            if nxt is not None:
+                g = submit(nxt)
+                live.add(g)
+                queue.add(g)
             try:
-                yield f.result()
+                res = f.result()
             except (OSError, CancelledError) as exc:
                 reason = str(exc).rsplit(": ", 1)[-1] or type(exc).__name__
                 raise ClusterError(f"lost the Dask scheduler ({reason}); the finished chunks are "
                                    f"kept: run again with --resume") from None
+            f.release()
+            yield res
     finally:
         try:
-            client.cancel(futs)
+            client.cancel(list(live))
         except Exception:  # noqa: BLE001 - the scheduler may be gone; nothing left to cancel
             pass

@@ -8,7 +8,6 @@ parameter, a heatmap over the first two grid dimensions, and the worst runs with
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import shlex
 from pathlib import Path
@@ -19,9 +18,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..jsonout import dumps  # noqa: E402
+from ..safe_output import atomic_path, write_text  # noqa: E402
 from .spec import STATES  # noqa: E402
 
 N_WORST = 10
+MAX_TICKS = 60              # beyond this a figure's axis gets no per-value labels
+MAX_ANNOTATED_CELLS = 400   # heatmap cells that get their rate written in them
+MAX_PANELS = 12             # heatmap panels (values of the other grid dimensions)
 SUMMARY_METRICS = ("position_rms_settled_m", "rms_settled_max", "saturation_frac") + tuple(
     f"rms_settled_{s}" for s in STATES)
 
@@ -37,7 +41,38 @@ def replay_command(spec, overrides) -> str:
 
 
 def _col(table, name) -> np.ndarray:
-    return np.asarray(table.column(name).to_pylist())
+    return table.column(name).to_numpy()
+
+
+def _grid_index(spec, table) -> np.ndarray:
+    """Each row's grid point, 0..G-1, from its run index (run i is grid point i mod G)."""
+    return _col(table, "run") % spec.grid_size
+
+
+def _dim_index(spec, table, v) -> np.ndarray:
+    """Each row's value index along grid dimension v (the last dimension varies fastest)."""
+    dims = spec.grid_dims
+    stride = 1
+    for w in dims[dims.index(v) + 1:]:
+        stride *= len(w.grid)
+    return (_grid_index(spec, table) // stride) % len(v.grid)
+
+
+def _group_medians(g: np.ndarray, x: np.ndarray, n_groups: int) -> np.ndarray:
+    """np.nanmedian of x per group g (NaN where a group has no finite value), in O(N log N)."""
+    keep = np.isfinite(x)
+    g, x = g[keep], x[keep]
+    order = np.lexsort((x, g))
+    g, x = g[order], x[order]
+    k = np.arange(n_groups)
+    lo_, hi_ = np.searchsorted(g, k, "left"), np.searchsorted(g, k, "right")
+    n = hi_ - lo_
+    out = np.full(n_groups, math.nan)
+    has = n > 0
+    a = x[np.minimum(lo_ + (n - 1) // 2, len(x) - 1)[has]]
+    b = x[np.minimum(lo_ + n // 2, len(x) - 1)[has]]
+    out[has] = np.where(n[has] % 2 == 1, a, (a + b) / 2.0)
+    return out
 
 
 def _quantiles(x: np.ndarray) -> dict:
@@ -56,26 +91,26 @@ def _grid_groups(spec, table) -> list[dict]:
         return []
     ok = _col(table, "success").astype(bool)
     pos = _col(table, "position_rms_settled_m").astype(float)
-    keys = list(zip(*(table.column(d).to_pylist() for d in dims)))
-    out = []
-    for point in dict.fromkeys(keys):
-        sel = np.array([k == point for k in keys])
-        out.append({"point": dict(zip(dims, point)), "runs": int(sel.sum()),
-                    "success_rate": float(ok[sel].mean()),
-                    "position_rms_settled_m_p50": float(np.nanmedian(pos[sel]))
-                    if np.isfinite(pos[sel]).any() else math.nan})
-    return out
+    g = _grid_index(spec, table)
+    size = spec.grid_size
+    counts = np.bincount(g, minlength=size)
+    wins = np.bincount(g, weights=ok, minlength=size)
+    med = _group_medians(g, pos, size)
+    points, first = np.unique(g, return_index=True)
+    cols = [table.column(d) for d in dims]
+    return [{"point": {d: c[int(i)].as_py() for d, c in zip(dims, cols)}, "runs": int(counts[k]),
+             "success_rate": float(wins[k] / counts[k]),
+             "position_rms_settled_m_p50": float(med[k])} for k, i in zip(points, first)]
 
 
-def _worst(spec, table, plans) -> list[dict]:
+def _worst(spec, table, planner) -> list[dict]:
     ok = _col(table, "success").astype(bool)
     pos = np.nan_to_num(_col(table, "position_rms_settled_m").astype(float), nan=np.inf)
     order = np.lexsort((-pos, ok))[:N_WORST]
     runs = _col(table, "run")
-    by_run = {p.run: p for p in plans}
     out = []
     for i in order:
-        p = by_run[int(runs[i])]
+        p = planner.run(int(runs[i]))  # planned again: the sweep keeps no run list
         out.append({"run": p.run, "success": bool(ok[i]), "values": dict(p.values),
                     "position_rms_settled_m": float(pos[i]),
                     "diverged": bool(table.column("diverged")[int(i)].as_py()),
@@ -83,7 +118,14 @@ def _worst(spec, table, plans) -> list[dict]:
     return out
 
 
-def summarize(spec, spec_hash: str, table, plans, wall_s: float, executor: str,
+def read_table(spec, path: Path):
+    """The columns the report uses, from runs.parquet (not the whole table)."""
+    import pyarrow.parquet as pq
+    cols = ["run", "success", "diverged", "steps", *SUMMARY_METRICS, *(v.key for v in spec.vary)]
+    return pq.read_table(path, columns=list(dict.fromkeys(cols)))
+
+
+def summarize(spec, spec_hash: str, table, planner, wall_s: float, executor: str,
               ran: int, ran_steps: int) -> dict:
     """Everything summary.json holds; speeds count only the runs (and steps) executed this time."""
     ok = _col(table, "success").astype(bool)
@@ -97,7 +139,7 @@ def summarize(spec, spec_hash: str, table, plans, wall_s: float, executor: str,
             "wall_s": wall_s, "runs_run_now": ran, "runs_per_s": ran / wall_s if fast else None,
             "steps": int(_col(table, "steps").sum()), "steps_per_s": ran_steps / wall_s if fast else None,
             "metrics": {m: _quantiles(_col(table, m).astype(float)) for m in SUMMARY_METRICS},
-            "by_grid_point": _grid_groups(spec, table), "worst": _worst(spec, table, plans)}
+            "by_grid_point": _grid_groups(spec, table), "worst": _worst(spec, table, planner)}
 
 
 def _fig_distributions(path: Path, table) -> Path:
@@ -121,14 +163,17 @@ def _fig_success_vs(path: Path, spec, table) -> Path:
     for ax in axes.ravel()[len(spec.vary):]:
         ax.axis("off")
     for ax, v in zip(axes.ravel(), spec.vary):
-        x = table.column(v.key).to_pylist()
         if v.is_grid:
-            labels = [str(g) for g in dict.fromkeys(x)]
-            rates = [ok[[str(a) == lab for a in x]].mean() for lab in labels]
+            j = _dim_index(spec, table, v)
+            n = np.bincount(j, minlength=len(v.grid))
+            seen = n > 0
+            rates = np.bincount(j, weights=ok, minlength=len(v.grid))[seen] / n[seen]
+            labels = [str(g) for g, s in zip(v.grid, seen) if s]
             ax.bar(range(len(labels)), rates)
-            ax.set_xticks(range(len(labels)), labels, rotation=30)
+            if len(labels) <= MAX_TICKS:
+                ax.set_xticks(range(len(labels)), labels, rotation=30)
         else:
-            xa = np.asarray(x, dtype=float)
+            xa = _col(table, v.key).astype(float)
             edges = np.unique(np.quantile(xa, np.linspace(0, 1, 11)))
             idx = np.clip(np.searchsorted(edges, xa, side="right") - 1, 0, len(edges) - 2)
             mids = [0.5 * (edges[j] + edges[j + 1]) for j in range(len(edges) - 1)]
@@ -154,58 +199,67 @@ def _fig_heatmap(path: Path, spec, table) -> Path | None:
         return None
     a, b, rest = dims[0], dims[1], dims[2:]
     ok = _col(table, "success").astype(float)
-    xa, xb = table.column(a.key).to_pylist(), table.column(b.key).to_pylist()
-    xr = [table.column(v.key).to_pylist() for v in rest]
+    ia, ib = _dim_index(spec, table, a), _dim_index(spec, table, b)
+    combo_of = np.zeros(table.num_rows, dtype=np.int64)
+    for v in rest:  # the panel of each row: its values of the other dimensions, in grid order
+        combo_of = combo_of * len(v.grid) + _dim_index(spec, table, v)
     combos = list(itertools.product(*(v.grid for v in rest)))
+    if len(combos) > MAX_PANELS:
+        return None
     ncol = min(len(combos), 3)
     nrow = math.ceil(len(combos) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4.4 * nrow), squeeze=False,
                              layout="constrained")
     for ax in axes.ravel()[len(combos):]:
         ax.axis("off")
-    for ax, combo in zip(axes.ravel(), combos):
-        grid = np.full((len(a.grid), len(b.grid)), np.nan)
-        keep = np.array([all(col[k] == c for col, c in zip(xr, combo)) for k in range(len(xa))])
-        for i, va in enumerate(a.grid):
-            for j, vb in enumerate(b.grid):
-                sel = keep & np.array([p == va and q == vb for p, q in zip(xa, xb)])
-                if sel.any():
-                    grid[i, j] = ok[sel].mean()
+    cells = len(a.grid) * len(b.grid)
+    for k, (ax, combo) in enumerate(zip(axes.ravel(), combos)):
+        sel = combo_of == k
+        cell = ia[sel] * len(b.grid) + ib[sel]
+        n = np.bincount(cell, minlength=cells)
+        wins = np.bincount(cell, weights=ok[sel], minlength=cells)
+        grid = np.full(cells, np.nan)
+        grid[n > 0] = wins[n > 0] / n[n > 0]
+        grid = grid.reshape(len(a.grid), len(b.grid))
         im = ax.imshow(grid, origin="lower", vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
-        ax.set_xticks(range(len(b.grid)), [_label(g) for g in b.grid])
-        ax.set_yticks(range(len(a.grid)), [_label(g) for g in a.grid])
+        if len(b.grid) <= MAX_TICKS and len(a.grid) <= MAX_TICKS:
+            ax.set_xticks(range(len(b.grid)), [_label(g) for g in b.grid])
+            ax.set_yticks(range(len(a.grid)), [_label(g) for g in a.grid])
         ax.set_xlabel(b.key)
         ax.set_ylabel(a.key)
-        for i in range(grid.shape[0]):
-            for j in range(grid.shape[1]):
-                if np.isfinite(grid[i, j]):
-                    ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7)
+        if cells <= MAX_ANNOTATED_CELLS:
+            for i in range(grid.shape[0]):
+                for j in range(grid.shape[1]):
+                    if np.isfinite(grid[i, j]):
+                        ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7)
         ax.set_title(", ".join(f"{v.key.split('.')[-1]}={_label(c)}" for v, c in zip(rest, combo))
                      or "success rate")
     fig.colorbar(im, ax=axes.ravel().tolist(), label="success rate")
     fig.suptitle("Success rate over the grid")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path, tight=False)
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+def _save(fig, path: Path, tight: bool = True) -> Path:
+    if tight:
+        fig.tight_layout()
+    try:
+        with atomic_path(path, force=True) as tmp:  # the sweep's own folder: replaced whole
+            fig.savefig(tmp, dpi=100)
+    finally:
+        plt.close(fig)
     return path
 
 
 def write(out: Path, spec, summary: dict, table) -> list[Path]:
     """summary.json, report.md and the PNG figures; returns the figure paths."""
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    write_text(out / "summary.json", dumps(summary, indent=2, default=str), force=True)
     figs = [_fig_distributions(out / "distributions.png", table)]
     if spec.vary:
         figs.append(_fig_success_vs(out / "success_vs_parameters.png", spec, table))
     hm = _fig_heatmap(out / "heatmap.png", spec, table)
     if hm:
         figs.append(hm)
-    (out / "report.md").write_text(markdown(spec, summary, figs))
+    write_text(out / "report.md", markdown(spec, summary, figs), force=True)
     return figs
 
 

@@ -1,4 +1,4 @@
-"""From a spec to the list of runs: grid points, random draws, seeds and `--set` overrides.
+"""From a spec and a run index to that run: grid point, random draws, seed, `--set` overrides.
 
 Run i is grid point i mod G (grids in key order, the last fastest) of sample s = i div G. Each
 sample's random draws and seed come from numpy's SeedSequence([sweep seed, s]), so the values of
@@ -11,6 +11,7 @@ the base scenario with [set] applied.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,49 +63,96 @@ def _seed_sequence(spec: SweepSpec, sample: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([spec.seed, sample])
 
 
-def plan(spec: SweepSpec) -> list[RunPlan]:
-    """Every run of the sweep, in run order (validates the nominal values it needs)."""
-    base = load_scenario(spec.base, list(spec.fixed))
-    nominals = {}
-    for v in spec.vary:
-        if v.relative:
-            nom = nominal(base, v.key)
-            if isinstance(nom, bool) or not isinstance(nom, (int, float)):
-                raise ConfigError(f"vary {v.key!r}: relative needs a numeric nominal, got {nom!r}")
-            nominals[v.key] = float(nom)
-    keys = {v.key for v in spec.vary} | {o.split("=", 1)[0] for o in spec.fixed}
-    noisy = (not base.sensor.is_off) or any(k.startswith("sensor.noise") for k in keys)
-    seed_override = noisy and "sensor.seed" not in keys
-    dims = spec.grid_dims
-    g_size = spec.grid_size
-    out = []
-    for i in range(spec.runs):
-        sample, g = divmod(i, g_size)
+class Planner:
+    """Run i's plan from the spec and i alone, in O(varied keys): the sweep never holds its run
+    list (a chunk plans its own runs when it is cut). Building one checks the nominal values
+    the relative keys need."""
+
+    def __init__(self, spec: SweepSpec) -> None:
+        self.spec = spec
+        base = load_scenario(spec.base, list(spec.fixed))
+        self.nominals: dict[str, float] = {}
+        for v in spec.vary:
+            if v.relative:
+                nom = nominal(base, v.key)
+                if isinstance(nom, bool) or not isinstance(nom, (int, float)):
+                    raise ConfigError(f"vary {v.key!r}: relative needs a numeric nominal, got {nom!r}")
+                self.nominals[v.key] = float(nom)
+        keys = {v.key for v in spec.vary} | {o.split("=", 1)[0] for o in spec.fixed}
+        noisy = (not base.sensor.is_off) or any(k.startswith("sensor.noise") for k in keys)
+        self.seed_override = noisy and "sensor.seed" not in keys
+        self.dims = spec.grid_dims
+        self.grid_size = spec.grid_size
+
+    def run(self, i: int, draws: dict | None = None) -> RunPlan:
+        """Run i (0 <= i < spec.runs); `draws` replaces random draws by key (validation)."""
+        spec = self.spec
+        if not 0 <= i < spec.runs:
+            raise IndexError(f"run {i} is not in 0..{spec.runs - 1}")
+        sample, g = divmod(i, self.grid_size)
         ss = _seed_sequence(spec, sample)
         rng = np.random.default_rng(ss)
         seed = int(ss.generate_state(1, np.uint32)[0])
         grid_vals = {}
-        for v in reversed(dims):
+        for v in reversed(self.dims):
             g, j = divmod(g, len(v.grid))
             grid_vals[v.key] = v.grid[j]
         values = []
         for v in spec.vary:
             x = grid_vals[v.key] if v.is_grid else _draw(v, rng)
+            if draws and v.key in draws:
+                x = draws[v.key]
             if v.relative:
-                x = nominals[v.key] * (1.0 + x)
+                x = self.nominals[v.key] * (1.0 + x)
             values.append((v.key, x))
         ovs = list(spec.fixed) + [override(k, x) for k, x in values]
-        if seed_override:
+        if self.seed_override:
             ovs.append(override("sensor.seed", seed))
-        out.append(RunPlan(i, sample, seed, tuple(values), tuple(ovs)))
-    return out
+        return RunPlan(i, sample, seed, tuple(values), tuple(ovs))
+
+    def runs(self, lo: int, hi: int) -> Iterator[RunPlan]:
+        for i in range(lo, min(hi, self.spec.runs)):
+            yield self.run(i)
 
 
-def validate(spec: SweepSpec, runs: list[RunPlan]) -> None:
-    """Build every run's scenario once, so a bad value fails before anything is written."""
-    for p in runs:
-        try:
-            load_scenario(spec.base, list(p.overrides))
-        except ConfigError as exc:
-            vals = ", ".join(f"{k}={x!r}" for k, x in p.values)
-            raise ConfigError(f"run {p.run} ({vals}): {exc}") from None
+def plan(spec: SweepSpec, lo: int = 0, hi: int | None = None) -> list[RunPlan]:
+    """Runs lo..hi-1 of the sweep (all of them by default: for small sweeps and tests)."""
+    return list(Planner(spec).runs(lo, spec.runs if hi is None else hi))
+
+
+def check_run(spec: SweepSpec, p: RunPlan) -> None:
+    """Build run p's scenario (ConfigError naming the run and its values if it is wrong)."""
+    try:
+        load_scenario(spec.base, list(p.overrides))
+    except ConfigError as exc:
+        vals = ", ".join(f"{k}={x!r}" for k, x in p.values)
+        raise ConfigError(f"run {p.run} ({vals}): {exc}") from None
+
+
+FIRST_RUNS_CHECKED = 16
+
+
+def _extremes(v: Vary) -> tuple:
+    """The draws a distribution can reach at its ends (none for an unclipped normal)."""
+    if v.dist in ("uniform", "log-uniform"):
+        return (v.low, v.high)
+    return v.clip or ()
+
+
+def validate(spec: SweepSpec, planner: Planner | None = None) -> Planner:
+    """Fail before anything is written on what can be checked in O(spec size), not O(runs):
+    the first runs, every grid value and each distribution's ends (each built as a scenario).
+    A draw outside those (an unclipped normal's tail) is caught by the worker that runs it."""
+    planner = planner or Planner(spec)
+    for i in range(min(spec.runs, FIRST_RUNS_CHECKED)):
+        check_run(spec, planner.run(i))
+    for d, v in enumerate(planner.dims):  # run 0 with one grid value changed: sum, not product
+        stride = 1
+        for w in planner.dims[d + 1:]:
+            stride *= len(w.grid)
+        for j in range(1, len(v.grid)):
+            check_run(spec, planner.run(j * stride))
+    for v in spec.vary:
+        for x in _extremes(v):
+            check_run(spec, planner.run(0, {v.key: x}))
+    return planner

@@ -5,7 +5,9 @@
     engine = "paper"            # paper: the fully actuated model; cascade: the rigid body
     runs = 400                  # a multiple of the number of grid points
     seed = 1
-    chunk_runs = 0              # runs per task; 0 = automatic
+    chunk_runs = 0              # runs per task; 0 = automatic, else 1..10000
+    max_runs = 10000000         # the guard: more runs than this is refused (raise it here or
+                                # with --max-runs)
     settle_s = 5.0              # settled metrics over t >= settle_s
     diverge_abs_error = 10.0    # |error| (rad or m) above which a run is stopped as diverged
 
@@ -30,11 +32,11 @@ Every error is a ConfigError with a one-line message naming the key.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..jsonout import dumps
 from ..params import ConfigError, load_toml
 from ..scenario import BUILTIN, SECTIONS, load_scenario, parse_override
 
@@ -45,10 +47,13 @@ PER_STATE = ("ise", "iae", "rms", "rms_settled", "max_abs_err")
 METRICS = tuple(f"{p}_{s}" for p in PER_STATE for s in STATES) + (
     "rms_settled_max", "position_rms_settled_m", "saturation_frac", "steps")
 _SWEEP_KEYS = ("name", "description", "base", "engine", "runs", "seed", "chunk_runs", "settle_s",
-               "diverge_abs_error")
+               "diverge_abs_error", "max_runs")
 _TOP = ("sweep", "set", "vary", "success")
 _VARY_KEYS = {"dist", "low", "high", "mean", "std", "clip", "relative", "grid"}
 SPEC_VERSION = 1
+MAX_RUNS = 10_000_000       # default guard: a sweep plans, runs and stores in O(chunk) memory,
+                            # but more runs than this is more likely a typo than a plan
+MAX_CHUNK_RUNS = 10_000     # a chunk's runs are held (and pickled) whole: bounded
 
 
 @dataclass(frozen=True)
@@ -127,7 +132,7 @@ class SweepSpec:
 
     def spec_hash(self) -> str:
         base = load_scenario(self.base, list(self.fixed)).resolved()
-        blob = json.dumps({"spec": self.to_dict(), "base": base}, sort_keys=True, default=str)
+        blob = dumps({"spec": self.to_dict(), "base": base}, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -143,6 +148,15 @@ def _int(v, where: str, lo: int) -> int:
     return v
 
 
+def check_chunk_runs(v, where: str, auto: bool = False) -> int:
+    """Runs per chunk: 1..MAX_CHUNK_RUNS (0 = automatic where `auto`)."""
+    lo = 0 if auto else 1
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= MAX_CHUNK_RUNS:
+        raise ConfigError(f"{where} must be an integer in {lo}..{MAX_CHUNK_RUNS}"
+                          f"{' (0 = automatic)' if auto else ''}, got {v!r}")
+    return v
+
+
 def _literal(v) -> str:
     """A TOML literal for --set (floats by repr, which round-trips)."""
     if isinstance(v, bool):
@@ -152,7 +166,7 @@ def _literal(v) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, str):
-        return json.dumps(v)
+        return dumps(v)  # a TOML basic string is a JSON string
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_literal(x) for x in v) + "]"
     raise ConfigError(f"cannot write {v!r} as a --set value")
@@ -241,8 +255,9 @@ def _parse_criteria(d, where: str) -> tuple:
     return tuple(out)
 
 
-def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate SPEC.toml; the base scenario is loaded (with [set]) to check it."""
+def load_spec(path: str | Path, max_runs: int | None = None) -> SweepSpec:
+    """Read and validate SPEC.toml; the base scenario is loaded (with [set]) to check it.
+    `max_runs` (--max-runs) replaces the spec's own max_runs guard (default MAX_RUNS)."""
     path = Path(path)
     data = load_toml(path)
     where = str(path)
@@ -284,13 +299,19 @@ def load_spec(path: str | Path) -> SweepSpec:
     grid = 1
     for v in vary:
         grid *= len(v.grid) if v.is_grid else 1
+    if max_runs is None:
+        max_runs = _int(sw.get("max_runs", MAX_RUNS), f"{where} [sweep] max_runs", 1)
     runs = _int(sw.get("runs", grid), f"{where} [sweep] runs", 1)
+    if runs > max_runs:
+        what = "runs" if "runs" in sw else f"runs (the {grid} grid points)"
+        raise ConfigError(f"{where} [sweep] {what} = {runs} is above max_runs = {max_runs}; "
+                          f"if you mean it, raise max_runs in [sweep] (or give --max-runs)")
     if runs % grid:
         raise ConfigError(f"{where} [sweep] runs = {runs} is not a multiple of the {grid} grid points")
     spec = SweepSpec(
         path=str(path), name=str(sw.get("name", path.stem)), description=str(sw.get("description", "")),
         base=base, engine=engine, runs=runs, seed=_int(sw.get("seed", 0), f"{where} [sweep] seed", 0),
-        chunk_runs=_int(sw.get("chunk_runs", 0), f"{where} [sweep] chunk_runs", 0),
+        chunk_runs=check_chunk_runs(sw.get("chunk_runs", 0), f"{where} [sweep] chunk_runs", auto=True),
         settle_s=_num(sw.get("settle_s", 5.0), f"{where} [sweep] settle_s"),
         diverge_abs_error=_num(sw.get("diverge_abs_error", 10.0), f"{where} [sweep] diverge_abs_error"),
         fixed=fixed, vary=vary, criteria=_parse_criteria(data.get("success", {}), where))
