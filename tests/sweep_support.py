@@ -7,6 +7,7 @@ import os
 import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -102,3 +103,42 @@ def replay(command: str) -> dict:
     p = cli(*argv[1:])
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout)
+
+
+def children(pid: int) -> set[int]:
+    """Every descendant of pid (from /proc/PID/task/*/children)."""
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            tasks = os.listdir(f"/proc/{p}/task")
+        except OSError:
+            continue
+        for t in tasks:
+            try:
+                with open(f"/proc/{p}/task/{t}/children") as fh:
+                    kids = {int(x) for x in fh.read().split()}
+            except OSError:
+                continue
+            todo += sorted(kids - out)
+            out |= kids
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def wait_chunks(out: Path, n: int, proc, timeout_s: float = 180) -> int:
+    deadline = time.monotonic() + timeout_s
+    chunks = out / "chunks"
+    while time.monotonic() < deadline and proc.poll() is None:
+        k = len(list(chunks.glob("*.parquet"))) if chunks.exists() else 0
+        if k >= n:
+            return k
+        time.sleep(0.05)
+    raise AssertionError(f"{n} chunks not written (exit {proc.poll()})")

@@ -101,6 +101,9 @@ def cmd_sweep(args) -> int:
                     ran += len(res["columns"]["run"])
                     ran_steps += sum(res["columns"]["steps"])
                     prog.advance(bar, len(res["columns"]["run"]))
+            except ConfigError as exc:  # a run no up-front check reached (a worker built it)
+                raise ConfigError(f"{exc} (the sweep stopped; its finished chunks are kept in "
+                                  f"{out})") from None
             finally:
                 results.close()  # ^C or an error here: the workers stop now
         wall = time.perf_counter() - t0

@@ -130,6 +130,7 @@ def check_run(spec: SweepSpec, p: RunPlan) -> None:
 
 
 FIRST_RUNS_CHECKED = 16
+GRID_VALUES_CHECKED = 32  # per grid dimension: all of a short grid, else spread over it, ends kept
 
 
 def _extremes(v: Vary) -> tuple:
@@ -139,10 +140,19 @@ def _extremes(v: Vary) -> tuple:
     return v.clip or ()
 
 
+def _spread(n: int, k: int) -> list[int]:
+    """Up to k indices of 0..n-1, evenly spread, both ends included."""
+    if n <= k:
+        return list(range(n))
+    return sorted({round(i * (n - 1) / (k - 1)) for i in range(k)})
+
+
 def validate(spec: SweepSpec, planner: Planner | None = None) -> Planner:
-    """Fail before anything is written on what can be checked in O(spec size), not O(runs):
-    the first runs, every grid value and each distribution's ends (each built as a scenario).
-    A draw outside those (an unclipped normal's tail) is caught by the worker that runs it."""
+    """Fail before anything is written on what is likely wrong, in O(varied keys), not O(runs):
+    the first runs, up to GRID_VALUES_CHECKED values of each grid dimension and each
+    distribution's ends, each built as a scenario. Anything else (a value deep in a long grid,
+    an unclipped normal's tail) is caught by the worker that runs it: one line naming the run,
+    the chunks done kept."""
     planner = planner or Planner(spec)
     for i in range(min(spec.runs, FIRST_RUNS_CHECKED)):
         check_run(spec, planner.run(i))
@@ -150,8 +160,9 @@ def validate(spec: SweepSpec, planner: Planner | None = None) -> Planner:
         stride = 1
         for w in planner.dims[d + 1:]:
             stride *= len(w.grid)
-        for j in range(1, len(v.grid)):
-            check_run(spec, planner.run(j * stride))
+        for j in _spread(len(v.grid), GRID_VALUES_CHECKED):
+            if j * stride >= FIRST_RUNS_CHECKED:
+                check_run(spec, planner.run(j * stride))
     for v in spec.vary:
         for x in _extremes(v):
             check_run(spec, planner.run(0, {v.key: x}))

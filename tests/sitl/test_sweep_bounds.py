@@ -14,10 +14,9 @@ import subprocess
 import sys
 import time
 import tracemalloc
-from pathlib import Path
 
 import pytest
-from sweep_support import REPO, SMALL_SPEC, cli, env, write_spec
+from sweep_support import REPO, SMALL_SPEC, alive, children, cli, env, wait_chunks, write_spec
 
 from quadsto_sitl.procs import stop_process
 
@@ -79,50 +78,11 @@ def test_planning_ten_million_runs_holds_a_chunk_not_the_run_list(tmp_path):
     assert peaks[1] < 2 * peaks[0] + 1_000_000, peaks
 
 
-def _children(pid: int) -> set[int]:
-    """Every descendant of pid (from /proc/PID/task/*/children)."""
-    out, todo = set(), [pid]
-    while todo:
-        p = todo.pop()
-        try:
-            tasks = os.listdir(f"/proc/{p}/task")
-        except OSError:
-            continue
-        for t in tasks:
-            try:
-                with open(f"/proc/{p}/task/{t}/children") as fh:
-                    kids = {int(x) for x in fh.read().split()}
-            except OSError:
-                continue
-            todo += sorted(kids - out)
-            out |= kids
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def _start(spec, out, *extra, stderr=subprocess.DEVNULL):
     return subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec),
                              "--out", str(out), *map(str, extra)], env=env(), cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=stderr, stdin=subprocess.DEVNULL,
                             start_new_session=True)
-
-
-def _wait_chunks(out: Path, n: int, proc, timeout_s: float = 180) -> int:
-    deadline = time.monotonic() + timeout_s
-    chunks = out / "chunks"
-    while time.monotonic() < deadline and proc.poll() is None:
-        k = len(list(chunks.glob("*.parquet"))) if chunks.exists() else 0
-        if k >= n:
-            return k
-        time.sleep(0.05)
-    raise AssertionError(f"{n} chunks not written (exit {proc.poll()})")
 
 
 def test_just_under_the_guard_shows_progress_and_stops_on_ctrl_c(tmp_path):
@@ -133,13 +93,13 @@ def test_just_under_the_guard_shows_progress_and_stops_on_ctrl_c(tmp_path):
     os.close(slave)
     seen = b""
     try:
-        _wait_chunks(out, 1, proc)
+        wait_chunks(out, 1, proc)
         deadline = time.monotonic() + 60
         while b"/9999998" not in seen and time.monotonic() < deadline:
             if select.select([master], [], [], 0.5)[0]:
                 seen += os.read(master, 65536)
         assert b"sweep" in seen and b"/9999998" in seen, seen[-500:]
-        kids = _children(proc.pid)
+        kids = children(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)  # ^C at the terminal
         proc.wait(60)
         while select.select([master], [], [], 0.2)[0]:
@@ -153,9 +113,9 @@ def test_just_under_the_guard_shows_progress_and_stops_on_ctrl_c(tmp_path):
     assert proc.returncode == 130, seen[-2000:]
     assert b"quadsto-sitl sweep: interrupted" in seen and b"Traceback" not in seen, seen[-2000:]
     deadline = time.monotonic() + 30
-    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+    while any(alive(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not [k for k in kids if _alive(k)]
+    assert not [k for k in kids if alive(k)]
     assert (out / "sweep.json").exists() and not (out / "runs.parquet").exists()
 
 
@@ -163,20 +123,22 @@ def test_sigkill_of_the_sweep_takes_its_workers_and_the_tracker(tmp_path):
     spec = _big(tmp_path, 400, chunk=1, duration=5.0)
     out = tmp_path / "o"
     proc = _start(spec, out, "--workers", 2)
+    kids: set[int] = set()
     try:
-        _wait_chunks(out, 1, proc)
-        kids = _children(proc.pid)  # two workers and multiprocessing's resource tracker
+        wait_chunks(out, 1, proc)
+        kids = children(proc.pid)  # two workers and multiprocessing's resource tracker
         assert len(kids) >= 3, kids
         os.kill(proc.pid, signal.SIGKILL)  # the parent alone, by PID
         proc.wait(10)
         deadline = time.monotonic() + 30
-        while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        while any(alive(k) for k in kids) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not [k for k in kids if _alive(k)], "children outlived the sweep"
+        assert not [k for k in kids if alive(k)], "children outlived the sweep"
     finally:
         stop_process(proc)
-        for k in _children(proc.pid):
-            os.kill(k, signal.SIGKILL)
+        for k in kids:  # only if the check above failed: no orphan left behind by the test
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
 
 
 def test_bad_out_and_a_tampered_sweep_json_are_one_line(tmp_path):
@@ -230,3 +192,20 @@ def test_simulate_json_with_nan_is_strict_json():
     doc = strict_loads(p.stdout)
     assert doc["metrics"]["x"]["rms_settled"] is None
     assert doc["nonfinite"]["metrics.x.rms_settled"] == "nan"
+
+
+def test_a_bad_value_no_up_front_check_reached_stops_the_sweep_in_one_line(tmp_path):
+    from quadsto_sitl.sweep.sampling import GRID_VALUES_CHECKED, _spread
+    masses = [1.0 + 0.01 * i for i in range(100)]
+    assert 50 not in _spread(100, GRID_VALUES_CHECKED)
+    masses[50] = -1.0
+    body = ('[sweep]\nbase = "case1"\nchunk_runs = 10\n[set]\n"sim.duration_s" = 0.05\n'
+            '[vary."plant.mass_kg"]\ngrid = [%s]\n' % ", ".join(map(repr, masses)))
+    out = tmp_path / "o"
+    p = cli("sweep", write_spec(tmp_path, text=body), "--out", out, "--workers", 1)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert lines[0].startswith("quadsto-sitl sweep: error: run 50 (plant.mass_kg=-1.0): ")
+    assert lines[0].endswith(f"(the sweep stopped; its finished chunks are kept in {out})")
+    assert (out / "sweep.json").exists() and not (out / "runs.parquet").exists()

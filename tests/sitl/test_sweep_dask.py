@@ -12,7 +12,7 @@ import sys
 import time
 
 import pytest
-from sweep_support import REPO, cli, env, same_table, table, write_spec
+from sweep_support import REPO, alive, children, cli, env, same_table, table, wait_chunks, write_spec
 from zenoh_support import free_port
 
 from quadsto_sitl.procs import stop_process
@@ -163,3 +163,33 @@ def test_scheduler_lost_mid_sweep_then_resumed_locally(tmp_path):
     p = cli("sweep", spec, "--out", tmp_path / "local", "--workers", 2)
     assert p.returncode == 0, p.stderr
     assert same_table(table(out), table(tmp_path / "local"))
+
+
+def test_sigkilled_dask_sweep_leaves_no_local_process(cluster, tmp_path):
+    """--dask spawns nothing locally that outlives the sweep (the cluster's own processes are
+    not its children); the cluster goes on serving."""
+    address, workers, d = cluster
+    spec = write_spec(tmp_path, runs=16, chunk=1, duration=20.0)
+    out = tmp_path / "o"
+    sweep = subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec),
+                              "--out", str(out), "--dask", address], env=env(), cwd=REPO,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+    kids: set[int] = set()
+    try:
+        wait_chunks(out, 1, sweep)
+        kids = children(sweep.pid)
+        os.kill(sweep.pid, signal.SIGKILL)
+        sweep.wait(10)
+        deadline = time.monotonic() + 30
+        while any(alive(k) for k in kids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [k for k in kids if alive(k)], kids
+    finally:
+        stop_process(sweep)
+        for k in kids:
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
+    assert any(w.poll() is None for w in workers)  # (another test kills one of them)
+    with distributed.Client(address, timeout="30s") as c:
+        assert c.submit(sum, [1, 2], pure=False).result(timeout=60) == 3
