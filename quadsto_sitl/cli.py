@@ -16,6 +16,7 @@ from pathlib import Path
 from .cli_vocab import NoAbbrevParser
 from .errors import ConfigError, DisturbanceError, OutputError
 from .jsonout import dumps
+from .safe_output import atomic_path, check_target, write_text
 
 EXIT_USAGE = 2
 
@@ -82,7 +83,8 @@ def cmd_simulate(args) -> int:
     if sweep_row is not None:
         doc["sweep_metrics"] = sweep_row
     if args.out:
-        doc["out"] = str(_write_run(Path(args.out), sc, res, doc))
+        inputs = [f for f in (args.scenario, args.disturbance) if f and Path(f).is_file()]
+        doc["out"] = str(_write_run(Path(args.out), sc, res, doc, inputs))
     if args.json:
         print(dumps(doc))
     else:
@@ -90,14 +92,25 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def _write_run(out: Path, sc, res, doc) -> Path:
+def _out_dir(out: Path, inputs) -> None:
+    """--out DIR: a folder (made if missing), not an input, its parents folders (OutputError);
+    the files written in it are each replaced whole (safe_output)."""
+    check_target(out, inputs=inputs, force=True, kind="dir")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out {out}: cannot create it ({exc.strerror})") from None
+
+
+def _write_run(out: Path, sc, res, doc, inputs=()) -> Path:
     import numpy as np
 
     from . import figures
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "run.json").write_text(dumps(doc, indent=2))
-    np.savez_compressed(out / "trajectories.npz", t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
+    _out_dir(out, inputs)
+    write_text(out / "run.json", dumps(doc, indent=2), force=True)
+    with atomic_path(out / "trajectories.npz", force=True) as tmp:
+        np.savez_compressed(tmp, t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
     q, v = figures.split_state(res.x)
     figures.tracking(out / "tracking.png", res.t, q, res.r, f"Tracking: {sc.description or sc.name}")
     figures.path3d(out / "path3d.png", q[:, 3:], res.r[:, 3:], f"3-D path: {sc.name}")
@@ -146,9 +159,9 @@ def cmd_paper(args) -> int:
            "loop_wall_s": {c: r.loop_wall_s for c, (_, r) in results.items()}}
     if args.out:
         out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "report.md").write_text(paper.markdown_report(results, comp_rows))
-        (out / "paper.json").write_text(dumps(doc, indent=2))
+        _out_dir(out, [])
+        write_text(out / "report.md", paper.markdown_report(results, comp_rows), force=True)
+        write_text(out / "paper.json", dumps(doc, indent=2), force=True)
         doc["figures"] = [str(p) for p in paper.write_figures(results, out)]
         doc["figures"].append(str(paper.write_compensation_figure(comp_results, out)))
         doc["out"] = str(out)
