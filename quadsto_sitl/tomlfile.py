@@ -33,12 +33,10 @@ def load_toml(path: str | os.PathLike, what: str = "") -> dict:
         raise ConfigError(f"{where}: larger than {MAX_CONFIG_BYTES // (1024 * 1024)} MiB; "
                           f"not a configuration file")
     try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:  # (a ValueError, as TOMLDecodeError: caught first)
         raise ConfigError(f"{where}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
                           f"{exc.start})") from None
-    try:
-        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where}: not valid TOML ({exc})") from None
     except RecursionError:
