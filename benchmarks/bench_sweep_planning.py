@@ -42,7 +42,7 @@ def measure(runs: int, folder: Path) -> tuple[float, float, int]:
                             start_new_session=True)
     try:
         chunks = out / "chunks"
-        while proc.poll() is None and not (chunks.exists() and any(chunks.glob("*.parquet"))):
+        while proc.poll() is None and not (chunks.exists() and any(chunks.glob("[0-9]*.parquet"))):
             time.sleep(0.01)
         first = time.perf_counter() - t0
         rss = _rss_mb(proc.pid)

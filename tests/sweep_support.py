@@ -137,7 +137,7 @@ def wait_chunks(out: Path, n: int, proc, timeout_s: float = 180) -> int:
     deadline = time.monotonic() + timeout_s
     chunks = out / "chunks"
     while time.monotonic() < deadline and proc.poll() is None:
-        k = len(list(chunks.glob("*.parquet"))) if chunks.exists() else 0
+        k = len(list(chunks.glob("[0-9]*.parquet"))) if chunks.exists() else 0
         if k >= n:
             return k
         time.sleep(0.05)

@@ -84,14 +84,15 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path):
                             start_new_session=True)
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(list((target / "chunks").glob("*.parquet"))
+        while time.monotonic() < deadline and len(list((target / "chunks").glob("[0-9]*.parquet"))
                                                   if (target / "chunks").exists() else []) < 3:
             time.sleep(0.01)
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool, mid-run
         proc.wait(10)
     finally:
         stop_process(proc)
-    n_done = len(list((target / "chunks").glob("*.parquet")))
+    # whole chunks only: the killed writer may leave its hidden .NNNNN.*.tmp.parquet
+    n_done = len(list((target / "chunks").glob("[0-9]*.parquet")))
     assert 3 <= n_done < 12 and not (target / "runs.parquet").exists()
     p = cli("sweep", spec1, "--out", target)
     assert p.returncode == 2 and "already holds this sweep; use --resume" in p.stderr

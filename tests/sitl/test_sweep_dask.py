@@ -84,7 +84,7 @@ def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
             deadline = time.monotonic() + 120
             victim = None
             while victim is None and time.monotonic() < deadline and sweep.poll() is None:
-                n_done = len(list((out / "chunks").glob("*.parquet"))) if (out / "chunks").exists() else 0
+                n_done = len(list((out / "chunks").glob("[0-9]*.parquet"))) if (out / "chunks").exists() else 0
                 busy = {pid_of.get(a) for a, keys in c.processing().items() if keys}
                 for w in workers:
                     if w.poll() is None and w.pid in busy:
@@ -143,7 +143,7 @@ def test_scheduler_lost_mid_sweep_then_resumed_locally(tmp_path):
         chunks = out / "chunks"
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and sweep.poll() is None and \
-                len(list(chunks.glob("*.parquet")) if chunks.exists() else []) < 2:
+                len(list(chunks.glob("[0-9]*.parquet")) if chunks.exists() else []) < 2:
             time.sleep(0.02)
         os.kill(sched.pid, signal.SIGKILL)
         sched.wait(10)
@@ -155,7 +155,7 @@ def test_scheduler_lost_mid_sweep_then_resumed_locally(tmp_path):
     assert sweep.returncode == 3, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "lost the Dask scheduler" in lines[0] and "--resume" in lines[0]
-    kept = len(list(chunks.glob("*.parquet")))
+    kept = len(list(chunks.glob("[0-9]*.parquet")))
     assert 2 <= kept < 24
     p = cli("sweep", spec, "--out", out, "--resume", "--workers", 2, "--json")
     assert p.returncode == 0, p.stderr
