@@ -12,7 +12,7 @@ import sys
 import time
 
 import pytest
-from sweep_support import REPO, cli, env, same_table, table, write_spec
+from sweep_support import REPO, alive, children, cli, env, same_table, table, wait_chunks, write_spec
 from zenoh_support import free_port
 
 from quadsto_sitl.procs import stop_process
@@ -84,7 +84,7 @@ def test_worker_killed_mid_sweep_costs_no_run(cluster, tmp_path):
             deadline = time.monotonic() + 120
             victim = None
             while victim is None and time.monotonic() < deadline and sweep.poll() is None:
-                n_done = len(list((out / "chunks").glob("*.parquet"))) if (out / "chunks").exists() else 0
+                n_done = len(list((out / "chunks").glob("[0-9]*.parquet"))) if (out / "chunks").exists() else 0
                 busy = {pid_of.get(a) for a, keys in c.processing().items() if keys}
                 for w in workers:
                     if w.poll() is None and w.pid in busy:
@@ -143,7 +143,7 @@ def test_scheduler_lost_mid_sweep_then_resumed_locally(tmp_path):
         chunks = out / "chunks"
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and sweep.poll() is None and \
-                len(list(chunks.glob("*.parquet")) if chunks.exists() else []) < 2:
+                len(list(chunks.glob("[0-9]*.parquet")) if chunks.exists() else []) < 2:
             time.sleep(0.02)
         os.kill(sched.pid, signal.SIGKILL)
         sched.wait(10)
@@ -155,7 +155,7 @@ def test_scheduler_lost_mid_sweep_then_resumed_locally(tmp_path):
     assert sweep.returncode == 3, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "lost the Dask scheduler" in lines[0] and "--resume" in lines[0]
-    kept = len(list(chunks.glob("*.parquet")))
+    kept = len(list(chunks.glob("[0-9]*.parquet")))
     assert 2 <= kept < 24
     p = cli("sweep", spec, "--out", out, "--resume", "--workers", 2, "--json")
     assert p.returncode == 0, p.stderr
@@ -163,3 +163,33 @@ def test_scheduler_lost_mid_sweep_then_resumed_locally(tmp_path):
     p = cli("sweep", spec, "--out", tmp_path / "local", "--workers", 2)
     assert p.returncode == 0, p.stderr
     assert same_table(table(out), table(tmp_path / "local"))
+
+
+def test_sigkilled_dask_sweep_leaves_no_local_process(cluster, tmp_path):
+    """--dask spawns nothing locally that outlives the sweep (the cluster's own processes are
+    not its children); the cluster goes on serving."""
+    address, workers, d = cluster
+    spec = write_spec(tmp_path, runs=16, chunk=1, duration=20.0)
+    out = tmp_path / "o"
+    sweep = subprocess.Popen([sys.executable, "-m", "quadsto_sitl.cli", "sweep", str(spec),
+                              "--out", str(out), "--dask", address], env=env(), cwd=REPO,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+    kids: set[int] = set()
+    try:
+        wait_chunks(out, 1, sweep)
+        kids = children(sweep.pid)
+        os.kill(sweep.pid, signal.SIGKILL)
+        sweep.wait(10)
+        deadline = time.monotonic() + 30
+        while any(alive(k) for k in kids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [k for k in kids if alive(k)], kids
+    finally:
+        stop_process(sweep)
+        for k in kids:
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
+    assert any(w.poll() is None for w in workers)  # (another test kills one of them)
+    with distributed.Client(address, timeout="30s") as c:
+        assert c.submit(sum, [1, 2], pure=False).result(timeout=60) == 3
