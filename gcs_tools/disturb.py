@@ -190,7 +190,7 @@ def _payload_for(args) -> tuple[bytes, str | None]:
                         start_s=args.start_s, duration_s=args.duration_s, **values)
     corr = args.id or uuid.uuid4().hex[:12]
     doc = {"version": 1, "id": corr, "disturbances": [entry]}
-    text = json.dumps(doc)
+    text = dumps(doc)
     try:
         parse_document(text, _STRUCTURAL)
     except DisturbanceError as exc:
@@ -209,7 +209,7 @@ def _schema(args) -> int:
     except (ConfigError, DisturbanceError) as exc:
         print(f"quadsto-gcs disturb schema: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    text = json.dumps(document_schema(bounds), indent=2) + "\n"
+    text = dumps(document_schema(bounds), indent=2) + "\n"
     if args.out is None:
         sys.stdout.write(text)
         return EXIT_OK

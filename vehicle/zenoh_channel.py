@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from quadsto_sitl.jsonout import dumps
 from quadsto_sitl.disturbances import (EMPTY, DisturbanceBounds, DisturbanceError,
                                        DisturbanceSet, parse_document)
 
@@ -151,13 +152,13 @@ def make_config(*, mode: str = "peer", listen: list[str] | None = None,
             raise ChannelError(f"zenoh config {config_path}: {zenoh_error_text(exc)}") from None
     else:
         cfg = zenoh.Config()
-        cfg.insert_json5("mode", json.dumps(mode))
+        cfg.insert_json5("mode", dumps(mode))
         cfg.insert_json5("scouting/multicast/enabled", "false")
     try:
         if listen is not None:
-            cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+            cfg.insert_json5("listen/endpoints", dumps(list(listen)))
         if connect is not None:
-            cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+            cfg.insert_json5("connect/endpoints", dumps(list(connect)))
     except Exception as exc:
         raise ChannelError(f"zenoh endpoints {listen or connect}: {zenoh_error_text(exc)}") \
             from None
@@ -397,7 +398,7 @@ class DisturbanceChannel:
                 self._outbox.clear()
             for msg in merge_events(batch):
                 try:
-                    self._pub.put(json.dumps(msg).encode())
+                    self._pub.put(dumps(msg).encode())
                 except Exception:
                     pass  # session closing; the vehicle must not stop for an event
 
@@ -486,7 +487,7 @@ class DisturbanceChannel:
         reply = {"vehicle": self.vehicle_name, "sim_time_s": t, "pending": pending,
                  "active": active.to_document(), "stats": dict(self.stats)}
         try:
-            query.reply(self.keys["disturbance"], json.dumps(reply).encode())
+            query.reply(self.keys["disturbance"], dumps(reply).encode())
         except Exception:
             pass
 

@@ -19,8 +19,7 @@ PACKAGES = ("quadsto_sitl", "vehicle", "gcs_tools")
 # zenoh_channel/disturb/vehicles: "zenohpriv"). Once a file here is clean the test says so, so
 # this set only shrinks.
 OTHER_BRANCHES = {"gcs_tools/export.py", "gcs_tools/report.py", "gcs_tools/sitl.py",
-                  "gcs_tools/disturb.py", "gcs_tools/vehicles.py", "quadsto_sitl/demo.py",
-                  "vehicle/zenoh_channel.py"}
+                  "quadsto_sitl/demo.py"}
 
 
 def strict_loads(text: str):
