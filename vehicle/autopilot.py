@@ -53,9 +53,11 @@ class Autopilot:
 
     def limits(self, speed_mps: float = math.nan) -> Limits:
         p = self.vcore.params
-        return Limits(p["MPC_XY_CRUISE"], p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"],
-                      p["MPC_ACC_HOR"], p["MPC_ACC_UP_MAX"],
-                      math.radians(p["MPC_YAWRAUTO_MAX"])).with_horizontal_speed(speed_mps)
+        vmax = p["MPC_XY_VEL_MAX"]  # every horizontal speed flown is capped by it (PX4)
+        return Limits(min(p["MPC_XY_CRUISE"], vmax), p["MPC_Z_VEL_MAX_UP"],
+                      p["MPC_Z_VEL_MAX_DN"], p["MPC_ACC_HOR"], p["MPC_ACC_UP_MAX"],
+                      math.radians(p["MPC_YAWRAUTO_MAX"])).with_horizontal_speed(
+                          min(speed_mps, vmax) if speed_mps > 0 else speed_mps)
 
     def _t(self, tel: Telemetry) -> float:
         return (tel.time_boot_ms - self.start_ms) * 1e-3

@@ -18,11 +18,42 @@ import traceback
 
 from quadsto_sitl.cli_vocab import NoAbbrevParser, check_zenoh_endpoint
 from quadsto_sitl.errors import ConfigError
+from quadsto_sitl.option_bounds import Bound, check
 
 from .instances import add_instance_options, check_addresses, split_instances
 
 # The numerics, pymavlink and Zenoh are imported by config_from_args and main, not here,
 # so that ``quadsto-vehicle --help`` is quick.
+
+_S = " s"
+BOUNDS: dict[str, Bound] = {
+    "instance": Bound(0, 254, integer=True, why="sysid 1+N must be 1..255"),
+    "instances": Bound(1, 255, integer=True, why="one sysid each"),
+    "spacing_m": Bound(0, 1000, " m", lo_open=True),
+    "speed_factor": Bound(0, 1000, lo_open=True, why="sim seconds per wall second"),
+    "control_ms": Bound(1, 1000, " ms", integer=True, why="QS_CTRL_MS: beyond 1 s no control"),
+    "physics_hz": Bound(1, 100_000, " Hz", integer=True,
+                        why="RK4 has converged far below it; past it a step only costs "
+                        "real time"),
+    "seed": Bound(0, 2**63 - 1, integer=True, why="numpy's generator takes seeds >= 0"),
+    "noise_attitude_rad": Bound(0, 3.1416, " rad"),
+    "noise_rate_radps": Bound(0, 100, " rad/s"),
+    "noise_position_m": Bound(0, 100, " m"),
+    "noise_velocity_mps": Bound(0, 100, " m/s"),
+    "initial_altitude_m": Bound(0, 1000, " m", why="the flight envelope (vehicle.field_ranges)"),
+    "initial_yaw_deg": Bound(-360, 360, " deg"),
+    "setpoint_timeout_s": Bound(0.001, 3600, _S, why="COM_OF_LOSS_T's bounds"),
+    "tlog_max_mb": Bound(0.001, 1e6, " MB"),
+    "tlog_keep": Bound(0, 1000, integer=True),
+    "resend_s": Bound(0.01, 60, _S, why="a waiting step re-sent at most 100 times a second: "
+                      "0 would flood the link"),
+    "max_steps": Bound(1, 10**12, integer=True, why="a vehicle that stops before its first "
+                       "step does nothing"),
+    "max_wall_s": Bound(0, 1e7, _S, lo_open=True),
+}
+"""Floors and ceilings of every numeric option (quadsto_sitl.option_bounds): checked on the
+flags and on a --config file's values before anything starts (--cpu: procs.pin_to_cpu knows
+the CPUs there are)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         ns = parse_with_config(parser, argv)
+        check(vars(ns), BOUNDS)
     except ConfigError as exc:
         print(f"quadsto-vehicle: {exc}", file=sys.stderr)
         return 2

@@ -5,14 +5,20 @@ COMPONENT_ARM_DISARM (400; disarm in the air DENIED unless param2 = 21196), NAV_
 param7 AMSL, NaN = MIS_TAKEOFF_ALT; a value below home's altitude is taken as relative, as
 MAVProxy sends it), NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), DO_SET_MODE (176; param2/3 = PX4
 main/sub mode), DO_REPOSITION (192; MAVSDK goto_location: param1 speed, param4 yaw rad,
-lat/lon/alt AMSL), DO_CHANGE_SPEED (178), MISSION_START (300), DO_SET_HOME (179).
+lat/lon/alt AMSL), DO_CHANGE_SPEED (178), MISSION_START (300), DO_SET_HOME (179). Their
+fields are checked against vehicle.field_ranges.COMMANDS before a handler runs (out of
+range: DENIED); a commanded speed above MPC_XY_VEL_MAX is clamped to it, one at or below
+FLT_EPSILON means the default, as PX4 flies them.
 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED) and SET_POSITION_TARGET_GLOBAL_INT
 (GLOBAL_INT / GLOBAL_RELATIVE_ALT_INT) by type_mask: position (+ yaw) -> a GoTo, else
 velocity (+ yaw rate) -> a Velocity; acceleration/force-only and other frames are ignored.
 SET_ATTITUDE_TARGET: quaternion (NED), else all three body rates (FRD), with thrust 0..1
 (clamped) -> an Attitude, flown by the built-in stabiliser (vehicle.failsafe).
-A used field that is not finite (or a quaternion of norm outside 0.9-1.1) rejects it whole.
+A used field that is not finite (or a quaternion of norm outside 0.9-1.1) rejects it whole;
+a position outside the flight envelope, a yaw or yaw rate out of range likewise
+(vehicle.field_ranges: the one table); velocities and body rates beyond the airframe's limits
+are clamped to them (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN; PX4's MC_*RATE_MAX).
 SET_ACTUATOR_CONTROL_TARGET (group 0) is the daemon's path: obeyed in OFFBOARD (or by an armed
 idle vehicle, which enters OFFBOARD). Whatever is ignored is counted and announced by
 STATUSTEXT at most once a second per kind and reason.
@@ -22,8 +28,9 @@ from __future__ import annotations
 
 import math
 
+from . import field_ranges as fr
 from .core import SetpointStatus
-from .handlers import ACCEPTED, DENIED, Handler, Result, Vehicle
+from .handlers import DENIED, Handler, Result, Vehicle
 from .link import Link
 from .modes import FORCE_DISARM, Attitude, GoTo, Mode, Velocity
 from .telemetry import command_ack, mavlink, ned_from_lat_lon
@@ -41,14 +48,6 @@ def _decided(v: Vehicle, msg, decision) -> Result:
     return Result([command_ack(msg.command, decision.result, msg)]).say(texts)
 
 
-def _global_params(msg) -> tuple[float, float, float, bool]:
-    """(lat_deg, lon_deg, alt_m, relative_alt) of a command's params 5-7."""
-    if msg.get_type() == "COMMAND_INT":
-        rel = GLOBAL_FRAMES.get(msg.frame, False)
-        return msg.x * 1e-7, msg.y * 1e-7, float(msg.z), rel
-    return float(msg.param5), float(msg.param6), float(msg.param7), False
-
-
 def _ned(v: Vehicle, lat: float, lon: float, alt: float, relative: bool) -> tuple:
     home = v.cfg.home
     n, e = ned_from_lat_lon(home, lat, lon)
@@ -58,19 +57,16 @@ def _ned(v: Vehicle, lat: float, lon: float, alt: float, relative: bool) -> tupl
 
 
 # ---------------------------------------------------------------------- commands
+# Every field was checked against vehicle.field_ranges.COMMANDS before a handler runs.
 def _arm_disarm(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    if not math.isfinite(p[0]):
-        return Result([command_ack(msg.command, DENIED, msg)])
     s = v.onboard.sample()
-    if p[0] >= 0.5:
+    if fr.rounded(p[0]) == 1:
         return _decided(v, msg, v.onboard.modes.arm(s))
     return _decided(v, msg, v.onboard.modes.disarm(s, p[1] == FORCE_DISARM))  # NaN: not forced
 
 
 def _takeoff(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    _, _, alt, rel = _global_params(msg)
-    home_alt = v.cfg.home.alt_m
-    alt_rel = alt if (rel or (math.isfinite(alt) and alt <= home_alt)) else alt - home_alt
+    alt_rel = fr.takeoff_position(fr.command_position(msg), v.cfg.home).alt_m
     return _decided(v, msg, v.onboard.modes.takeoff(v.onboard.sample(), alt_rel))
 
 
@@ -83,36 +79,51 @@ def _rtl(v: Vehicle, link: Link, msg, p: tuple) -> Result:
 
 
 def _set_mode(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    if not all(math.isfinite(x) for x in p[0:3]) or not int(p[0]) & 1:
+    if not fr.rounded(p[0]) & 1:
         return Result([command_ack(msg.command, DENIED, msg)])  # custom mode flag required
-    mode = Mode.from_px4(int(p[1]), int(p[2]))
+    mode = Mode.from_px4(fr.rounded(p[1]), fr.rounded(p[2]))
     return _decided(v, msg, v.onboard.modes.set_mode(mode, v.onboard.sample()))
 
 
+def _speed(v: Vehicle, msg, value: float) -> tuple[float, list]:
+    """A commanded speed as flown (field_ranges.speed_mps: NaN = the default), and the
+    STATUSTEXT saying it was clamped to MPC_XY_VEL_MAX (counted)."""
+    vel_max = v.params["MPC_XY_VEL_MAX"]
+    speed, clamped = fr.speed_mps(value, vel_max)
+    if not clamped:
+        return speed, []
+    why = f"{fr.COMMANDS[msg.command].name}: speed {value:g} m/s clamped to MPC_XY_VEL_MAX " \
+          f"{vel_max:g}"
+    v.counters.note("command_clamped", why)
+    return speed, v.announce(f"clamped:{msg.command}", why)
+
+
 def _reposition(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    lat, lon, alt, rel = _global_params(msg)
     if msg.get_type() == "COMMAND_INT" and msg.frame not in GLOBAL_FRAMES:
         return Result([command_ack(msg.command, DENIED, msg)])
-    target = _ned(v, lat, lon, alt, rel)
-    return _decided(v, msg, v.onboard.modes.reposition(v.onboard.sample(), target, p[3], p[0]))
+    target = _ned(v, *fr.command_position(msg))
+    speed, texts = _speed(v, msg, p[0])
+    yaw = float(p[3])  # (NaN: keep the heading)
+    d = v.onboard.modes.reposition(v.onboard.sample(), target, yaw, speed)
+    return _decided(v, msg, d).say(texts)
 
 
 def _change_speed(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    kind = int(p[0]) if math.isfinite(p[0]) else -1
-    return _decided(v, msg, v.onboard.modes.change_speed(kind, p[1]))
+    speed, texts = (-1.0, []) if p[1] == -1.0 else _speed(v, msg, p[1])
+    speed = -2.0 if math.isnan(speed) else speed  # (change_speed's "back to the default")
+    return _decided(v, msg, v.onboard.modes.change_speed(fr.rounded(p[0]), speed)).say(texts)
 
 
 def _mission_start(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    first = int(p[0]) if math.isfinite(p[0]) and p[0] >= 0 else None
+    first = fr.rounded(p[0]) if math.isfinite(p[0]) and p[0] >= 0 else None
     return _decided(v, msg, v.onboard.modes.start_mission(v.onboard.sample(), first))
 
 
 def _set_home(v: Vehicle, link: Link, msg, p: tuple) -> Result:
     s = v.onboard.sample()
-    if p[0] >= 0.5:
+    if fr.rounded(p[0]) == 1:
         return _decided(v, msg, v.onboard.modes.set_home(s, None))
-    lat, lon, alt, rel = _global_params(msg)
-    return _decided(v, msg, v.onboard.modes.set_home(s, _ned(v, lat, lon, alt, rel)))
+    return _decided(v, msg, v.onboard.modes.set_home(s, _ned(v, *fr.command_position(msg))))
 
 
 COMMANDS = {
@@ -167,24 +178,41 @@ def _actuator(v: Vehicle, link: Link, msg) -> Result:
 
 
 def _target(v: Vehicle, kind: str, msg, position) -> Result:
-    """A position/velocity setpoint by type_mask -> a goal for the mode machine."""
+    """A position/velocity setpoint by type_mask -> a goal for the mode machine; its fields
+    checked against vehicle.field_ranges (the envelope, yaw, yaw rate; velocities clamped)."""
     m = int(msg.type_mask)
     if m & POS_IGNORE == 0:
         yaw = math.nan if m & YAW_IGNORE else float(msg.yaw)
         values, goal = position, GoTo(tuple(position), yaw)
         finite = all(math.isfinite(x) for x in position) and not math.isinf(yaw)
+        why = fr.check_local(*position, kind) or fr.setpoint_problem(kind, kind, yaw=yaw)
     elif m & VEL_IGNORE == 0:
         rate = 0.0 if m & YAW_RATE_IGNORE else float(msg.yaw_rate)
         values = (float(msg.vx), float(msg.vy), float(msg.vz), rate)
-        goal = Velocity(values[0:3], rate)
         finite = all(math.isfinite(x) for x in values)
+        why = fr.setpoint_problem(kind, kind, yaw_rate=rate)
+        p = v.params
+        vel, clamped = fr.clamp_velocity(values[0:3], p["MPC_XY_VEL_MAX"],
+                                         p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]) \
+            if finite else (values[0:3], False)
+        if clamped:
+            v.counters.note("setpoint_clamped", f"{kind}: velocity {values[0:3]} -> {vel}")
+        goal = Velocity(vel, rate)
     else:
         return _ignored(v, kind, f"type_mask {m:#x}: neither a whole position nor a velocity",
                         "type_mask")
     if not finite:
         v.counters.note("setpoint_nonfinite", f"{kind}: rejected whole: {values}")
         return Result()
+    if why is not None:
+        return _out_of_range(v, kind, why)
     return _offboard_goal(v, kind, goal)
+
+
+def _out_of_range(v: Vehicle, kind: str, why: str) -> Result:
+    """A setpoint with a field outside vehicle.field_ranges: ignored whole, counted, said."""
+    v.counters.note("setpoint_out_of_range", why)
+    return Result().say(v.announce(f"{kind}:range", f"Setpoint ignored: {why}"))
 
 
 def _offboard_goal(v: Vehicle, kind: str, goal) -> Result:
@@ -241,7 +269,10 @@ def _attitude(v: Vehicle, link: Link, msg) -> Result:
         if not all(math.isfinite(x) for x in (*rates, thrust)):
             v.counters.note("setpoint_nonfinite", f"{kind}: rates {rates} thrust {thrust}")
             return Result()
-        goal = Attitude(thrust, body_rates_frd=rates)
+        limited, clamped = fr.clamp_body_rates(rates)
+        if clamped:
+            v.counters.note("setpoint_clamped", f"{kind}: body rates {rates} -> {limited}")
+        goal = Attitude(thrust, body_rates_frd=limited)
     else:
         return _ignored(v, kind, f"type_mask {m:#x}: neither attitude nor all rates", "type_mask")
     if not 0.0 <= thrust <= 1.0:

@@ -16,6 +16,7 @@ import tomllib
 
 from quadsto_sitl.cli_vocab import did_you_mean
 from quadsto_sitl.errors import ConfigError
+from quadsto_sitl.option_bounds import check_value
 
 __all__ = ["TABLES", "config_defaults", "dump_config", "options"]
 
@@ -63,6 +64,9 @@ def _checked(action: argparse.Action, value, where: str):
         value = float(value)
     elif not isinstance(value, str):
         raise ConfigError(f"{where} must be text (a string), got {value!r}")
+    from .cli import BOUNDS  # (the options' floors and ceilings, beside their definitions)
+    if action.dest in BOUNDS:
+        check_value(action.dest, value, BOUNDS[action.dest], where)
     if action.choices is not None and value not in action.choices:
         raise ConfigError(f"{where} is {value!r}{did_you_mean(value, action.choices)}; must be "
                           f"one of {', '.join(map(str, action.choices))}")

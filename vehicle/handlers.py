@@ -7,7 +7,9 @@ never sends or steps itself; the loop (vehicle.runner) does. Handlers are looked
 type in tables (dicts type -> handler) merged by ``Dispatcher``; to add messages, write a
 module with its own table and pass it to the runner's Dispatcher (see vehicle.runner).
 
-Every COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK, looked up by command id in the vehicle's
+Every COMMAND_LONG/COMMAND_INT gets exactly one COMMAND_ACK (its fields checked first against
+vehicle.field_ranges: out of range -> DENIED with a STATUSTEXT; a handler that raises ->
+FAILED), looked up by command id in the vehicle's
 merged command tables (``COMMANDS`` here, vehicle.commands.COMMANDS for flying):
 GET_HOME_POSITION (410), GET_MESSAGE_INTERVAL (510), SET_MESSAGE_INTERVAL
 (511), REQUEST_MESSAGE (512; 148 AUTOPILOT_VERSION, 242 HOME_POSITION and every streamable
@@ -20,7 +22,6 @@ second), no PARAM_VALUE. The MISSION_* messages: vehicle.mission_handlers.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -28,6 +29,7 @@ from typing import Any, Protocol
 from .config import VehicleConfig
 from .core import VehicleCore
 from .counters import Counters
+from .field_ranges import check_command, rounded
 from .link import Link
 from .params_table import STREAM_PARAMS, ParamTable
 from .streams import (ATTITUDE, AUTOPILOT_VERSION, HOME_POSITION, LOCAL_POSITION_NED, STREAMABLE,
@@ -36,6 +38,7 @@ from .telemetry import command_ack, ftp_nak, mavlink, message_interval, param_va
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
+FAILED = mavlink.MAV_RESULT_FAILED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 MSGID_BY_STREAM_PARAM = STREAM_PARAMS
 STREAM_PARAM_BY_MSGID = {v: k for k, v in STREAM_PARAMS.items()}
@@ -115,13 +118,39 @@ CommandHandler = Callable[[Vehicle, Link, Any, tuple], Result]
 
 
 def _command(v: Vehicle, link: Link, msg) -> Result:
-    """COMMAND_LONG / COMMAND_INT -> the handler for its command id, or UNSUPPORTED."""
+    """COMMAND_LONG / COMMAND_INT -> exactly one COMMAND_ACK: UNSUPPORTED for an unknown id,
+    DENIED (+ a STATUSTEXT naming the field, counted) for a field outside vehicle.field_ranges,
+    FAILED (counted handler_error) if the handler raises; else the handler's own."""
     fn = v.commands.get(msg.command)
     p = (msg.param1, msg.param2, msg.param3, msg.param4)
     if fn is None:
         v.counters.note("command_unsupported", f"command {msg.command}")
         return Result([command_ack(msg.command, UNSUPPORTED, msg)])
-    return fn(v, link, msg, p)
+    bad = check_command(msg, v.cfg.home)
+    if bad is not None:  # said at most once a second per command and field
+        v.counters.note("command_out_of_range", bad[1])
+        return _ack(msg, DENIED).say(v.announce(f"range:{msg.command}:{bad[0]}", bad[1]))
+    try:
+        out = fn(v, link, msg, p)
+    except Exception as exc:  # a handler's bug must not cost the sender its ACK
+        v.counters.note("handler_error", f"command {msg.command}: {type(exc).__name__}: {exc}")
+        return _ack(msg, FAILED).say(v.announce(f"failed:{msg.command}",
+                                                f"Command {msg.command} failed"))
+    return _one_ack(v, msg, out)
+
+
+def _one_ack(v: Vehicle, msg, out: Result) -> Result:
+    """`out` with exactly one COMMAND_ACK for `msg` (FAILED added if it had none)."""
+    acks = [m for m in out.replies if m.get_type() == "COMMAND_ACK"]
+    if len(acks) == 1:
+        return out
+    v.counters.note("command_ack_fixed", f"command {msg.command}: {len(acks)} ACKs")
+    if not acks:
+        out.replies.insert(0, command_ack(msg.command, FAILED, msg))
+    else:
+        extra = {id(m) for m in acks[1:]}
+        out.replies = [m for m in out.replies if id(m) not in extra]
+    return out
 
 
 def _ack(msg, result: int) -> Result:
@@ -133,14 +162,14 @@ def _set_message_interval(v: Vehicle, link: Link, msg, p: tuple) -> Result:
 
 
 def _get_message_interval(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    mid = int(p[0]) if math.isfinite(p[0]) else -1
+    mid = rounded(p[0])
     if mid not in STREAMABLE:
         return _ack(msg, DENIED)
     return _ack(msg, ACCEPTED).reply(message_interval(mid, v.streams[link.name].interval_us(mid)))
 
 
 def _request_message(v: Vehicle, link: Link, msg, p: tuple) -> Result:
-    mid = int(p[0]) if math.isfinite(p[0]) else -1
+    mid = rounded(p[0])
     built = v.build(mid)
     if built is None:
         return _ack(msg, DENIED)
@@ -164,9 +193,8 @@ COMMANDS: dict[int, CommandHandler] = {
 
 
 def _set_interval(v: Vehicle, link: Link, msgid_f: float, interval_f: float) -> int:
-    if not (math.isfinite(msgid_f) and math.isfinite(interval_f)):
-        return DENIED
-    mid = int(msgid_f)
+    """(The fields are in range: vehicle.field_ranges, interval -1, 0 or 1 ms .. 1 h.)"""
+    mid = rounded(msgid_f)
     if mid not in STREAMABLE or (link.name == "offboard" and mid in (ATTITUDE, LOCAL_POSITION_NED)):
         return DENIED  # on the offboard link those two are the per-step messages
     sched = v.streams[link.name]
@@ -176,8 +204,6 @@ def _set_interval(v: Vehicle, link: Link, msgid_f: float, interval_f: float) -> 
         rate = sched.default_rates_hz.get(mid, 0.0)
     else:
         rate = 1e6 / interval_f
-    if rate > 1000.0:
-        return DENIED
     sched.set_rate(mid, rate, v.now())
     name = STREAM_PARAM_BY_MSGID.get(mid)
     if link.name == "gcs" and name is not None:

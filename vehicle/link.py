@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import socket
+import struct
 import time
 
 from quadsto_sitl.mavwire.dialect import MsgId, mavlink
@@ -105,7 +106,12 @@ class Link:
         self.mav.seq = (self.mav.seq + 1) % 256
 
     def send(self, msg: mavlink.MAVLink_message) -> bytes:
-        buf = msg.pack(self.mav)
+        try:
+            buf = msg.pack(self.mav)
+        except (struct.error, OverflowError, ValueError, TypeError) as exc:
+            # a message that cannot be packed is counted and dropped, never the loop's end
+            self.counters.note("pack_error", f"{msg.get_type()}: {type(exc).__name__}: {exc}")
+            return b""
         self._next_seq()
         self.send_datagram(buf)
         if self.tlog is not None:

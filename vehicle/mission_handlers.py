@@ -8,9 +8,9 @@ MISSION_CURRENT changes), which go out on every link.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
+from .field_ranges import rounded
 from .handlers import Handler, Result, Vehicle
 from .link import Link
 from .mission import MissionProtocol, MissionStore, Reply
@@ -69,12 +69,12 @@ def _mission(v: Vehicle, link: Link, msg) -> Result:
 def _set_mission_current(v: Vehicle, link: Link, msg, p: tuple) -> Result:
     """MAV_CMD_DO_SET_MISSION_CURRENT: param1 the item (-1: keep), param2 = 1 resets the
     mission's progress to NOT_STARTED. ACCEPTED, or DENIED for an item not in the mission."""
-    store = v.mission.store
-    seq = p[0]
-    ok = math.isfinite(seq) and (seq == -1 or 0 <= seq < len(store))
+    store = v.mission.store  # (param1 -1 .. MAX_MISSION_ITEMS-1, param2 0/1: field_ranges)
+    seq, reset = rounded(p[0]), rounded(p[1]) == 1
+    ok = seq == -1 or 0 <= seq < len(store)
     if ok and seq != -1:
-        store.set_current(int(seq))
-    if ok and p[1] == 1:
+        store.set_current(seq)
+    if ok and reset:
         store.set_progress(mavlink.MISSION_STATE_NOT_STARTED, store.in_mission_mode)
     if not ok:
         v.counters.note("mission_set_current_invalid", f"DO_SET_MISSION_CURRENT {seq}")

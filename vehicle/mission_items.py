@@ -15,6 +15,9 @@ Supported commands (PX4's multicopter meaning):
 | NAV_TAKEOFF (22) | p4 yaw deg; lat/lon (both 0: where the vehicle is); alt |
 | DO_CHANGE_SPEED (178) | p1 speed type 0-3, p2 speed m/s (-1 no change, -2 default, else (0, max]) |
 
+The bounds are vehicle.field_ranges' flight envelope (``MissionLimits``' defaults), so an
+item, a command and a setpoint are held to the same distance, altitude, hold and speed.
+
 Position items take MAV_FRAME_GLOBAL (0), GLOBAL_RELATIVE_ALT (3), GLOBAL_INT (5) or
 GLOBAL_RELATIVE_ALT_INT (6); other frames get MAV_MISSION_UNSUPPORTED_FRAME. Latitude/longitude
 travel as degrees * 1e7 integers. Positions become local NED with the vehicle's flat-earth
@@ -29,6 +32,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from . import field_ranges as fr
 from .telemetry import Home, mavlink, ned_from_lat_lon
 
 NAV_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT
@@ -58,11 +62,11 @@ INVALID_Z = mavlink.MAV_MISSION_INVALID_PARAM7
 class MissionLimits:
     """What an upload may ask for; beyond it an item is rejected (never clamped)."""
 
-    max_items: int = 500
-    max_distance_m: float = 10_000.0   # |north| and |east| from home
-    max_altitude_m: float = 1_000.0    # above home
-    max_hold_s: float = 3_600.0
-    max_speed_mps: float = 20.0
+    max_items: int = fr.MAX_MISSION_ITEMS
+    max_distance_m: float = fr.MAX_DISTANCE_M   # |north| and |east| from home
+    max_altitude_m: float = fr.MAX_ALTITUDE_M   # above home
+    max_hold_s: float = fr.MAX_HOLD_S
+    max_speed_mps: float = fr.MAX_SPEED_PARAM_MPS  # (flown at most MPC_XY_VEL_MAX)
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_items, int) or self.max_items < 1:

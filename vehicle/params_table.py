@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 from quadsto_sitl.params import Airframe
 
+from .field_ranges import MAX_ALTITUDE_M, MAX_SPEED_PARAM_MPS, param_field
+
 from .streams import (ACTUATOR_CONTROL_TARGET, ATTITUDE, ATTITUDE_QUATERNION, BATTERY_STATUS,
                       EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, GPS_RAW_INT, HOME_POSITION,
                       LOCAL_POSITION_NED, SYS_STATUS, VFR_HUD)
@@ -62,7 +64,7 @@ def default_specs(airframe: Airframe, sysid: int, control_ms: int, physics_hz: i
     specs = [
         ParamSpec("MAV_SYS_ID", float(sysid), 1, 255, False, "MAVLink system id"),
         ParamSpec("QS_CTRL_MS", float(control_ms), 1, 1000, False, "control step (ms)"),
-        ParamSpec("QS_PHYS_HZ", float(physics_hz), 1, 1e6, False, "physics rate (Hz)"),
+        ParamSpec("QS_PHYS_HZ", float(physics_hz), 1, 100_000, False, "physics rate (Hz)"),
         ParamSpec("QS_THR_MAX_N", airframe.max_thrust_n, 1e-6, big, True,
                   "thrust for controls[3] = 1 (N)"),
         ParamSpec("QS_TRQ_R_MAX", tr, 1e-9, big, True, "roll torque for controls[0] = 1 (N m)"),
@@ -74,8 +76,11 @@ def default_specs(airframe: Airframe, sysid: int, control_ms: int, physics_hz: i
                   "offboard loss: 0-2,5 hold, 3 return, 4 land, 6-7 disarm"),
         ParamSpec("QS_LAND_SPEED", 0.7, 0.05, 10, True, "failsafe landing descent rate (m/s)"),
         # PX4's names for the flight modes' references (vehicle.modes, quadsto_sitl.reference).
-        ParamSpec("MIS_TAKEOFF_ALT", 2.5, 0.5, 1000, True, "takeoff altitude above home (m)"),
-        ParamSpec("MPC_XY_CRUISE", 5.0, 0.1, 20, True, "horizontal cruise speed (m/s)"),
+        ParamSpec("MIS_TAKEOFF_ALT", 2.5, 0.5, MAX_ALTITUDE_M, True, "takeoff altitude above home (m)"),
+        ParamSpec("MPC_XY_CRUISE", 5.0, 0.1, MAX_SPEED_PARAM_MPS, True,
+                  "horizontal cruise speed (m/s)"),
+        ParamSpec("MPC_XY_VEL_MAX", 12.0, 0.1, MAX_SPEED_PARAM_MPS, True,
+                  "horizontal speed limit: commanded speeds are clamped to it (m/s)"),
         ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, 0.1, 8, True, "climb speed limit (m/s)"),
         ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, 0.1, 4, True, "descent speed limit (m/s)"),
         ParamSpec("MPC_ACC_HOR", 3.0, 0.2, 15, True, "horizontal acceleration limit (m/s^2)"),
@@ -84,7 +89,7 @@ def default_specs(airframe: Airframe, sysid: int, control_ms: int, physics_hz: i
         ParamSpec("MPC_LAND_SPEED", 0.7, 0.1, 3, True, "landing descent speed (m/s)"),
         ParamSpec("MPC_YAWRAUTO_MAX", 45.0, 1, 360, True, "yaw rate limit in auto modes (deg/s)"),
         ParamSpec("NAV_ACC_RAD", 2.0, 0.05, 200, True, "waypoint acceptance radius (m)"),
-        ParamSpec("RTL_RETURN_ALT", 60.0, 0.5, 1000, True, "return altitude above home (m)"),
+        ParamSpec("RTL_RETURN_ALT", 60.0, 0.5, MAX_ALTITUDE_M, True, "return altitude above home (m)"),
         ParamSpec("COM_DISARM_LAND", 2.0, -1, 20, True, "auto-disarm after landing (s, <= 0 off)"),
         ParamSpec("QS_MASS_KG", airframe.mass_kg, 0, big, False, "airframe mass (kg)"),
         ParamSpec("QS_IXX", airframe.ixx_kgm2, 0, big, False, "inertia x (kg m^2)"),
@@ -133,10 +138,9 @@ class ParamTable:
         s = self.specs[i]
         if not s.writable:
             return f"{name} is read-only"
-        if not math.isfinite(value):
-            return f"{name}: non-finite value"
-        if not s.minimum <= value <= s.maximum:
-            return f"{name}: {value:g} outside [{s.minimum:g}, {s.maximum:g}]"
+        why = param_field(name, s.minimum, s.maximum).problem(value)  # the one range check
+        if why is not None:
+            return why
         self._values[i] = float(value)
         self.version += 1
         return None

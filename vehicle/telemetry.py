@@ -10,13 +10,15 @@ import math
 import os
 import struct
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from quadsto_sitl.battery import Battery  # noqa: E402
 
-from .core import VehicleCore  # noqa: E402
+if TYPE_CHECKING:  # (annotations only: vehicle.field_ranges, which the core's parameter
+    from .core import VehicleCore  # table uses, imports this module)
 
 EARTH_RADIUS_M = 6378137.0
 PX4_MAIN_OFFBOARD, PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND = 6, 4, 6
@@ -108,6 +110,18 @@ def _i32(v: float) -> int:
     return 0 if not math.isfinite(v) else max(-2**31 + 1, min(2**31 - 1, int(round(v))))
 
 
+FLT_MAX = 3.4028234663852886e38
+
+
+def _f32(v: float) -> float:
+    """A float field as MAVLink's float32 can carry it: beyond its range saturated to
+    +-FLT_MAX (struct refuses to pack such a double), NaN and inf as they are."""
+    v = float(v)
+    if math.isfinite(v) and abs(v) > FLT_MAX:
+        return math.copysign(FLT_MAX, v)
+    return v
+
+
 def global_position_int(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
     t = core.telemetry()
     x, y, z, vx, vy, vz = t.local_ned
@@ -121,10 +135,10 @@ def global_position_int(core: VehicleCore, home: Home) -> mavlink.MAVLink_messag
 def home_position(core: VehicleCore, home: Home, offset_ned=(0.0, 0.0, 0.0)
                   ) -> mavlink.MAVLink_message:
     """HOME_POSITION: the local origin `home`, moved by `offset_ned` (m) after DO_SET_HOME."""
-    n, e, d = (float(v) for v in offset_ned)
+    n, e, d = (_f32(v) for v in offset_ned)  # (in the envelope: vehicle.field_ranges)
     lat, lon = _lat_lon(home, n, e)
     return mavlink.MAVLink_home_position_message(
-        lat, lon, int(round((home.alt_m - d) * 1000)), n, e, d, [1.0, 0.0, 0.0, 0.0],
+        lat, lon, _i32((home.alt_m - d) * 1000), n, e, d, [1.0, 0.0, 0.0, 0.0],
         0.0, 0.0, 0.0, core.time_us)
 
 
@@ -202,7 +216,9 @@ def vfr_hud(core: VehicleCore, home: Home) -> mavlink.MAVLink_message:
     heading = _clamp_int(math.degrees(t.attitude[2]), -360, 720) % 360
     throttle = _clamp_int(float(core.applied_controls[3]) * 100, 0, 100)
     climb = -vz if math.isfinite(vz) else 0.0
-    return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle, home.alt_m - z, climb)
+    speed = _f32(speed)  # (the hypot of two float32 can exceed float32)
+    return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle,
+                                           _f32(home.alt_m - z), climb)
 
 
 def landed_state(core: VehicleCore, mode: str = "", phase: str = "",

@@ -14,11 +14,32 @@ from ..mavwire.address import parse_address, parse_endpoint
 from ..mavwire.dialect import mavlink
 from ..mavwire.signing import parse_signing_key
 from ..observer import KINDS as OBSERVER_KINDS
+from ..option_bounds import Bound, check
 from ..params import Airframe, ConfigError, from_mapping, load_airframe, load_toml
 from ..trajectories import KINDS as TRAJECTORY_KINDS
 from ..offboard_core import END_MODES
 
 ON_RESTART = ("rearm", "exit")
+_S = " s"
+BOUNDS: dict[str, Bound] = {
+    "duration_s": Bound(0, 1e6, _S, lo_open=True),
+    "hold_s": Bound(-1e6, 1e6, _S, why="<= 0: no hold"),
+    "control_rate_hz": Bound(0, 10_000, " Hz", lo_open=True),
+    "heartbeat_timeout_s": Bound(0, 3600, _S, lo_open=True),
+    "param_timeout_s": Bound(0, 3600, _S, lo_open=True),
+    "arm_timeout_s": Bound(0, 3600, _S, lo_open=True),
+    "telemetry_timeout_s": Bound(0, 3600, _S, lo_open=True),
+    "prearm_setpoints": Bound(0, 100_000, integer=True),
+    "target_system": Bound(0, 255, integer=True, why="0: the first heard"),
+    "source_system": Bound(1, 255, integer=True, why="a MAVLink system id"),
+    "source_component": Bound(0, 255, integer=True, why="a MAVLink component id"),
+    "estimates_rate_hz": Bound(0, 1000, " Hz", why="0: off"),
+    "max_vehicle_restarts": Bound(0, 1000, integer=True),
+}
+"""Floors and ceilings of the daemon's numeric options (quadsto_sitl.option_bounds, the
+vehicle's mechanism): checked when the DaemonConfig is made, before anything starts (--cpu:
+quadsto_sitl.procs.pin_to_cpu knows the CPUs there are)."""
+OPTION_OF = {"target_system": "--sysid"}
 
 
 @dataclass(frozen=True)
@@ -56,16 +77,11 @@ class DaemonConfig:
     cpu: int | None = None               # --cpu: run_offboard pins the process there
 
     def __post_init__(self) -> None:
-        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
-            raise ConfigError("--duration-s must be a finite number > 0")
-        if self.control_rate_hz is not None and not self.control_rate_hz > 0:
-            raise ConfigError("--control-rate-hz must be > 0")
-        if self.max_vehicle_restarts < 0:
-            raise ConfigError("--max-vehicle-restarts must be >= 0")
+        check({d: getattr(self, d) for d in BOUNDS}, BOUNDS, OPTION_OF)
+        if self.cpu is not None and self.cpu < 0:  # (the CPUs there are: procs.pin_to_cpu)
+            raise ConfigError(f"--cpu must be a CPU number >= 0, got {self.cpu}")
         if self.on_vehicle_restart not in ON_RESTART:
             raise ConfigError(f"--on-vehicle-restart must be one of {', '.join(ON_RESTART)}")
-        if self.cpu is not None and self.cpu < 0:
-            raise ConfigError(f"--cpu must be a CPU number >= 0, got {self.cpu}")
         if self.end not in END_MODES:
             raise ConfigError(f"--end must be one of {', '.join(END_MODES)}")
         self.endpoint  # noqa: B018 - a bad --connect is a configuration error now, not later
@@ -94,8 +110,6 @@ class DaemonConfig:
         connect = ns.connect or f"udpin:0.0.0.0:{14540 + (instance or 0)}"
         target = ns.target_system if ns.target_system is not None else (
             0 if instance is None else 1 + instance)
-        if not 0 <= target <= 255:
-            raise ConfigError(f"--sysid must be in 1..255 (0: the first heard), got {target}")
         return cls(connect=connect, trajectory=ns.trajectory, duration_s=ns.duration_s,
                    end=ns.end, hold_s=ns.hold_s, disarm_at_exit=ns.disarm_at_exit,
                    control_rate_hz=ns.control_rate_hz, heartbeat_timeout_s=ns.heartbeat_timeout_s,
