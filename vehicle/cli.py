@@ -27,8 +27,6 @@ from .instances import add_instance_options, check_addresses, split_instances
 
 _S = " s"
 BOUNDS: dict[str, Bound] = {
-    "instance": Bound(0, 254, integer=True, why="sysid 1+N must be 1..255"),
-    "instances": Bound(1, 255, integer=True, why="one sysid each"),
     "spacing_m": Bound(0, 1000, " m", lo_open=True),
     "speed_factor": Bound(0, 1000, lo_open=True, why="sim seconds per wall second"),
     "control_ms": Bound(1, 1000, " ms", integer=True, why="QS_CTRL_MS: beyond 1 s no control"),
@@ -53,7 +51,7 @@ BOUNDS: dict[str, Bound] = {
 }
 """Floors and ceilings of every numeric option (quadsto_sitl.option_bounds): checked on the
 flags and on a --config file's values before anything starts (--cpu: procs.pin_to_cpu knows
-the CPUs there are)."""
+the CPUs there are; --instance/--instances: vehicle.instances, sysid 1..255)."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -302,3 +302,18 @@ def clamp_body_rates(rates: tuple) -> tuple[tuple, bool]:
 def param_field(name: str, minimum: float, maximum: float) -> Field:
     """PARAM_SET's value for one parameter: finite, within its ParamSpec bounds."""
     return Field(name, minimum, maximum)
+
+
+# ---------------------------------------------------------------------- mission items
+def mission_fields(max_distance_m: float = MAX_DISTANCE_M, max_hold_s: float = MAX_HOLD_S,
+                   max_speed_mps: float = MAX_SPEED_PARAM_MPS) -> dict[str, Field]:
+    """The fields of a mission item (vehicle.mission_items, with its MissionLimits' bounds;
+    positions: latitude/longitude +-90/+-180, within max_distance_m of home, 0 ..
+    max_altitude_m above home)."""
+    return {
+        "speed_type": Field("speed type", 0, 3, integer=True),
+        "speed": Field("speed", FLT_EPSILON, max_speed_mps, " m/s", specials=(-1.0, -2.0)),
+        "hold": Field("hold time", 0.0, max_hold_s, " s"),
+        "radius": Field("acceptance radius", 0.0, max_distance_m, " m", nan_ok=True),
+        "yaw": Field("yaw", -360.0, 360.0, " deg", nan_ok=True),
+    }

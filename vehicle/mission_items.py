@@ -175,19 +175,14 @@ def parse_item(seq: int, raw: RawItem, home: Home, limits: MissionLimits
     if cmd not in SUPPORTED:
         return UNSUPPORTED, f"item {seq}: command {cmd} not supported"
     p1, p2, p4 = raw.param1, raw.param2, raw.param4
+    f = fr.mission_fields(limits.max_distance_m, limits.max_hold_s, limits.max_speed_mps)
     if cmd == DO_CHANGE_SPEED:
-        if p1 not in (0.0, 1.0, 2.0, 3.0):
-            return INVALID_PARAM1, f"item {seq}: speed type {p1:g} (0-3)"
-        if p2 == -1.0:
-            speed = math.nan
-        elif p2 == -2.0:
-            speed = -2.0
-        elif math.isfinite(p2) and 0.0 < p2 <= limits.max_speed_mps:
-            speed = p2
-        else:
-            return INVALID_PARAM2, (f"item {seq}: speed {p2:g} m/s (-1, -2 or in "
-                                    f"(0, {limits.max_speed_mps:g}])")
-        return MissionItem(seq, cmd, speed_mps=speed, speed_type=int(p1),
+        for code, field, v in ((INVALID_PARAM1, f["speed_type"], p1),
+                               (INVALID_PARAM2, f["speed"], p2)):
+            if (why := field.problem(v)) is not None:
+                return code, f"item {seq}: {why}"
+        speed = math.nan if p2 == -1.0 else p2
+        return MissionItem(seq, cmd, speed_mps=speed, speed_type=fr.rounded(p1),
                            autocontinue=bool(raw.autocontinue))
     if cmd == NAV_RETURN_TO_LAUNCH:
         return MissionItem(seq, cmd, autocontinue=bool(raw.autocontinue))
@@ -197,20 +192,20 @@ def parse_item(seq: int, raw: RawItem, home: Home, limits: MissionLimits
         relative = False
     else:
         return UNSUPPORTED_FRAME, f"item {seq}: frame {raw.frame} (global frames only)"
-    hold_s = 0.0
+    checks = []
     if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME):
-        if not (math.isfinite(p1) and 0.0 <= p1 <= limits.max_hold_s):
-            return INVALID_PARAM1, f"item {seq}: hold time {p1:g} s (0-{limits.max_hold_s:g})"
-        hold_s = p1
-    radius = math.nan
-    if cmd == NAV_WAYPOINT and not math.isnan(p2):
-        if not (math.isfinite(p2) and p2 >= 0.0 and p2 <= limits.max_distance_m):
-            return INVALID_PARAM2, f"item {seq}: acceptance radius {p2:g} m"
-        radius = p2 if p2 > 0.0 else math.nan
+        checks.append((INVALID_PARAM1, f["hold"], p1))
+    if cmd == NAV_WAYPOINT:
+        checks.append((INVALID_PARAM2, f["radius"], p2))
+    if cmd in (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF):
+        checks.append((INVALID_PARAM4, f["yaw"], p4))
+    for code, field, v in checks:
+        if (why := field.problem(v)) is not None:
+            return code, f"item {seq}: {why}"
+    hold_s = p1 if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
+    radius = p2 if cmd == NAV_WAYPOINT and p2 > 0.0 else math.nan  # (0, NaN: NAV_ACC_RAD)
     yaw = math.nan
     if cmd in (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF) and not math.isnan(p4):
-        if not (math.isfinite(p4) and -360.0 <= p4 <= 360.0):
-            return INVALID_PARAM4, f"item {seq}: yaw {p4:g} deg (-360..360 or NaN)"
         yaw = math.remainder(math.radians(p4), 2 * math.pi)
     here = cmd in (NAV_LAND, NAV_TAKEOFF) and raw.x == 0 and raw.y == 0
     lat = lon = math.nan
