@@ -23,9 +23,12 @@ flat-earth origin of GLOBAL_POSITION_INT):
 * Periods and counts are positive and bounded: message intervals 1 ms .. 1 h, mission
   items 0 .. MAX_MISSION_ITEMS - 1, message ids 0 .. 2^24 - 1 (MAVLink 2).
 
-``Field`` is one range; ``COMMANDS`` maps a command id to the fields of its params 1-4 and
-the kind of position its params 5-7 (x, y, z) carry; ``check_command`` applies it. The
-setpoint and mission tables use the same ``Field`` and ``check_position``.
+``Field`` is one range and its one check (``Field.problem``). The tables: ``COMMANDS``
+(command id -> the fields of params 1-4 and the kind of position params 5-7 / x, y, z carry;
+``check_command`` applies it, the dispatcher calls it for every command), ``SETPOINT_FIELDS``
+with ``check_local`` / ``check_position`` and the clamps (vehicle.commands), ``param_field``
+(PARAM_SET: the parameter's ParamSpec bounds; vehicle.params_table) and ``mission_fields``
+(vehicle.mission_items).
 """
 
 from __future__ import annotations
@@ -160,7 +163,9 @@ class CommandSpec:
 
 
 _MSGID = Field("message id", 0, MAX_MESSAGE_ID, integer=True)
-_SPEED = Field("speed", -2.0, math.inf, " m/s")  # finite; clamped to MPC_XY_VEL_MAX (speed_mps)
+# DO_CHANGE_SPEED's speed: -1 no change, -2 .. FLT_EPSILON the default, above it the speed,
+# clamped to MPC_XY_VEL_MAX (speed_mps); below -2 or not finite: DENIED.
+_SPEED = Field("speed", -2.0, math.inf, " m/s")
 _C = mavlink
 COMMANDS: dict[int, CommandSpec] = {
     _C.MAV_CMD_COMPONENT_ARM_DISARM: CommandSpec("ARM_DISARM", (
