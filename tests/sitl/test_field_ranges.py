@@ -5,7 +5,6 @@ flown) and 9 (the options) exactly as reproduced there."""
 
 from __future__ import annotations
 
-import io
 import math
 import subprocess
 import sys
@@ -14,24 +13,14 @@ import pytest
 
 from quadsto_sitl.errors import ConfigError
 from quadsto_sitl.offboard.config import DaemonConfig
-from quadsto_sitl.params import Airframe
 from vehicle import field_ranges as fr
-from vehicle.config import VehicleConfig
 from vehicle.handlers import Result
-from vehicle.runner import VehicleProcess
 from vehicle.telemetry import Home, mavlink
 
-ANY = ("127.0.0.1", 0)
+from test_vehicle_handlers import proc  # noqa: F401  (the fixture: a VehicleProcess, not run)
+
 HOME = Home()
 R_EARTH = 6378137.0
-
-
-@pytest.fixture
-def proc():
-    cfg = VehicleConfig(clock="lockstep", gcs_bind=ANY, offboard_bind=ANY, zenoh=False)
-    p = VehicleProcess(cfg, Airframe(), out=io.StringIO(), err=io.StringIO())
-    yield p
-    p.close()
 
 
 def _cmd(p, command: int, *params: float):
