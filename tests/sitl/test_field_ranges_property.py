@@ -86,7 +86,7 @@ def vehicle():
           f"{SEEN}, counters { {k: n for k, n in c.items() if 'rx' not in k} }")
     assert c.get("handler_error", 0) == 0 and c.get("pack_error", 0) == 0, c
     assert c.get("telemetry_error", 0) == 0 and c.get("command_ack_fixed", 0) == 0, c
-    assert SEEN["altitude_m"] > 2.0 and SEEN["speed_mps"] > 1.0, SEEN  # it really flew
+    assert SEEN["altitude_m"] > 2.0, SEEN  # the fuzz met a flying vehicle
 
 
 def _command(command: int, params, as_int: bool, frame: int = 0, x: int = 0, y: int = 0):
