@@ -6,7 +6,6 @@ the vehicle runs, so PARAM_VALUE's param_count/param_index are stable (QGroundCo
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from quadsto_sitl.params import Airframe

@@ -3,7 +3,6 @@ a frozen `DaemonConfig` (the argparse Namespace goes no further than `DaemonConf
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from ..cascade import (CONTROLLERS, DIFFERENTIATORS, ESTIMATORS, CascadeConfig,
