@@ -123,7 +123,7 @@ def check_position(home: Home, pos: Position, what: str, nan_keeps: bool = False
                                 home.lon_deg if math.isnan(lon) else lon)
         for slot, d, word in (("lat", n, "north"), ("lon", e, "east")):
             if abs(d) > MAX_DISTANCE_M:
-                return slot, f"{what}: {abs(d) / 1000:.0f} km {word if d > 0 else _opp(word)} " \
+                return slot, f"{what}: {abs(d) / 1000:.1f} km {word if d > 0 else _opp(word)} " \
                              f"of home (max {MAX_DISTANCE_M / 1000:g} km)"
     if math.isnan(alt) and nan_keeps:
         return None
