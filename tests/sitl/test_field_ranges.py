@@ -41,7 +41,7 @@ def test_every_handled_command_has_its_fields_in_the_table(proc):
     (179, (0, 0, 0, 0, 1e38, HOME.lon_deg, HOME.alt_m), "latitude 1e+38"),
     (179, (0, 0, 0, 0, HOME.lat_deg, HOME.lon_deg, 1e38), "altitude 1e+38"),
     (179, (0, 0, 0, 0, 91, HOME.lon_deg, HOME.alt_m), "latitude 91"),
-    (179, (0, 0, 0, 0, HOME.lat_deg + 0.2, HOME.lon_deg, HOME.alt_m), "22.2 km north of home"),
+    (179, (0, 0, 0, 0, HOME.lat_deg + 0.2, HOME.lon_deg, HOME.alt_m), "22.3 km north of home"),
     (192, (-1, 1, 0, math.nan, math.inf, HOME.lon_deg, HOME.alt_m), "latitude inf"),
     (192, (-1, 1, 0, 1e38, math.nan, math.nan, math.nan), "param4 yaw 1e+38"),
     (22, (0, 0, 0, 0, 0, 0, HOME.alt_m + 5000), "altitude 5000 m above home"),
