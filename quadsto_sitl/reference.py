@@ -28,6 +28,7 @@ from .trajectories import N_SEGMENT_P, SEGMENT, reference
 N_SAMPLES = 64
 MIN_DURATION_S = 0.2
 MAX_TRIES = 90  # 1.1 ** 90 ~ 5000: any start state within reason fits
+TOL = 1e-6      # relative excess _violation lets through (float rounding at a bound)
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,40 @@ def hold(t0_s: float, psi_xyz) -> Segment:
     return Segment(float(t0_s), 0.0, tuple(map(tuple, c)), (0.0, 0.0, 0.0, 0.0))
 
 
+@dataclass(frozen=True)
+class Path:
+    """Segments flown one after the other, each starting at the previous one's end in its
+    state (so position, velocity and acceleration are continuous): what `plan` returns.
+    Duck-types a Segment for evaluation; a controller flies `at(t)`, switching at each end."""
+
+    segments: tuple
+
+    @property
+    def t0_s(self) -> float:
+        return self.segments[0].t0_s
+
+    @property
+    def end_s(self) -> float:
+        return self.segments[-1].end_s
+
+    @property
+    def final_rate(self) -> tuple:
+        return self.segments[-1].final_rate
+
+    def at(self, t_s: float) -> Segment:
+        """The segment in force at t_s (the first one before it starts)."""
+        for seg in reversed(self.segments):
+            if t_s >= seg.t0_s:
+                return seg
+        return self.segments[0]
+
+    def evaluate(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.at(t_s).evaluate(t_s)
+
+    def goal(self) -> np.ndarray:
+        return self.segments[-1].goal()
+
+
 def _quintic(p0, v0, a0, p1, v1, T):
     """Coefficients (n, 6) of the quintic from (p0, v0, a0) at 0 to (p1, v1, 0) at T."""
     h = p1 - (p0 + v0 * T + 0.5 * a0 * T * T)
@@ -108,7 +143,10 @@ def _quintic(p0, v0, a0, p1, v1, T):
     return c
 
 
-def _within(c: np.ndarray, T: float, lim: Limits) -> bool:
+def _violation(c: np.ndarray, T: float, b: tuple) -> float:
+    """How far the segment (n=4 channels, duration T) exceeds the bounds b = (horizontal
+    speed, climb, descent, horizontal acceleration, vertical acceleration, yaw rate), as the
+    largest ratio - 1 over N_SAMPLES samples (<= 0: within)."""
     tau = np.linspace(0.0, T, N_SAMPLES)
     powers = np.vstack([tau ** k for k in range(6)])            # (6, N)
     d1 = np.array([0, 1, 2, 3, 4, 5])[:, None] * np.vstack([np.zeros_like(tau), powers[:5]])
@@ -116,12 +154,58 @@ def _within(c: np.ndarray, T: float, lim: Limits) -> bool:
                                                                powers[:4]])
     vel = c @ d1                                                 # (4, N)
     acc = c @ d2
-    tol = 1.0 + 1e-6
-    return bool(np.all(np.hypot(vel[1], vel[2]) <= lim.horizontal_mps * tol)
-                and np.all(vel[3] <= lim.up_mps * tol) and np.all(-vel[3] <= lim.down_mps * tol)
-                and np.all(np.hypot(acc[1], acc[2]) <= lim.horizontal_mps2 * tol)
-                and np.all(np.abs(acc[3]) <= lim.vertical_mps2 * tol)
-                and np.all(np.abs(vel[0]) <= lim.yaw_rate_radps * tol))
+    return float(max(np.max(np.hypot(vel[1], vel[2])) / b[0], np.max(vel[3]) / b[1],
+                     np.max(-vel[3]) / b[2], np.max(np.hypot(acc[1], acc[2])) / b[3],
+                     np.max(np.abs(acc[3])) / b[4], np.max(np.abs(vel[0])) / b[5])) - 1.0
+
+
+def _bounds(lim: Limits, v0=None, a0=None) -> tuple:
+    """The limits as a bounds tuple; with a start state (v0, a0), each raised to what the
+    start already has (a measured start beyond the limits is brought back within, not
+    refused)."""
+    b = (lim.horizontal_mps, lim.up_mps, lim.down_mps, lim.horizontal_mps2, lim.vertical_mps2,
+         lim.yaw_rate_radps)
+    if v0 is None:
+        return b
+    return (max(b[0], math.hypot(v0[1], v0[2])), max(b[1], v0[3]), max(b[2], -v0[3]),
+            max(b[3], math.hypot(a0[1], a0[2])), max(b[4], abs(a0[3])), max(b[5], abs(v0[0])))
+
+
+def _fit(p0, v0, a0, goal, v1, T: float, b: tuple, t_max: float = math.inf):
+    """The first duration T * 1.1^k (k < MAX_TRIES, T <= t_max) whose quintic keeps within
+    b: (coefficients, T), or None. goal None: a change of rates to v1 (the end position then
+    is the one that makes the velocity a smooth step, monotone when a0 = 0)."""
+    for _ in range(MAX_TRIES):
+        if T > t_max:
+            return None
+        p1 = goal if goal is not None else p0 + 0.5 * (v0 + v1) * T + a0 * T * T / 12.0
+        c = _quintic(p0, v0, a0, p1, v1, T)
+        if _violation(c, T, b) <= TOL:
+            return c, T
+        T *= 1.1
+    return None
+
+
+def _fit_velocity(p0, v0, a0, v1, lim: Limits):
+    """(coefficients, T) from (p0, v0, a0) to the rates v1 (within lim): always an answer.
+    The bounds are the limits raised to the start state; should no duration keep within them
+    (an acceleration at the start pointing outwards), the least exceeding one is taken: a
+    velocity change must end, it cannot be refused."""
+    dv = np.abs(v1 - v0)
+    T = max(1.875 * math.hypot(dv[1], dv[2]) / lim.horizontal_mps2,
+            1.875 * dv[3] / lim.vertical_mps2, MIN_DURATION_S)
+    b = _bounds(lim, v0, a0)
+    fit = _fit(p0, v0, a0, None, v1, T, b)
+    if fit is not None:
+        return fit
+    best = None
+    for k in range(MAX_TRIES):
+        Tk = T * 1.1 ** k
+        c = _quintic(p0, v0, a0, p0 + 0.5 * (v0 + v1) * Tk + a0 * Tk * Tk / 12.0, v1, Tk)
+        worst = _violation(c, Tk, b)
+        if best is None or worst < best[0]:
+            best = (worst, c, Tk)
+    return best[1], best[2]
 
 
 def _start_state(previous, t0_s: float, start) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -129,49 +213,85 @@ def _start_state(previous, t0_s: float, start) -> tuple[np.ndarray, np.ndarray, 
         r, dr, ddr = previous.evaluate(t0_s)
         return r[2:6].copy(), dr[2:6].copy(), ddr[2:6].copy()
     p, v = (np.asarray(x, dtype=np.float64) for x in start)
-    return p.copy(), np.nan_to_num(v), np.zeros(4)
+    return p.copy(), np.where(np.isfinite(v), v, 0.0), np.zeros(4)
+
+
+def _segment(t0_s: float, fit, v1) -> Segment:
+    c, T = fit
+    return Segment(float(t0_s), float(T), tuple(map(tuple, c)), tuple(float(x) for x in v1))
+
+
+def clamp_rates(lim: Limits, rates) -> np.ndarray:
+    """Rates [psi x y z] (NaN = 0) within the limits: the horizontal norm scaled down to
+    horizontal_mps, climb/descent and yaw rate clamped (a huge setpoint is flown at the
+    limit)."""
+    v1 = np.asarray(rates, dtype=np.float64)
+    v1 = np.where(np.isnan(v1), 0.0, np.clip(v1, -1e300, 1e300))
+    hn = math.hypot(v1[1], v1[2])
+    if hn > lim.horizontal_mps:
+        v1[1:3] *= lim.horizontal_mps / hn
+    v1[3] = min(max(v1[3], -lim.down_mps), lim.up_mps)
+    v1[0] = min(max(v1[0], -lim.yaw_rate_radps), lim.yaw_rate_radps)
+    return v1
+
+
+def _rest_duration(p0, goal, lim: Limits) -> float:
+    """The duration of the minimum-jerk quintic from rest at p0 to rest at goal at the limits
+    (its peak speed is 1.875 d / T, its peak acceleration 5.77 d / T^2; the climb limit for
+    either direction: `_fit` lengthens it for a descent)."""
+    dist = np.abs(goal - p0)
+    hd = math.hypot(dist[1], dist[2])
+    return max(1.875 * hd / lim.horizontal_mps, math.sqrt(5.8 * hd / lim.horizontal_mps2),
+               1.875 * dist[3] / lim.up_mps, math.sqrt(5.8 * dist[3] / lim.vertical_mps2),
+               1.875 * dist[0] / lim.yaw_rate_radps, MIN_DURATION_S)
+
+
+def _go_from_rest(t0_s: float, p0, goal, lim: Limits) -> Segment:
+    """From rest at p0 to rest at goal: always within the limits (every rate scales as 1/T)."""
+    zero = np.zeros(4)
+    T = _rest_duration(p0, goal, lim)
+    fit = _fit(p0, zero, zero, goal, zero, T, _bounds(lim))
+    if fit is None:  # not reached: T * 1.1^MAX_TRIES is ~5000 times what the limits need
+        T *= 1.1 ** MAX_TRIES
+        fit = (_quintic(p0, zero, zero, goal, zero, T), T)
+    return _segment(t0_s, fit, zero)
 
 
 def plan(t0_s: float, limits: Limits, *, previous=None, start=None, position=None,
-         velocity=None) -> Segment:
-    """A segment from the state at t0 to a position goal or to a constant velocity.
+         velocity=None) -> Path:
+    """A path (one or two segments) from the state at t0 to a position goal or to a constant
+    velocity, within the limits.
 
     Parameters
     ----------
-    t0_s : trajectory time the segment starts at.
+    t0_s : trajectory time the path starts at.
     limits : Limits.
-    previous : the segment flown until now (start state = its state at t0), or
-    start : ([psi x y z], [rates]) measured, when there is no previous segment.
+    previous : the path or segment flown until now (start state = its state at t0), or
+    start : ([psi x y z], [rates]) measured, when there is nothing flown before.
     position : goal [psi x y z]; a NaN channel keeps its start value (psi unwrapped near it).
     velocity : goal rates [psi x y z] (clamped to the limits); exactly one of the two goals.
+
+    A position goal is reached directly (one quintic) when that keeps within the limits and is
+    no slower than braking first; else (moving away from the goal, or faster than the limits)
+    the path brakes to rest within the limits, then flies from rest to the goal. One quintic
+    cannot always do it: moving up at 2.9 m/s to a goal below, every duration's quintic
+    descends at about 1.875 x 2.9 m/s somewhere, over a 1.5 m/s descent limit.
     """
     if (position is None) == (velocity is None):
         raise ValueError("plan needs exactly one of position and velocity")
     p0, v0, a0 = _start_state(previous, t0_s, start)
-    if position is not None:
-        goal = np.where(np.isnan(np.asarray(position, dtype=np.float64)), p0, position)
-        goal[0] = p0[0] + math.remainder(goal[0] - p0[0], 2 * math.pi)
-        v1 = np.zeros(4)
-        dist = np.abs(goal - p0)
-        hd = math.hypot(dist[1], dist[2])
-        T = max(1.875 * hd / limits.horizontal_mps, math.sqrt(5.8 * hd / limits.horizontal_mps2),
-                1.875 * dist[3] / limits.up_mps, math.sqrt(5.8 * dist[3] / limits.vertical_mps2),
-                1.875 * dist[0] / limits.yaw_rate_radps, MIN_DURATION_S)
-    else:
-        v1 = np.nan_to_num(np.asarray(velocity, dtype=np.float64))
-        hn = math.hypot(v1[1], v1[2])
-        if hn > limits.horizontal_mps:
-            v1[1:3] *= limits.horizontal_mps / hn
-        v1[3] = min(max(v1[3], -limits.down_mps), limits.up_mps)
-        v1[0] = min(max(v1[0], -limits.yaw_rate_radps), limits.yaw_rate_radps)
-        dv = np.abs(v1 - v0)
-        T = max(1.875 * math.hypot(dv[1], dv[2]) / limits.horizontal_mps2,
-                1.875 * dv[3] / limits.vertical_mps2, MIN_DURATION_S)
-        goal = None
-    for _ in range(MAX_TRIES):
-        p1 = goal if goal is not None else p0 + 0.5 * (v0 + v1) * T + a0 * T * T / 12.0
-        c = _quintic(p0, v0, a0, p1, v1, T)
-        if _within(c, T, limits):
-            break
-        T *= 1.1
-    return Segment(float(t0_s), float(T), tuple(map(tuple, c)), tuple(float(x) for x in v1))
+    if velocity is not None:
+        v1 = clamp_rates(limits, velocity)
+        return Path((_segment(t0_s, _fit_velocity(p0, v0, a0, v1, limits), v1),))
+    goal = np.where(np.isnan(np.asarray(position, dtype=np.float64)), p0, position)
+    goal[0] = p0[0] + math.remainder(goal[0] - p0[0], 2 * math.pi)
+    if not (np.any(v0) or np.any(a0)):
+        return Path((_go_from_rest(t0_s, p0, goal, limits),))
+    zero = np.zeros(4)
+    brake = _segment(t0_s, _fit_velocity(p0, v0, a0, zero, limits), zero)
+    go = _go_from_rest(brake.end_s, brake.goal(), goal, limits)
+    direct = _fit(p0, v0, a0, goal, zero, _rest_duration(p0, goal, limits), _bounds(limits),
+                  go.end_s - t0_s)
+    if direct is not None:
+        return Path((_segment(t0_s, direct, zero),))
+    return Path((brake, go))

@@ -5,7 +5,11 @@ runs (STO on the measured [phi theta psi x y z], position BSMC -> attitude BSMC)
 control step on the step's telemetry (float32 NED/FRD, with the configured sensor noise) and
 hands the wrench to VehicleCore.pilot. Its references are quadsto_sitl.reference segments,
 planned to each goal with the limits of PX4's MPC_* parameters and re-planned from the current
-reference state, so position, velocity and acceleration stay continuous across goal changes.
+reference state, so position, velocity and acceleration stay continuous across goal changes
+(a path of two segments, brake then go, when one cannot keep within the limits; `step`
+switches the controller to the next at its start). Engaging (from Idle, an attitude or
+actuator setpoint) starts a fresh OffboardCore (observer and filters reset) and plans from the
+measured state, brought within the limits at their accelerations.
 
 `Onboard` joins the flight-mode machine (vehicle.modes) to the autopilot and the core: it turns
 the machine's Decisions into arming, goals and STATUSTEXTs. No sockets here.
@@ -43,7 +47,8 @@ class Autopilot:
         self.config = config
         self.period_s = core.cfg.control_ms / 1000.0
         self.oc: OffboardCore | None = None
-        self.segment = None
+        self.path = None          # the reference.Path flown (its goal at its end)
+        self.segment = None       # the path's segment the controller tracks now
         self.goal = None
         self.start_ms = 0
 
@@ -61,7 +66,7 @@ class Autopilot:
         return (tel.time_boot_ms - self.start_ms) * 1e-3
 
     def disengage(self) -> None:
-        self.oc, self.segment, self.goal = None, None, None
+        self.oc, self.path, self.segment, self.goal = None, None, None, None
 
     def fly(self, goal, tel: Telemetry) -> None:
         """Plan the reference to `goal` from the state at this step (engaging if needed)."""
@@ -79,28 +84,33 @@ class Autopilot:
         if isinstance(goal, GoTo):
             target = [math.nan if math.isnan(goal.yaw_ned) else -goal.yaw_ned,
                       *_paper(goal.position_ned)]
-            seg = plan(t0, self.limits(goal.speed_mps), previous=self.segment, start=start,
-                       position=target)
+            path = plan(t0, self.limits(goal.speed_mps), previous=self.path, start=start,
+                        position=target)
         else:
             v = _paper(goal.velocity_ned)
-            seg = plan(t0, self.limits(), previous=self.segment, start=start,
-                       velocity=[-goal.yaw_rate, *v])
-        self.segment, self.goal = seg, goal
-        self.oc.set_trajectory(seg)
+            path = plan(t0, self.limits(), previous=self.path, start=start,
+                        velocity=[-goal.yaw_rate, *v])
+        self.path, self.goal = path, goal
+        self.segment = path.at(t0)
+        self.oc.set_trajectory(self.segment)
 
     def step(self, tel: Telemetry) -> np.ndarray | None:
         """The wrench [thrust_n, tau_roll, tau_pitch, tau_yaw] (FLU) for this step, or None."""
+        seg = self.path.at(self._t(tel))
+        if seg is not self.segment:  # the path's next segment (it starts in the last's state)
+            self.segment = seg
+            self.oc.set_trajectory(seg)
         if self.oc.process(tel.time_boot_ms, tel.attitude, tel.local_ned) is None:
             return None
         return self.oc.ctrl.wrench
 
     def reached(self, tel: Telemetry, radius_m: float) -> bool:
         """The reference has arrived; for a position goal the vehicle is within radius_m too."""
-        if self.segment is None or self._t(tel) < self.segment.end_s:
+        if self.path is None or self._t(tel) < self.path.end_s:
             return False
         if not isinstance(self.goal, GoTo):
             return True
-        g = self.segment.goal()
+        g = self.path.goal()
         return float(np.linalg.norm(_paper(tel.local_ned[0:3]) - g[1:4])) <= radius_m
 
 
