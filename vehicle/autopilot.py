@@ -22,7 +22,8 @@ import math
 import numpy as np
 
 from quadsto_sitl import frames
-from quadsto_sitl.cascade import CascadeConfig
+from quadsto_sitl.cascade import ST, CascadeConfig
+from quadsto_sitl.compensation import OB
 from quadsto_sitl.offboard_core import OffboardCore
 from quadsto_sitl.params import Airframe
 from quadsto_sitl.reference import Limits, hold, plan
@@ -51,6 +52,7 @@ class Autopilot:
         self.segment = None       # the path's segment the controller tracks now
         self.goal = None
         self.start_ms = 0
+        self._seed = False  # the observer's velocity estimate still to be set (engaged anew)
 
     @property
     def engaged(self) -> bool:
@@ -76,6 +78,7 @@ class Autopilot:
                                    self.vcore.scales(),
                                    duration_s=math.inf, period_s=self.period_s)
             self.oc.start()
+            self._seed = True
             self.start_ms = tel.time_boot_ms
             _, _, psi = frames.euler_paper_from_ned(*tel.attitude[0:3])
             pos, vel = _paper(tel.local_ned[0:3]), _paper(tel.local_ned[3:6])
@@ -102,7 +105,22 @@ class Autopilot:
             self.oc.set_trajectory(seg)
         if self.oc.process(tel.time_boot_ms, tel.attitude, tel.local_ned) is None:
             return None
+        if self._seed:
+            self._seed_velocity()
         return self.oc.ctrl.wrench
+
+    def _seed_velocity(self) -> None:
+        """After the first step of a fresh OffboardCore: its STO started at a zero velocity
+        estimate (cascade.start_observers), right from rest but not when the autopilot takes
+        over a moving vehicle (after attitude or actuator setpoints): the law then sees the
+        reference's speed as an error and speeds up (+0.9 m/s entering at 4.9 m/s). The
+        measured rates (paper frame, as the core took them) start the estimate instead."""
+        self._seed = False
+        v = self.oc.vmeas
+        if np.all(np.isfinite(v)):
+            ob = self.oc.ctrl.state[ST.obs:ST.obs + OB.size]
+            ob[OB.z2h:OB.z2h + 6] = v
+            ob[OB.z2e:OB.z2e + 6] = v
 
     def reached(self, tel: Telemetry, radius_m: float) -> bool:
         """The reference has arrived; for a position goal the vehicle is within radius_m too."""

@@ -146,6 +146,9 @@ def _actuator(v: Vehicle, link: Link, msg) -> Result:
     if lockstep and msg.time_usec != core.time_us:
         c.note("setpoint_stale", f"time_usec {msg.time_usec} while waiting for {core.time_us}")
         return Result()
+    if not all(math.isfinite(x) for x in msg.controls):  # rejected whole, before it decides
+        c.note("setpoint_nonfinite", f"rejected whole: {list(msg.controls)}")  # anything:
+        return Result(advance=lockstep)  # no mode switch (a lockstep tick), no stream noted
     obey, texts = v.onboard.actuator_setpoint()
     out = Result(advance=lockstep)
     if texts:
