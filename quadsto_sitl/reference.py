@@ -28,6 +28,7 @@ from .trajectories import N_SEGMENT_P, SEGMENT, reference
 N_SAMPLES = 64
 MIN_DURATION_S = 0.2
 MAX_TRIES = 90  # 1.1 ** 90 ~ 5000: any start state within reason fits
+SETTLE_TRIES = 10  # 0.2 s / 2^9: the start acceleration's overshoot then is ~0
 TOL = 1e-6      # relative excess _violation lets through (float rounding at a bound)
 
 
@@ -186,26 +187,40 @@ def _fit(p0, v0, a0, goal, v1, T: float, b: tuple, t_max: float = math.inf):
     return None
 
 
-def _fit_velocity(p0, v0, a0, v1, lim: Limits):
-    """(coefficients, T) from (p0, v0, a0) to the rates v1 (within lim): always an answer.
-    The bounds are the limits raised to the start state; should no duration keep within them
-    (an acceleration at the start pointing outwards), the least exceeding one is taken: a
-    velocity change must end, it cannot be refused."""
+def _rates_segment(t0_s: float, p0, v0, a0, v1, T: float) -> Segment:
+    c = _quintic(p0, v0, a0, p0 + 0.5 * (v0 + v1) * T + a0 * T * T / 12.0, v1, T)
+    return Segment(float(t0_s), float(T), tuple(map(tuple, c)), tuple(float(x) for x in v1))
+
+
+def _velocity_path(t0_s: float, p0, v0, a0, v1, lim: Limits) -> list[Segment]:
+    """Segments from (p0, v0, a0) at t0 to the rates v1 (within lim), within the limits raised
+    to the start state: always an answer (a velocity change cannot be refused).
+
+    One quintic from a start that still accelerates can overshoot: the duration the slowest
+    channel needs lets another channel's start acceleration run on (moving down at 0.5 m/s
+    and speeding up, then a horizontal goal: the descent passed 1.5 m/s). Then the start
+    acceleration is first brought to zero over the shortest of 0.2 s, 0.1 s, ... that keeps
+    within the bounds (the rates move on by a0 tau / 2), and the rates change from there: a
+    change from zero acceleration is a smooth step between the two rates, within them."""
     dv = np.abs(v1 - v0)
     T = max(1.875 * math.hypot(dv[1], dv[2]) / lim.horizontal_mps2,
             1.875 * dv[3] / lim.vertical_mps2, MIN_DURATION_S)
     b = _bounds(lim, v0, a0)
     fit = _fit(p0, v0, a0, None, v1, T, b)
     if fit is not None:
-        return fit
-    best = None
-    for k in range(MAX_TRIES):
-        Tk = T * 1.1 ** k
-        c = _quintic(p0, v0, a0, p0 + 0.5 * (v0 + v1) * Tk + a0 * Tk * Tk / 12.0, v1, Tk)
-        worst = _violation(c, Tk, b)
-        if best is None or worst < best[0]:
-            best = (worst, c, Tk)
-    return best[1], best[2]
+        return [_segment(t0_s, fit, v1)]
+    tau = MIN_DURATION_S
+    for _ in range(SETTLE_TRIES):
+        settle = _rates_segment(t0_s, p0, v0, a0, v0 + 0.5 * a0 * tau, tau)
+        if _violation(np.asarray(settle.coeffs), tau, b) <= TOL:
+            break
+        tau *= 0.5
+    r, dr, _ = settle.evaluate(settle.end_s)
+    p1, vm, zero = r[2:6].copy(), dr[2:6].copy(), np.zeros(4)
+    fit = _fit(p1, vm, zero, None, v1, T, _bounds(lim, vm, zero))
+    rest = _segment(settle.end_s, fit, v1) if fit is not None else \
+        _rates_segment(settle.end_s, p1, vm, zero, v1, T)  # (a smooth step: never reached)
+    return [settle, rest]
 
 
 def _start_state(previous, t0_s: float, start) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -282,16 +297,16 @@ def plan(t0_s: float, limits: Limits, *, previous=None, start=None, position=Non
     p0, v0, a0 = _start_state(previous, t0_s, start)
     if velocity is not None:
         v1 = clamp_rates(limits, velocity)
-        return Path((_segment(t0_s, _fit_velocity(p0, v0, a0, v1, limits), v1),))
+        return Path(tuple(_velocity_path(t0_s, p0, v0, a0, v1, limits)))
     goal = np.where(np.isnan(np.asarray(position, dtype=np.float64)), p0, position)
     goal[0] = p0[0] + math.remainder(goal[0] - p0[0], 2 * math.pi)
     if not (np.any(v0) or np.any(a0)):
         return Path((_go_from_rest(t0_s, p0, goal, limits),))
     zero = np.zeros(4)
-    brake = _segment(t0_s, _fit_velocity(p0, v0, a0, zero, limits), zero)
-    go = _go_from_rest(brake.end_s, brake.goal(), goal, limits)
+    brake = _velocity_path(t0_s, p0, v0, a0, zero, limits)
+    go = _go_from_rest(brake[-1].end_s, brake[-1].goal(), goal, limits)
     direct = _fit(p0, v0, a0, goal, zero, _rest_duration(p0, goal, limits), _bounds(limits),
                   go.end_s - t0_s)
     if direct is not None:
         return Path((_segment(t0_s, direct, zero),))
-    return Path((brake, go))
+    return Path((*brake, go))

@@ -131,3 +131,25 @@ def test_runner_merges_the_flight_tables(proc):
 def test_handlers_do_not_import_the_runner():
     code = "import sys, vehicle.handlers; assert 'vehicle.runner' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_nonfinite_actuator_setpoint_in_offboard_on_position_decides_nothing(proc):
+    """Rejected whole before the mode machine sees it (issue 20 #3): it used to switch an
+    OFFBOARD position flight to actuator setpoints, which then held nothing valid (the vehicle
+    fell until the loss timer). It still ticks lockstep and is counted."""
+    from vehicle.modes import GoTo
+    proc.core.arm()
+    m = proc.onboard.modes
+    goal = GoTo((0.0, 0.0, -3.0))
+    m.offboard_setpoint(proc.onboard.sample(), "local", goal)
+    proc.onboard.apply(m.set_mode(m.mode.OFFBOARD, proc.onboard.sample()))
+    assert m.goal == goal and proc.onboard.autopilot.engaged
+    setpoint_s = m.setpoint_s
+    for bad in ([math.nan, 0, 0, 0.5], [0, math.inf, 0, 0.5], [0, 0, 0, 0.5, 0, 0, 0, math.nan]):
+        controls = bad + [0.0] * (8 - len(bad))
+        out = _handle(proc, proc.offboard, mavlink.MAVLink_set_actuator_control_target_message(
+            proc.core.time_us, 0, 1, 1, controls))
+        assert out.advance and not out.statustexts
+    assert m.goal == goal and m.mode is m.mode.OFFBOARD and proc.onboard.autopilot.engaged
+    assert m.setpoint_s == setpoint_s and not proc.core.external  # no stream noted, no control
+    assert proc.counters.counts["setpoint_nonfinite"] == 3
