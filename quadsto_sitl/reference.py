@@ -8,11 +8,17 @@ are continuous across re-planning as long as each segment starts from the previo
 state at the switch time (`plan` does that when given `previous`). Roll and pitch references
 are zero: in cascade mode they come from the position loop.
 
-`plan` picks the shortest duration (in steps of 10 %) for which the whole segment respects the
-`Limits` (horizontal speed and acceleration as vector norms, climb and descent speeds, vertical
-acceleration, yaw rate), checked on 64 samples. The compiled evaluation is
-trajectories.reference (kind SEGMENT), so the offboard daemon, the vehicle's onboard autopilot
-and the offline engine evaluate one definition.
+`plan` returns a `Path`: one segment, or a few flown one after the other, each starting in
+the state the previous one ends in. Each picks the shortest duration (in steps of 10 %) for
+which it respects the `Limits` (horizontal speed and acceleration as vector norms, climb and
+descent speeds, vertical acceleration, yaw rate), checked on 64 samples; a start beyond the
+limits (a measured state after attitude or actuator setpoints) is held to its own speeds and
+accelerations and brought back within. When one quintic cannot do it (moving away from a
+position goal; still accelerating at the switch) the path brakes first (to rest, or to zero
+acceleration), then goes; a duration is never taken that breaks the limits (it used to be, after
+the tries ran out: the issue 20 flyaway). The compiled evaluation is trajectories.reference
+(kind SEGMENT), so the offboard daemon, the vehicle's onboard autopilot and the offline engine
+evaluate one definition; the vehicle's autopilot is the only user of `plan`.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ from .trajectories import N_SEGMENT_P, SEGMENT, reference
 
 N_SAMPLES = 64
 MIN_DURATION_S = 0.2
-MAX_TRIES = 90  # 1.1 ** 90 ~ 5000: any start state within reason fits
+MAX_TRIES = 90  # 1.1 ** 90 ~ 5000: from rest or a settled start, any goal fits
 SETTLE_TRIES = 10  # 0.2 s / 2^9: the start acceleration's overshoot then is ~0
 TOL = 1e-6      # relative excess _violation lets through (float rounding at a bound)
 

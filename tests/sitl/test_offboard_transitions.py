@@ -101,7 +101,6 @@ class Flight:
     def __init__(self, pilot: Pilot) -> None:
         self.p = pilot
         self.valid: Leg | None = None  # the last valid setpoint (what must converge)
-        self.log: list[str] = []
 
     def fly(self, leg: Leg, max_s: float, fixed_s: float | None = None) -> list[State]:
         """Stream `leg` (20 Hz) until its target (the last valid one for an ignored kind) is
@@ -131,7 +130,6 @@ class Flight:
             pytest.fail(f"{leg} (target {target}): not reached in {max_s} s: {states[-1]}")
         if target.kind in ("position", "velocity"):
             _within_limits(leg, states)
-        self.log.append(f"{leg.kind} {leg.value}: {states[-1].t_s - start.t_s:.2f} s")
         return states
 
 
@@ -167,6 +165,8 @@ def test_velocity_then_position_converges_and_every_kind_pair_converges_within_l
             s = p.step()
             if abs(s.position[2] + 2.5) < 0.05 and abs(s.velocity[2]) < 0.05:
                 break
+        else:
+            pytest.fail(f"takeoff to 2.5 m not done in 10 s: {s}")
         hover = Leg("position", (0.0, 0.0, -2.5))
         for _ in range(2):
             p.step(_message(hover))
