@@ -13,6 +13,9 @@ SIGKILL), waits for the effect as a state, then `resume()` forwards the last set
 the flight goes on. Wall time never decides where in the flight the act lands: that is what a
 test racing a lockstep flight (at ~10x real time) against wall-clock waits got wrong.
 
+`gated_flight(vehicle_args, daemon_args, pause_at_ms)`: gcs_tools.sitl.daemon_and_vehicle with
+the gate between them, the pause set before the vehicle starts (so nothing flies past it).
+
 `wait_to_controller(kind, cond)`: a message the vehicle sends the controller through the gate
 from the call on (e.g. an armed HEARTBEAT: the controller has been told, in order, before what
 the test sends next). The bytes that pass are never changed; a flight through the gate is the
@@ -25,9 +28,12 @@ from __future__ import annotations
 import socket
 import threading
 from collections import deque
+from contextlib import contextmanager
 
 from quadsto_sitl.mavwire.dialect import MsgId, mavlink
 from quadsto_sitl.mavwire.parser import new_parser, parse_datagram
+from quadsto_sitl.offboard_launch import launch_offboard
+from vehicle.launch import Peer, launch_vehicle
 
 _SETPOINT = mavlink.MAVLink_set_actuator_control_target_message.id
 _STEP_FIRST = MsgId.ATTITUDE  # the vehicle's per-step datagram starts with it: never parsed
@@ -191,3 +197,23 @@ class LockstepGate:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+
+
+@contextmanager
+def gated_flight(vehicle_args=(), daemon_args=(), pause_at_ms: int | None = None,
+                 gcs: Peer | None = None):
+    """Yield (daemon, vehicle, gate, gcs_peer): the daemon (--json) on a port it chose, a gate
+    to it holding the flight at `pause_at_ms` (None: not yet), a vehicle sending its offboard
+    link to the gate and its GCS link to `gcs` (default: a new Peer). Everything is stopped by
+    PID / closed on the way out."""
+    peer = Peer() if gcs is None else gcs
+    try:
+        with launch_offboard("--json", *daemon_args) as d, LockstepGate(d.port) as gate:
+            if pause_at_ms is not None:
+                gate.pause_at(pause_at_ms)
+            with launch_vehicle(*vehicle_args, gcs_target=peer.port,
+                                offboard_target=gate.port) as v:
+                yield d, v, gate, peer
+    finally:
+        if gcs is None:
+            peer.close()
