@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from gcs_tools.lockstep_gate import LockstepGate
 from gcs_tools.udp_proxy import UdpProxy
 from quadsto_sitl.cascade import CascadeConfig
 from quadsto_sitl.offboard_launch import launch_offboard
@@ -107,18 +108,22 @@ def test_vehicle_killed_and_restarted_daemon_notices_and_follows_the_new_stream(
     """
     args = (*VEHICLE_1KHZ, "--sensors", "partial")
     with Peer() as gcs, launch_offboard("--json", "--duration-s", "8") as d:
-        v1 = launch_vehicle(*args, gcs_target=gcs.port, offboard_target=d.port)
-        try:
-            wait_until(lambda: _flying(d), 60, "daemon never armed")
-            # flown well past RESTART_BACK_MS (1 s) of simulated time, however slow the
-            # machine: the new clock at 0 is then a restart, not a reordering
-            assert gcs.recv("LOCAL_POSITION_NED", 60.0, lambda m: m.time_boot_ms > 2500) \
-                is not None, "the first vehicle never flew 2.5 s"
-            os.kill(v1.pid, signal.SIGKILL)
-            v1.proc.wait(10)
-        finally:
-            v1.stop()
-        time.sleep(1.0)  # > the daemon's telemetry timeout (0.5 s): a gap
+        with LockstepGate(d.port) as gate:
+            # killed in the flight paused at 2.5 s of simulated time, well past RESTART_BACK_MS
+            # (1 s): the new clock at 0 is then a restart, not a reordering; and the 8 s
+            # trajectory cannot end first, however slow the machine
+            gate.pause_at(2500)
+            v1 = launch_vehicle(*args, gcs_target=gcs.port, offboard_target=gate.port)
+            try:
+                assert gate.wait_paused(60) == 2500, "the first vehicle never flew 2.5 s"
+                wait_until(lambda: _flying(d), 30, "daemon never armed")
+                os.kill(v1.pid, signal.SIGKILL)
+                v1.proc.wait(10)
+            finally:
+                v1.stop()
+        # The flight is over (its vehicle dead): 1 s of wall time is a gap to the daemon, whose
+        # telemetry timeout (0.5 s) is wall time; a slower machine only makes it longer.
+        time.sleep(1.0)
         gcs.drain()  # what the first vehicle sent: from here on, the new one only
         with launch_vehicle(*args, gcs_target=gcs.port, offboard_target=d.port) as v2:
             wait_until(lambda: "telemetry back after" in d.stderr(), 30, "gap never noticed")

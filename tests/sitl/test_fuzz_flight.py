@@ -21,7 +21,8 @@ from quadsto_sitl.params import load_airframe
 from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import helix
 
-from gcs_tools.sitl import VEHICLE_1KHZ, daemon_and_vehicle, wait_until
+from gcs_tools.lockstep_gate import gated_flight
+from gcs_tools.sitl import VEHICLE_1KHZ, wait_until
 
 pytestmark = pytest.mark.sitl
 AF = load_airframe()
@@ -35,8 +36,11 @@ def _fuzz_flight(signed: bool) -> tuple[dict, dict, dict]:
     key = ("--signing-key", KEY) if signed else ()
     # Unsigned: hostile commands go to other systems (2..201, never 1 nor broadcast 0).
     vehicle_target = 1 if signed else 2
-    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial", *key),
-              ("--duration-s", f"{DURATION_S:g}", *key)) as (d, v, _gcs):
+    # The gate holds the flight 1 s before its end until the blast is over: the fuzz runs
+    # through the flight's steps, and the flight cannot end first, however the machine runs.
+    with gated_flight((*VEHICLE_1KHZ, "--sensors", "partial", *key),
+                      ("--duration-s", f"{DURATION_S:g}", *key),
+                      int((DURATION_S - 1.0) * 1000)) as (d, v, gate, _gcs):
         wait_until(lambda: any("armed: flying" in x for x in d.err_lines), 60, "never armed")
         daemon = ("127.0.0.1", d.port)
         jobs = [(v.offboard_addr, 11, vehicle_target), (v.gcs_addr, 12, vehicle_target),
@@ -53,9 +57,10 @@ def _fuzz_flight(signed: bool) -> tuple[dict, dict, dict]:
         for t in threads:
             t.join(60)
         alive_after_blast = d.returncode is None and v.alive()
+        gate.resume()  # (paused or not yet: the rest of the flight is free)
         doc = d.wait_json(180)
         stats = v.stop()
-    assert alive_after_blast, "the flight ended before the fuzz did: lengthen DURATION_S"
+    assert alive_after_blast, "a process died during the fuzz"
     totals = {"vehicle": sum(sum(sent[i].values()) for i in (0, 1)),
               "daemon": sum(sum(sent[i].values()) for i in (2, 3))}
     return doc, stats, totals

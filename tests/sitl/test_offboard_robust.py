@@ -14,7 +14,8 @@ from quadsto_sitl.sitl_mirror import MirrorSetup, run_mirror
 from quadsto_sitl.trajectories import helix
 from vehicle.launch import Peer, setpoint_message
 
-from gcs_tools.sitl import VEHICLE_1KHZ, daemon_and_vehicle, fly_daemon, wait_until
+from gcs_tools.lockstep_gate import gated_flight
+from gcs_tools.sitl import VEHICLE_1KHZ, fly_daemon, wait_until
 from gcs_tools.udp_proxy import UdpProxy
 from vehicle.launch import launch_vehicle
 
@@ -22,6 +23,8 @@ pytestmark = [pytest.mark.sitl]
 
 KEY = "5a" * 32
 AF = load_airframe()
+VEHICLE = (*VEHICLE_1KHZ, "--sensors", "partial")
+PAUSE_MS = 2000  # where the lockstep tests act on their flight (gcs_tools.lockstep_gate)
 
 
 def _armed(d):
@@ -29,23 +32,26 @@ def _armed(d):
 
 
 def test_telemetry_gap_stops_the_stream_and_it_resynchronises():
-    # 30 s of trajectory: lockstep runs ~15-20x real time with both lanes, and a 6 s flight
-    # ended before the vehicle was stopped
-    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "30")) as (d, v, _):
-        wait_until(lambda: _armed(d), 60, "daemon never armed")
-        time.sleep(0.1)
-        os.kill(v.pid, signal.SIGSTOP)  # no telemetry for 1 s of wall time
+    # The vehicle is stopped (SIGSTOP) in the flight paused at PAUSE_MS of simulated time: the
+    # gap lands there however fast lockstep runs, and the flight goes on once the daemon has
+    # resynchronised.
+    with gated_flight(VEHICLE, ("--duration-s", "4"), PAUSE_MS) as (d, v, gate, _):
+        assert gate.wait_paused(60) == PAUSE_MS
+        wait_until(lambda: _armed(d), 30, "daemon never armed")
+        os.kill(v.pid, signal.SIGSTOP)  # no telemetry, not even the re-sent step
         try:
-            time.sleep(1.0)
+            time.sleep(1.0)  # of wall time: > the daemon's telemetry timeout (0.5 s, wall)
         finally:
             os.kill(v.pid, signal.SIGCONT)
+        wait_until(lambda: "telemetry back after" in d.stderr(), 30, "gap never noticed")
+        gate.resume()
         doc = d.wait_json(120)
     assert d.returncode == 0
     assert doc["telemetry_gaps"] == 1 and "telemetry back after" in d.stderr()
     # Every setpoint answered a sample: nothing was sent into the gap.
     assert doc["setpoints_sent"] == doc["telemetry_received"]
     # Lockstep: simulated time waited too, so the flight is unharmed (it equals the mirror).
-    m = run_mirror(AF, helix(), CascadeConfig(), 30.0, MirrorSetup(start_ms=doc["start_ms"]))
+    m = run_mirror(AF, helix(), CascadeConfig(), 4.0, MirrorSetup(start_ms=doc["start_ms"]))
     assert doc["iae"] == m["iae"]
 
 
@@ -61,13 +67,16 @@ def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises(
             wait_until(lambda: _armed(d), 60, "daemon never armed")
             time.sleep(1.5)
             relay.cut.set()
-            time.sleep(1.5)
+            t_cut = time.monotonic()
+            time.sleep(1.5)  # at least; a loaded machine wakes the test later
             relay.cut.clear()
+            cut_s = time.monotonic() - t_cut  # what was cut, not what was asked
             doc = d.wait_json(60)
             stats = v.stop()
     assert relay.stats.dropped_cut > 300
     assert doc["telemetry_gaps"] == 1 and doc["resyncs"] == 1
-    assert 300 <= doc["telemetry_lost"] <= 420  # ~1.5 s of 4 ms samples
+    # the 4 ms samples of the cut (the margins of ~1.5 s's 300..420 around the cut measured)
+    assert cut_s / 0.004 - 75 <= doc["telemetry_lost"] <= cut_s / 0.004 + 45, cut_s
     assert doc["setpoints_sent"] == doc["telemetry_received"]  # nothing sent into the gap
     assert stats["failsafe"] == "land" or not stats["armed"]  # the vehicle's failsafe acted
     assert doc["vehicle_failsafe_seen"] and doc["vehicle_failsafe_in_flight"]
@@ -76,9 +85,10 @@ def test_real_time_link_cut_triggers_vehicle_failsafe_and_daemon_resynchronises(
 
 
 def test_garbage_and_foreign_traffic_are_counted_and_harmless():
-    # 30 s of trajectory, so that the 0.2 s of intruding traffic falls inside the flight
-    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "30")) as (d, v, _):
-        wait_until(lambda: _armed(d), 60, "daemon never armed")
+    # The intruding traffic comes while the flight stands at PAUSE_MS: the daemon reads its
+    # socket in order, so all of it is handled inside the flight, before the steps after it.
+    with gated_flight(VEHICLE, ("--duration-s", "4"), PAUSE_MS) as (d, v, gate, _):
+        assert gate.wait_paused(60) == PAUSE_MS
         with Peer(sysid=7, compid=1) as intruder:
             addr = ("127.0.0.1", d.port)
             for i in range(20):
@@ -86,27 +96,27 @@ def test_garbage_and_foreign_traffic_are_counted_and_harmless():
                 intruder.send_raw(addr, b"\xfd\x09\x00\x00\x00\x01\x01\x1e\x00\x00" + b"\x00" * 11)
                 intruder.send_to(addr, setpoint_message(0, (1, 1, 1, 1), target_system=1))
                 intruder.send_to(addr, intruder.mav.attitude_encode(123, float("nan"), 0, 0, 0, 0, 0))
-                time.sleep(0.01)
+        gate.resume()
         doc = d.wait_json(120)
     assert doc["bad_packets"] >= 20
     assert doc["foreign_messages"] >= 40
     assert doc["telemetry_rejected"] == 0  # the NaN ATTITUDE came from system 7: never used
-    m = run_mirror(AF, helix(), CascadeConfig(), 30.0, MirrorSetup(start_ms=doc["start_ms"]))
+    m = run_mirror(AF, helix(), CascadeConfig(), 4.0, MirrorSetup(start_ms=doc["start_ms"]))
     assert doc["iae"] == m["iae"] and doc["ise"] == m["ise"]
 
 
 @pytest.mark.parametrize("sig, disarm", [(signal.SIGTERM, True), (signal.SIGINT, False)])
 def test_signals_end_cleanly(sig, disarm):
+    # The signal comes while the flight stands at PAUSE_MS of its 60 s: mid-flight, always.
     extra = ("--disarm-at-exit",) if disarm else ()
-    with daemon_and_vehicle((*VEHICLE_1KHZ, "--sensors", "partial"), ("--duration-s", "60", *extra)) as (d, v, _):
-        wait_until(lambda: _armed(d), 60, "daemon never armed")
-        time.sleep(0.3)  # mid-flight: the 60 s trajectory takes ~2-4 s of wall time now
+    with gated_flight(VEHICLE, ("--duration-s", "60", *extra), PAUSE_MS) as (d, v, gate, _):
+        assert gate.wait_paused(60) == PAUSE_MS
         d.signal(sig)
-        doc = d.wait_json(30)
+        doc = d.wait_json(30)  # the disarm (a command, not a setpoint) passes the gate
         stats = v.stop()
     assert d.returncode == 0
     assert doc["stopped_by"] == signal.Signals(sig).name
-    assert 0 < doc["steps"] < 60000 and doc["setpoints_sent"] > 0
+    assert doc["steps"] == PAUSE_MS - doc["start_ms"] + 1 and doc["setpoints_sent"] > 0
     assert stats["armed"] is (not disarm)
 
 
