@@ -220,6 +220,24 @@ class Peer:
             out += [m for m in self._poll(left) if types is None or m.get_type() in types]
         return out
 
+    def collect_sim(self, types, from_ms: int, to_ms: int, timeout_s: float = 30.0) -> list:
+        """Every message of `types` (ones with time_boot_ms) stamped in [from_ms, to_ms) of
+        simulated time, read in arrival order up to the first stamped to_ms or later: a window
+        of the flight, not of the wall clock (a loaded machine only takes longer). TimeoutError
+        if the flight does not get to to_ms within timeout_s (a bound, not a decision)."""
+        if isinstance(types, str):
+            types = (types,)
+        out = []
+        end = time.monotonic() + timeout_s
+        while (left := end - time.monotonic()) > 0:
+            for m in self._poll(left):
+                if m.get_type() in types:
+                    if m.time_boot_ms >= to_ms:
+                        return out
+                    if m.time_boot_ms >= from_ms:
+                        out.append(m)
+        raise TimeoutError(f"no {'/'.join(types)} stamped {to_ms} ms within {timeout_s:g} s")
+
     def drain(self) -> int:
         """Discard every datagram already waiting; returns how many."""
         n = 0

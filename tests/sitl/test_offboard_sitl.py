@@ -6,7 +6,6 @@ Each flight is the paper's 15 s helix from rest on the ground; the figures are p
 import csv
 import math
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -56,10 +55,12 @@ def sto_flight(tmp_path_factory):
                        f"127.0.0.1:{est.port}")) as (d, v, _):
                 doc = d.wait_json(180)
                 stats = v.stop()
-            time.sleep(0.5)
         finally:
             done.set()
             reader.join(5.0)
+        # the daemon has exited: what it sent is in the socket buffer, read it to the end
+        while rest := est.collect(0.05, "DEBUG_FLOAT_ARRAY"):
+            msgs.extend(rest)
     return doc, stats, log, msgs
 
 

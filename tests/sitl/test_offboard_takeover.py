@@ -6,7 +6,6 @@ to where it took over, and when it exits the vehicle holds (COM_OBL_RC_ACT) inst
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 
@@ -66,8 +65,9 @@ def test_ground_station_takeoff_then_daemon_takes_over_then_vehicle_holds():
         assert _cmd(gcs, v, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
         assert _cmd(gcs, v, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN).result == 0
         assert gcs.recv("STATUSTEXT", 30, cond=lambda m: m.text == "Takeoff complete")
-        time.sleep(0.5)
-        start = gcs.recv("LOCAL_POSITION_NED", 3.0)
+        done_ms = gcs.recv("LOCAL_POSITION_NED", 3.0).time_boot_ms
+        # 0.5 s of simulated time later: settled
+        start = gcs.recv("LOCAL_POSITION_NED", 10.0, cond=lambda m: m.time_boot_ms >= done_ms + 500)
         assert start.z == pytest.approx(-2.5, abs=0.1)  # MIS_TAKEOFF_ALT
         with launch_offboard("--json", "--trajectory", "hover", "--duration-s", "7",
                              "--connect", f"udpin:127.0.0.1:{port}") as d:
@@ -77,14 +77,15 @@ def test_ground_station_takeoff_then_daemon_takes_over_then_vehicle_holds():
             code = d.returncode
         assert code == 0 and doc.get("error") is None, d.stderr()[-2000:]
         assert "took over in OFFBOARD" in d.stderr()
-        gcs.drain()
+        # read on in arrival order (no drain: on a loaded machine the failsafe may already
+        # have come), the settled hold as a window of simulated time, not of the wall clock
         st = gcs.recv("STATUSTEXT", 10, cond=lambda m: m.text.startswith("Failsafe: no set"))
         assert st is not None and "holding" in st.text  # COM_OBL_RC_ACT 5 (the text is chunked)
         assert gcs.recv("HEARTBEAT", 5, cond=lambda m: m.custom_mode == HOLD) is not None
-        time.sleep(2.0)
-        gcs.drain()
-        after = gcs.collect(1.0, "LOCAL_POSITION_NED")
+        t_hold = gcs.recv("LOCAL_POSITION_NED", 5).time_boot_ms
+        after = gcs.collect_sim("LOCAL_POSITION_NED", t_hold + 2000, t_hold + 3000)
         stats = v.stop()
+    assert len(after) >= 10  # GCS-rate samples of that second
     # The hover trajectory is 1 m above its centre, the centre where the daemon took over.
     assert doc["position_rms_m"] < 0.1  # over t in [5, 7] s of the trajectory
     assert all(m.z == pytest.approx(start.z - 1.0, abs=0.15) for m in after)  # held, not dropped

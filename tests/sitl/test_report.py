@@ -333,10 +333,16 @@ def test_a_real_vehicle_flown_by_its_own_autopilot_has_no_controller_setpoints(
                  timeout_s=20.0)
     rec.send(m2.MAVLink_command_long_message(v.sysid, 1, m2.MAV_CMD_NAV_TAKEOFF, 0,
                                              0, 0, 0, math.nan, math.nan, math.nan, 2.0))
-    assert rec.wait_for("ACTUATOR_CONTROL_TARGET", lambda m: m.controls[3] > 0,
-                        timeout_s=20.0) is not None
+    thrust = rec.wait_for("ACTUATOR_CONTROL_TARGET", lambda m: m.controls[3] > 0,
+                          timeout_s=20.0)
+    assert thrust is not None
     rec.wait_for("HEARTBEAT", lambda m: (m.custom_mode >> 16) & 0xFF == 4, timeout_s=5.0)
-    time.sleep(1.5)  # a HEARTBEAT after the first thrust
+    # a HEARTBEAT after the first thrust (in the recorder's arrival order), however late
+    first = next(i for i, m in enumerate(rec.messages) if m is thrust)
+    deadline = time.monotonic() + 10.0
+    while not any(m.get_type() == "HEARTBEAT" for m in rec.messages[first:]) and \
+            time.monotonic() < deadline:
+        time.sleep(0.05)
     path = rec.tlog.path
     v.stop()
     fl = load_flight(path)

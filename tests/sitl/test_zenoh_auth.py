@@ -74,7 +74,11 @@ def test_usrpwd_and_acl_let_only_the_operator_put(tmp_path):
         after = _active(operator)
         assert after["stats"]["received"] == 1
         assert after["active"]["disturbances"][0]["amplitude"] == 0.3
-        time.sleep(0.5)
+        logged = ("Invalid password", "Expected extension", "Username(viewer)",
+                  "unauthorized to Put (ingress)")
+        deadline = time.monotonic() + 10  # the vehicle's log lines, however late they come
+        while not all(t in v.stderr() for t in logged) and time.monotonic() < deadline:
+            time.sleep(0.05)
         err = v.stderr()
     assert "Invalid password" in err  # the wrong password, in the vehicle's log
     assert "Expected extension" in err  # the peer with no credentials

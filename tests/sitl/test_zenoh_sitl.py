@@ -208,13 +208,19 @@ def test_live_force_lifts_the_vehicle_and_statustext_reports_documents():
         reply = json.loads(shown.stdout)
         assert reply["active"]["id"] == "lift" and reply["sim_time_s"] > applied_s
         assert reply["stats"]["rejected"] == 1 and reply["stats"]["applied"] == 1
-        time.sleep(0.5)
-        for link in (off, gcs_link):
+        def announced(texts) -> bool:
+            return any(t.startswith("Disturbance applied: 1 entries") and "(lift)" in t
+                       for t in texts) and any(
+                t.startswith("Disturbance rejected: disturbances[0] (sinusoid)") and
+                "above the accel bound of 50 rad/s^2" in t for t in texts)
+
+        for link in (off, gcs_link):  # both texts on both links, however late they come
+            deadline = time.monotonic() + 10
+            while not announced(statustexts(link.of("STATUSTEXT"))) and \
+                    time.monotonic() < deadline:
+                time.sleep(0.05)
             texts = statustexts(link.of("STATUSTEXT"))
-            assert any(t.startswith("Disturbance applied: 1 entries") and "(lift)" in t
-                       for t in texts), texts
-            assert any(t.startswith("Disturbance rejected: disturbances[0] (sinusoid)") and
-                       "above the accel bound of 50 rad/s^2" in t for t in texts), texts
+            assert announced(texts), texts
     finally:
         off.stop()
         gcs_link.stop()
