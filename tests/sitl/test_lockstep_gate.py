@@ -41,6 +41,10 @@ def test_paused_flight_stands_at_its_step_and_resumes_unchanged():
                 [m and m.time_boot_ms for m in seen]
             assert d.returncode is None  # nothing ends while the flight stands
             gate.resume()
+            # the rest of the trajectory as a window of simulated time (Peer.collect_sim)
+            rest = gcs.collect_sim("LOCAL_POSITION_NED", PAUSE_MS + 1, 3000)
+            assert all(PAUSE_MS < m.time_boot_ms < 3000 for m in rest)
+            assert [m.time_boot_ms for m in rest] == sorted(m.time_boot_ms for m in rest)
             doc = d.wait_json(120)
             stats = v.stop()
     assert d.returncode == 0 and doc["steps"] == 3000 and stats["failsafe"] is None
@@ -56,3 +60,6 @@ def test_a_pause_never_reached_is_a_timeout_not_a_hang():
         with pytest.raises(TimeoutError, match="did not reach 100 ms within 0.2 s"):
             gate.wait_paused(0.2)
         assert gate.wait_to_controller("HEARTBEAT", timeout_s=0.1) is None
+    with Peer() as gcs:  # no flight: its simulated time never gets anywhere
+        with pytest.raises(TimeoutError, match="no ATTITUDE stamped 50 ms within 0.2 s"):
+            gcs.collect_sim("ATTITUDE", 0, 50, timeout_s=0.2)
