@@ -21,6 +21,13 @@ disturbance=None, on_running=None, ...) -> gcs_tools.sitl.Flight``
 ``zenoh_disturber(vehicle) -> gcs_tools.sitl.Disturber``
     `.send(document) -> event` (accepted / rejected with its reason), `.clear()`, `.show()`.
 
+``paused_flight(pause_at_ms, vehicle_args=(), daemon_args=()) -> (daemon, vehicle, gate, gcs)``
+    A lockstep flight through gcs_tools.lockstep_gate, held at `pause_at_ms` of simulated
+    time: `gate.wait_paused(timeout_s)`, act on the standing flight (a command on `gcs`, a
+    signal), wait for its effect, `gate.resume()`. A lockstep flight runs many times real time:
+    an act timed by wall-clock waits in `sitl_flight`'s `on_running` lands wherever the machine's
+    speed puts it, or after the flight; here it lands at the step asked.
+
 Example::
 
     def test_hover_holds(sitl_flight):
@@ -112,6 +119,21 @@ def zenoh_disturber(_sitl_reaper):
         return d
 
     return open_
+
+
+@pytest.fixture
+def paused_flight(_sitl_reaper):
+    """Factory: a daemon flying a vehicle through a lockstep gate (see the module docstring)."""
+    from contextlib import ExitStack
+
+    from .lockstep_gate import gated_flight
+
+    def start(pause_at_ms: int, vehicle_args=(), daemon_args=()):
+        stack = ExitStack()
+        _sitl_reaper.add(stack.close)
+        return stack.enter_context(gated_flight(vehicle_args, daemon_args, pause_at_ms))
+
+    return start
 
 
 @pytest.fixture

@@ -5,7 +5,8 @@ Real processes on loopback: the vehicle, the offboard daemon (STO + BSMC), Zenoh
   vehicle's tlog by gcs_tools.report;
 * case-3 disturbance over Zenoh: accepted, announced in STATUSTEXT, changes the flight;
   a bad document is rejected with its reason and leaves the active set alone;
-* controller loss in real time: the vehicle enters failsafe, says so and lands.
+* controller loss in real time: the vehicle enters failsafe, says so and lands;
+* paused_flight: an act (SIGINT) at an exact step of a lockstep flight.
 """
 
 from __future__ import annotations
@@ -141,3 +142,21 @@ def test_gcs_relay_lets_a_ground_station_watch_and_talk(tmp_path):
             assert v.gcs.relayed > 2 and v.gcs.wait_for("HEARTBEAT", timeout_s=5)
         finally:
             v.stop()
+
+
+def test_paused_flight_acts_at_the_step_asked(paused_flight):
+    """The plugin's paused_flight: the daemon is stopped (SIGINT) in the lockstep flight held
+    at 1.5 s of simulated time, so it flew exactly the steps up to there, however fast or
+    loaded the machine; the vehicle, left armed, still stands in that step."""
+    import signal
+
+    d, v, gate, gcs = paused_flight(1500, ("--control-ms", "1", "--physics-hz", "4000"),
+                                    ("--duration-s", "30", "--trajectory", "hover"))
+    assert gate.wait_paused(60) == 1500
+    d.signal(signal.SIGINT)
+    doc = d.wait_json(30)
+    assert doc["stopped_by"] == "SIGINT" and doc["steps"] == 1500 - doc["start_ms"] + 1
+    gcs.drain()
+    assert gcs.recv("LOCAL_POSITION_NED", 10).time_boot_ms == 1500
+    stats = v.stop()
+    assert stats["armed"] and stats["steps"] == 1500
