@@ -25,7 +25,7 @@ from quadsto_sitl.cli_vocab import (NoAbbrevParser, add_alias, check_instance, c
                                     vehicle_name_for, zenoh_endpoint_for)
 from quadsto_sitl.disturbances import DisturbanceBounds, DisturbanceError, parse_document
 from quadsto_sitl.errors import OutputError
-from quadsto_sitl.jsonout import dumps
+from quadsto_sitl.jsonout import dumps, sanitize
 from quadsto_sitl.safe_output import write_text
 from vehicle.zenoh_identity import OPEN_NETWORK_HINT, IdentityError
 
@@ -190,6 +190,12 @@ def _payload_for(args) -> tuple[bytes, str | None]:
                         start_s=args.start_s, duration_s=args.duration_s, **values)
     corr = args.id or uuid.uuid4().hex[:12]
     doc = {"version": 1, "id": corr, "disturbances": [entry]}
+    _, nonfinite = sanitize(doc)  # the channel takes finite numbers only: say which one is not
+    if nonfinite:
+        path, word = next(iter(nonfinite.items()))
+        name = {"nan": "NaN", "inf": "Infinity", "-inf": "-Infinity"}[word]
+        raise LocalReject(f"{path}: {name} is not a JSON number (numbers must be finite; "
+                          f"checked here; nothing sent)")
     text = dumps(doc)
     try:
         parse_document(text, _STRUCTURAL)
