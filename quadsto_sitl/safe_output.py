@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -30,7 +31,7 @@ from typing import IO
 from .errors import OutputError
 
 __all__ = ["OutputError", "atomic_dir", "atomic_file", "atomic_path", "check_target",
-           "open_stream", "write_bytes", "write_text"]
+           "open_stream", "remove_stale_temporaries", "write_bytes", "write_text"]
 
 PathLike = str | os.PathLike
 
@@ -151,6 +152,31 @@ def atomic_dir(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)  # ours: created by mkdtemp above, never the target
+
+
+_TMP_RE = re.compile(r"^\.(?P<stem>.*)\.[a-z0-9_]{8}\.tmp(?P<suffix>(\.[^.]*)?)$")
+
+
+def remove_stale_temporaries(folder: PathLike, stem_re: str, suffix: str) -> list[Path]:
+    """Remove, from `folder`, the temporaries a killed writer of ours left for targets named
+    STEM + `suffix` with STEM matching the regular expression `stem_re` whole: files named
+    ``.STEM.XXXXXXXX.tmpSUFFIX``, as ``atomic_path`` names them. Returns what it removed. Only
+    regular files of exactly that form are touched (a resumed sweep calls this for the chunk
+    files it is about to write again)."""
+    stem = re.compile(stem_re)
+    removed: list[Path] = []
+    folder = Path(folder)
+    if not folder.is_dir():
+        return removed
+    with os.scandir(folder) as it:
+        for e in it:
+            m = _TMP_RE.match(e.name)
+            if (m and m["suffix"] == suffix and stem.fullmatch(m["stem"])
+                    and e.is_file(follow_symlinks=False)):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(e.path)
+                removed.append(Path(e.path))
+    return removed
 
 
 def write_bytes(target: PathLike, data: bytes, **kw) -> Path:

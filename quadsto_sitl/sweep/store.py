@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 from ..errors import OutputError
 from ..jsonout import dumps
 from ..params import ConfigError
-from ..safe_output import atomic_path, check_target, write_text
+from ..safe_output import atomic_path, check_target, remove_stale_temporaries, write_text
 from .spec import check_chunk_runs
 
 NON_DETERMINISTIC = ("wall_s",)
@@ -120,6 +120,9 @@ def open_store(out: Path, spec_hash: str, spec_doc: dict, chunk_runs: int, resum
                               f"or choose another folder")
         store = SweepStore(out, old_chunk)
         _mkdir(store.chunks)
+        # a killed run's half-written chunk or table: our own temporaries, written again now
+        remove_stale_temporaries(store.chunks, r"\d+", ".parquet")
+        remove_stale_temporaries(out, "runs", ".parquet")
         return store
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"--out {out} is not empty and holds no sweep; choose another folder")

@@ -100,6 +100,9 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path):
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["runs_run_now"] == 12 - n_done
     assert same_table(table(out), table(target))
+    # the resume removed the killed writer's temporaries (and only those: every name is a chunk)
+    assert sorted(p.name for p in (target / "chunks").iterdir()) == \
+        [f"{c:05d}.parquet" for c in range(12)]
     p = cli("sweep", spec1, "--out", target, "--resume", "--json")  # nothing left: same table
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)

@@ -9,7 +9,8 @@ import pytest
 
 from quadsto_sitl.jsonout import NONFINITE_KEY, dumps
 from quadsto_sitl.safe_output import (OutputError, atomic_dir, atomic_file, atomic_path,
-                                      check_target, open_stream, write_text)
+                                      check_target, open_stream, remove_stale_temporaries,
+                                      write_text)
 
 
 def _listing(d):
@@ -150,3 +151,31 @@ def test_json_nonfinite_is_null_with_a_reason(value, word):
 
 def test_json_finite_has_no_reason_key():
     assert json.loads(dumps({"a": [1, 2.5, True, None, "x"]})) == {"a": [1, 2.5, True, None, "x"]}
+
+
+def test_stale_temporaries_of_ours_are_removed_and_nothing_else(tmp_path):
+    ours = [tmp_path / ".00003.6gk85mmn.tmp.parquet", tmp_path / ".12.abcdefgh.tmp.parquet"]
+    others = [tmp_path / "00003.parquet", tmp_path / ".00003.toolong12.tmp.parquet",
+              tmp_path / ".runs.6gk85mmn.tmp.parquet", tmp_path / ".00003.6gk85mmn.tmp.csv",
+              tmp_path / "notes.6gk85mmn.tmp.parquet"]
+    for p in ours + others:
+        p.write_bytes(b"x")
+    (tmp_path / ".7.6gk85mmn.tmp.parquet").mkdir()  # a folder of that name is not ours
+    removed = remove_stale_temporaries(tmp_path, r"\d+", ".parquet")
+    assert sorted(removed) == sorted(ours)
+    assert all(p.exists() for p in others) and not any(p.exists() for p in ours)
+    assert (tmp_path / ".7.6gk85mmn.tmp.parquet").is_dir()
+    assert remove_stale_temporaries(tmp_path / "missing", r"\d+", ".parquet") == []
+
+
+def test_a_killed_writer_leaves_a_temporary_the_cleaner_recognises(tmp_path):
+    import subprocess
+    import sys
+    code = ("import os, signal, sys; from quadsto_sitl.safe_output import atomic_file\n"
+            "with atomic_file(sys.argv[1]) as fh:\n"
+            "    fh.write(b'half'); fh.flush(); os.kill(os.getpid(), signal.SIGKILL)\n")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "00007.parquet")], timeout=60)
+    left = list(tmp_path.iterdir())
+    assert len(left) == 1 and not (tmp_path / "00007.parquet").exists()
+    assert remove_stale_temporaries(tmp_path, r"\d+", ".parquet") == left
+    assert list(tmp_path.iterdir()) == []
