@@ -10,12 +10,13 @@ from __future__ import annotations
 import argparse
 import gc
 import importlib
-import json
 import sys
 from pathlib import Path
 
 from .cli_vocab import NoAbbrevParser
 from .errors import ConfigError, DisturbanceError, OutputError
+from .jsonout import dumps
+from .safe_output import atomic_dir, check_target, write_text
 
 EXIT_USAGE = 2
 
@@ -58,7 +59,6 @@ def cmd_simulate(args) -> int:
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
-    from .safe_output import check_target
     inputs = [p for p in (args.scenario, args.disturbance) if p and Path(p).exists()]
     if args.out:  # before the run: a refused --out costs nothing
         check_target(args.out, kind="dir", inputs=inputs, force=args.force)
@@ -75,7 +75,7 @@ def cmd_simulate(args) -> int:
     if args.engine != "paper":
         doc = {"scenario": sc.resolved(), "engine": args.engine, "settle_s": args.settle_s,
                "sweep_metrics": sweep_row}
-        print(json.dumps(doc) if args.json else json.dumps(sweep_row, indent=2))
+        print(dumps(doc) if args.json else dumps(sweep_row, indent=2))
         return 0
     res = run_scenario(sc, args.settle_s)
     metrics = metrics_from_sums(res.ise, res.iae, res.rms)
@@ -90,14 +90,13 @@ def cmd_simulate(args) -> int:
     if args.out:
         doc["out"] = str(_write_run(Path(args.out), sc, res, doc, inputs, args.force))
     if args.json:
-        print(json.dumps(doc))
+        print(dumps(doc))
     else:
         _print_metrics(sc.name, doc)
     return 0
 
 
 def _write_run(final: Path, sc, res, doc, inputs, force: bool) -> Path:
-    from .safe_output import atomic_dir
     with atomic_dir(final, inputs=inputs, force=force) as out:  # whole, or not at all
         _write_run_files(out, sc, res, doc)
     return final
@@ -106,10 +105,9 @@ def _write_run(final: Path, sc, res, doc, inputs, force: bool) -> Path:
 def _write_run_files(out: Path, sc, res, doc) -> None:
     import numpy as np
 
-    from . import figures, jsonout
-    from .safe_output import write_text
+    from . import figures
 
-    write_text(out / "run.json", jsonout.dumps(doc, indent=2))
+    write_text(out / "run.json", dumps(doc, indent=2))
     np.savez_compressed(out / "trajectories.npz", t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
     q, v = figures.split_state(res.x)
     figures.tracking(out / "tracking.png", res.t, q, res.r, f"Tracking: {sc.description or sc.name}")
@@ -147,7 +145,6 @@ def cmd_paper(args) -> int:
 
     from . import paper
     release_gc()
-    from .safe_output import atomic_dir, check_target, write_text
     if args.out:  # before the runs: a refused --out costs nothing
         check_target(args.out, kind="dir", force=args.force)
 
@@ -160,17 +157,16 @@ def cmd_paper(args) -> int:
     doc = {"tables": tables, "compensation": comp_rows, "stc_comparison": cmp_,
            "loop_wall_s": {c: r.loop_wall_s for c, (_, r) in results.items()}}
     if args.out:
-        from . import jsonout
         out = Path(args.out)
         with atomic_dir(out, force=args.force) as tmp:  # whole, or not at all
             write_text(tmp / "report.md", paper.markdown_report(results, comp_rows))
-            write_text(tmp / "paper.json", jsonout.dumps(doc, indent=2))
+            write_text(tmp / "paper.json", dumps(doc, indent=2))
             made = [*paper.write_figures(results, tmp),
                     paper.write_compensation_figure(comp_results, tmp)]
         doc["figures"] = [str(out / p.name) for p in made]
         doc["out"] = str(out)
     if args.json:
-        print(json.dumps(doc))
+        print(dumps(doc))
         return 0
     from rich.console import Console
     from rich.table import Table

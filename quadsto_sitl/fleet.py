@@ -20,8 +20,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from . import jsonout
 from .errors import ConfigError
+from .jsonout import dumps
 from .formation import home_arg
 from .fleet_plan import FORMATIONS, PORT_MODES, Member, disturbed, plan, summary_rows
 
@@ -185,7 +185,7 @@ def _disturb(m: Member, endpoint: str, doc: dict) -> dict:
     with DisturbClient(m.name, connect=endpoint) as client:
         if not client.wait_alive(20.0):
             return {"event": "no_answer", "reason": f"{m.name} not reachable at {endpoint}"}
-        ev = client.send(json.dumps(doc).encode(), timeout_s=10.0, corr_id=doc.get("id"))
+        ev = client.send(dumps(doc).encode(), timeout_s=10.0, corr_id=doc.get("id"))
     return ev or {"event": "no_answer", "reason": "no answer within 10 s"}
 
 
@@ -267,7 +267,7 @@ def fly_fleet(args) -> dict:
         (cpu1 - cpu0) / steps * 1e6 if None not in (cpu0, cpu1) and steps else None)
     if out is not None:
         # force: the folder is this run's own (checked above)
-        write_text(out / "fleet.json", jsonout.dumps(doc_out, indent=2), force=True)
+        write_text(out / "fleet.json", dumps(doc_out, indent=2), force=True)
     return doc_out
 
 
@@ -276,8 +276,8 @@ def run_fleet(args) -> int:
         raise ConfigError("--duration-s must be in (0, 600] s")
     _per_process(args)  # conflicting options: one line before anything starts
     doc = fly_fleet(args)
-    if args.json:  # the same strict JSON as fleet.json (NaN as null, "nonfinite" says why)
-        print(jsonout.dumps(doc))
+    if args.json:
+        print(dumps(doc))
     else:
         _print(doc)
     return EXIT_OK if doc["fleet"]["all_ok"] else EXIT_FAILED

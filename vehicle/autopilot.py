@@ -5,7 +5,11 @@ runs (STO on the measured [phi theta psi x y z], position BSMC -> attitude BSMC)
 control step on the step's telemetry (float32 NED/FRD, with the configured sensor noise) and
 hands the wrench to VehicleCore.pilot. Its references are quadsto_sitl.reference segments,
 planned to each goal with the limits of PX4's MPC_* parameters and re-planned from the current
-reference state, so position, velocity and acceleration stay continuous across goal changes.
+reference state, so position, velocity and acceleration stay continuous across goal changes
+(a path of two segments, brake then go, when one cannot keep within the limits; `step`
+switches the controller to the next at its start). Engaging (from Idle, an attitude or
+actuator setpoint) starts a fresh OffboardCore (observer and filters reset) and plans from the
+measured state, brought within the limits at their accelerations.
 
 `Onboard` joins the flight-mode machine (vehicle.modes) to the autopilot and the core: it turns
 the machine's Decisions into arming, goals and STATUSTEXTs. No sockets here.
@@ -18,7 +22,8 @@ import math
 import numpy as np
 
 from quadsto_sitl import frames
-from quadsto_sitl.cascade import CascadeConfig
+from quadsto_sitl.cascade import ST, CascadeConfig
+from quadsto_sitl.compensation import OB
 from quadsto_sitl.offboard_core import OffboardCore
 from quadsto_sitl.params import Airframe
 from quadsto_sitl.reference import Limits, hold, plan
@@ -43,9 +48,11 @@ class Autopilot:
         self.config = config
         self.period_s = core.cfg.control_ms / 1000.0
         self.oc: OffboardCore | None = None
-        self.segment = None
+        self.path = None          # the reference.Path flown (its goal at its end)
+        self.segment = None       # the path's segment the controller tracks now
         self.goal = None
         self.start_ms = 0
+        self._seed = False  # the observer's velocity estimate still to be set (engaged anew)
 
     @property
     def engaged(self) -> bool:
@@ -53,15 +60,17 @@ class Autopilot:
 
     def limits(self, speed_mps: float = math.nan) -> Limits:
         p = self.vcore.params
-        return Limits(p["MPC_XY_CRUISE"], p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"],
-                      p["MPC_ACC_HOR"], p["MPC_ACC_UP_MAX"],
-                      math.radians(p["MPC_YAWRAUTO_MAX"])).with_horizontal_speed(speed_mps)
+        vmax = p["MPC_XY_VEL_MAX"]  # every horizontal speed flown is capped by it (PX4)
+        return Limits(min(p["MPC_XY_CRUISE"], vmax), p["MPC_Z_VEL_MAX_UP"],
+                      p["MPC_Z_VEL_MAX_DN"], p["MPC_ACC_HOR"], p["MPC_ACC_UP_MAX"],
+                      math.radians(p["MPC_YAWRAUTO_MAX"])).with_horizontal_speed(
+                          min(speed_mps, vmax) if speed_mps > 0 else speed_mps)
 
     def _t(self, tel: Telemetry) -> float:
         return (tel.time_boot_ms - self.start_ms) * 1e-3
 
     def disengage(self) -> None:
-        self.oc, self.segment, self.goal = None, None, None
+        self.oc, self.path, self.segment, self.goal = None, None, None, None
 
     def fly(self, goal, tel: Telemetry) -> None:
         """Plan the reference to `goal` from the state at this step (engaging if needed)."""
@@ -71,6 +80,7 @@ class Autopilot:
                                    self.vcore.scales(),
                                    duration_s=math.inf, period_s=self.period_s)
             self.oc.start()
+            self._seed = True
             self.start_ms = tel.time_boot_ms
             _, _, psi = frames.euler_paper_from_ned(*tel.attitude[0:3])
             pos, vel = _paper(tel.local_ned[0:3]), _paper(tel.local_ned[3:6])
@@ -79,28 +89,48 @@ class Autopilot:
         if isinstance(goal, GoTo):
             target = [math.nan if math.isnan(goal.yaw_ned) else -goal.yaw_ned,
                       *_paper(goal.position_ned)]
-            seg = plan(t0, self.limits(goal.speed_mps), previous=self.segment, start=start,
-                       position=target)
+            path = plan(t0, self.limits(goal.speed_mps), previous=self.path, start=start,
+                        position=target)
         else:
             v = _paper(goal.velocity_ned)
-            seg = plan(t0, self.limits(), previous=self.segment, start=start,
-                       velocity=[-goal.yaw_rate, *v])
-        self.segment, self.goal = seg, goal
-        self.oc.set_trajectory(seg)
+            path = plan(t0, self.limits(), previous=self.path, start=start,
+                        velocity=[-goal.yaw_rate, *v])
+        self.path, self.goal = path, goal
+        self.segment = path.at(t0)
+        self.oc.set_trajectory(self.segment)
 
     def step(self, tel: Telemetry) -> np.ndarray | None:
         """The wrench [thrust_n, tau_roll, tau_pitch, tau_yaw] (FLU) for this step, or None."""
+        seg = self.path.at(self._t(tel))
+        if seg is not self.segment:  # the path's next segment (it starts in the last's state)
+            self.segment = seg
+            self.oc.set_trajectory(seg)
         if self.oc.process(tel.time_boot_ms, tel.attitude, tel.local_ned) is None:
             return None
+        if self._seed:
+            self._seed_velocity()
         return self.oc.ctrl.wrench
+
+    def _seed_velocity(self) -> None:
+        """After the first step of a fresh OffboardCore: its STO started at a zero velocity
+        estimate (cascade.start_observers), right from rest but not when the autopilot takes
+        over a moving vehicle (after attitude or actuator setpoints): the law then sees the
+        reference's speed as an error and speeds up (+0.9 m/s entering at 4.9 m/s). The
+        measured rates (paper frame, as the core took them) start the estimate instead."""
+        self._seed = False
+        v = self.oc.vmeas
+        if np.all(np.isfinite(v)):
+            ob = self.oc.ctrl.state[ST.obs:ST.obs + OB.size]
+            ob[OB.z2h:OB.z2h + 6] = v
+            ob[OB.z2e:OB.z2e + 6] = v
 
     def reached(self, tel: Telemetry, radius_m: float) -> bool:
         """The reference has arrived; for a position goal the vehicle is within radius_m too."""
-        if self.segment is None or self._t(tel) < self.segment.end_s:
+        if self.path is None or self._t(tel) < self.path.end_s:
             return False
         if not isinstance(self.goal, GoTo):
             return True
-        g = self.segment.goal()
+        g = self.path.goal()
         return float(np.linalg.norm(_paper(tel.local_ned[0:3]) - g[1:4])) <= radius_m
 
 

@@ -15,6 +15,9 @@ Supported commands (PX4's multicopter meaning):
 | NAV_TAKEOFF (22) | p4 yaw deg; lat/lon (both 0: where the vehicle is); alt |
 | DO_CHANGE_SPEED (178) | p1 speed type 0-3, p2 speed m/s (-1 no change, -2 default, else (0, max]) |
 
+The bounds are vehicle.field_ranges' flight envelope (``MissionLimits``' defaults), so an
+item, a command and a setpoint are held to the same distance, altitude, hold and speed.
+
 Position items take MAV_FRAME_GLOBAL (0), GLOBAL_RELATIVE_ALT (3), GLOBAL_INT (5) or
 GLOBAL_RELATIVE_ALT_INT (6); other frames get MAV_MISSION_UNSUPPORTED_FRAME. Latitude/longitude
 travel as degrees * 1e7 integers. Positions become local NED with the vehicle's flat-earth
@@ -29,6 +32,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from . import field_ranges as fr
 from .telemetry import Home, mavlink, ned_from_lat_lon
 
 NAV_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT
@@ -58,11 +62,11 @@ INVALID_Z = mavlink.MAV_MISSION_INVALID_PARAM7
 class MissionLimits:
     """What an upload may ask for; beyond it an item is rejected (never clamped)."""
 
-    max_items: int = 500
-    max_distance_m: float = 10_000.0   # |north| and |east| from home
-    max_altitude_m: float = 1_000.0    # above home
-    max_hold_s: float = 3_600.0
-    max_speed_mps: float = 20.0
+    max_items: int = fr.MAX_MISSION_ITEMS
+    max_distance_m: float = fr.MAX_DISTANCE_M   # |north| and |east| from home
+    max_altitude_m: float = fr.MAX_ALTITUDE_M   # above home
+    max_hold_s: float = fr.MAX_HOLD_S
+    max_speed_mps: float = fr.MAX_SPEED_PARAM_MPS  # (flown at most MPC_XY_VEL_MAX)
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_items, int) or self.max_items < 1:
@@ -171,19 +175,14 @@ def parse_item(seq: int, raw: RawItem, home: Home, limits: MissionLimits
     if cmd not in SUPPORTED:
         return UNSUPPORTED, f"item {seq}: command {cmd} not supported"
     p1, p2, p4 = raw.param1, raw.param2, raw.param4
+    f = fr.mission_fields(limits.max_distance_m, limits.max_hold_s, limits.max_speed_mps)
     if cmd == DO_CHANGE_SPEED:
-        if p1 not in (0.0, 1.0, 2.0, 3.0):
-            return INVALID_PARAM1, f"item {seq}: speed type {p1:g} (0-3)"
-        if p2 == -1.0:
-            speed = math.nan
-        elif p2 == -2.0:
-            speed = -2.0
-        elif math.isfinite(p2) and 0.0 < p2 <= limits.max_speed_mps:
-            speed = p2
-        else:
-            return INVALID_PARAM2, (f"item {seq}: speed {p2:g} m/s (-1, -2 or in "
-                                    f"(0, {limits.max_speed_mps:g}])")
-        return MissionItem(seq, cmd, speed_mps=speed, speed_type=int(p1),
+        for code, field, v in ((INVALID_PARAM1, f["speed_type"], p1),
+                               (INVALID_PARAM2, f["speed"], p2)):
+            if (why := field.problem(v)) is not None:
+                return code, f"item {seq}: {why}"
+        speed = math.nan if p2 == -1.0 else p2
+        return MissionItem(seq, cmd, speed_mps=speed, speed_type=fr.rounded(p1),
                            autocontinue=bool(raw.autocontinue))
     if cmd == NAV_RETURN_TO_LAUNCH:
         return MissionItem(seq, cmd, autocontinue=bool(raw.autocontinue))
@@ -193,20 +192,20 @@ def parse_item(seq: int, raw: RawItem, home: Home, limits: MissionLimits
         relative = False
     else:
         return UNSUPPORTED_FRAME, f"item {seq}: frame {raw.frame} (global frames only)"
-    hold_s = 0.0
+    checks = []
     if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME):
-        if not (math.isfinite(p1) and 0.0 <= p1 <= limits.max_hold_s):
-            return INVALID_PARAM1, f"item {seq}: hold time {p1:g} s (0-{limits.max_hold_s:g})"
-        hold_s = p1
-    radius = math.nan
-    if cmd == NAV_WAYPOINT and not math.isnan(p2):
-        if not (math.isfinite(p2) and p2 >= 0.0 and p2 <= limits.max_distance_m):
-            return INVALID_PARAM2, f"item {seq}: acceptance radius {p2:g} m"
-        radius = p2 if p2 > 0.0 else math.nan
+        checks.append((INVALID_PARAM1, f["hold"], p1))
+    if cmd == NAV_WAYPOINT:
+        checks.append((INVALID_PARAM2, f["radius"], p2))
+    if cmd in (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF):
+        checks.append((INVALID_PARAM4, f["yaw"], p4))
+    for code, field, v in checks:
+        if (why := field.problem(v)) is not None:
+            return code, f"item {seq}: {why}"
+    hold_s = p1 if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
+    radius = p2 if cmd == NAV_WAYPOINT and p2 > 0.0 else math.nan  # (0, NaN: NAV_ACC_RAD)
     yaw = math.nan
     if cmd in (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF) and not math.isnan(p4):
-        if not (math.isfinite(p4) and -360.0 <= p4 <= 360.0):
-            return INVALID_PARAM4, f"item {seq}: yaw {p4:g} deg (-360..360 or NaN)"
         yaw = math.remainder(math.radians(p4), 2 * math.pi)
     here = cmd in (NAV_LAND, NAV_TAKEOFF) and raw.x == 0 and raw.y == 0
     lat = lon = math.nan

@@ -14,7 +14,6 @@ together; the decisions live in core, modes, handlers, mission and the clocks.)
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import select
@@ -23,7 +22,7 @@ import sys
 import time
 from typing import TextIO
 
-from quadsto_sitl import jsonout
+from quadsto_sitl.jsonout import dumps
 from quadsto_sitl.mavwire.rotating_tlog import RotatingTlogWriter
 from quadsto_sitl.params import Airframe
 from quadsto_sitl.safe_output import check_target, write_text
@@ -313,7 +312,7 @@ class VehicleProcess:
         """Replace the stats file whole (a reader never sees half of it); checked at start."""
         if self.cfg.stats_file:
             try:
-                write_text(self.cfg.stats_file, jsonout.dumps(self.stats()), force=True,
+                write_text(self.cfg.stats_file, dumps(self.stats()), force=True,
                            what="--stats-file")
             except (OSError, ValueError) as exc:  # its folder went away: say so, fly on
                 self.counters.note("stats_file_error", str(exc))
@@ -323,7 +322,7 @@ class VehicleProcess:
         signal.signal(signal.SIGINT, self.stop)
         try:
             self.start_channel()
-            print(json.dumps(self.ready_info()), file=self.out, flush=True)
+            print(dumps(self.ready_info()), file=self.out, flush=True)
             self._loop()
         finally:
             self.close()
@@ -333,7 +332,7 @@ class VehicleProcess:
         if self.tlog is not None:
             self.tlog.flush()  # so the stats count the tlog's last bytes
         try:
-            print(json.dumps(self.stats()), file=self.out, flush=True)
+            print(dumps(self.stats()), file=self.out, flush=True)
         except (OSError, ValueError):
             pass
         try:

@@ -8,6 +8,8 @@ what happens to its documents. Key expressions for vehicle name ``<v>``:
     quadsto/<v>/disturbance/clear  subscriber: any payload clears the active set
     quadsto/<v>/events             vehicle puts JSON events (below)
     quadsto/<v>/alive              liveliness token while the channel is open
+    quadsto/<v>/alive/<zid>        the same, naming this session's ZenohId: tools accept query
+                                   replies only from it (vehicle/zenoh_identity.py)
 
 Threads: Zenoh callbacks validate documents on Zenoh's threads and append accepted ones to a
 bounded pending list (excess documents are dropped, counted and rejected with a reason). The
@@ -58,11 +60,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from quadsto_sitl.jsonout import dumps
 from quadsto_sitl.disturbances import (EMPTY, DisturbanceBounds, DisturbanceError,
                                        DisturbanceSet, parse_document)
 
 __all__ = ["DisturbanceChannel", "ChannelError", "default_endpoint", "default_vehicle_name",
-           "keys"]
+           "keys", "id_token_key"]
 
 BASE_PORT = 7447
 MAX_ID_CHARS = 128
@@ -105,8 +108,12 @@ def endpoints_of(cfg: zenoh.Config, what: str = "connect") -> list[str]:
         v = json.loads(cfg.get_json(f"{what}/endpoints"))
     except Exception:
         return []
-    if isinstance(v, dict):  # per-mode form {"peer": [...], "client": [...]}
-        v = [e for lst in v.values() for e in (lst or [])]
+    if isinstance(v, dict):  # per-mode form {"peer": [...], "client": [...]}: this mode's
+        try:
+            mode = json.loads(cfg.get_json("mode")) or "peer"
+        except Exception:
+            mode = "peer"
+        v = v.get(mode) or []
     return [str(e) for e in v] if isinstance(v, list) else []
 
 
@@ -126,6 +133,11 @@ def keys(vehicle_name: str) -> dict[str, str]:
             "events": f"{base}/events", "alive": f"{base}/alive"}
 
 
+def id_token_key(vehicle_name: str, zid: str) -> str:
+    """The token that says which Zenoh session is vehicle `vehicle_name` (zenoh_identity)."""
+    return f"{keys(vehicle_name)['alive']}/{zid}"
+
+
 def make_config(*, mode: str = "peer", listen: list[str] | None = None,
                 connect: list[str] | None = None,
                 config_path: str | Path | None = None) -> zenoh.Config:
@@ -140,13 +152,13 @@ def make_config(*, mode: str = "peer", listen: list[str] | None = None,
             raise ChannelError(f"zenoh config {config_path}: {zenoh_error_text(exc)}") from None
     else:
         cfg = zenoh.Config()
-        cfg.insert_json5("mode", json.dumps(mode))
+        cfg.insert_json5("mode", dumps(mode))
         cfg.insert_json5("scouting/multicast/enabled", "false")
     try:
         if listen is not None:
-            cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+            cfg.insert_json5("listen/endpoints", dumps(list(listen)))
         if connect is not None:
-            cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+            cfg.insert_json5("connect/endpoints", dumps(list(connect)))
     except Exception as exc:
         raise ChannelError(f"zenoh endpoints {listen or connect}: {zenoh_error_text(exc)}") \
             from None
@@ -262,8 +274,17 @@ class DisturbanceChannel:
             s.declare_subscriber(self.keys["clear"], self._on_clear),
             s.declare_queryable(self.keys["disturbance"], self._on_query),
         ]
-        # Last: a tool that sees the token knows the subscribers are declared.
+        # Last: a tool that sees a token knows the subscribers are declared. The id token comes
+        # first, so a tool that sees quadsto/<v>/alive also finds who the vehicle is.
+        self._entities.append(s.liveliness().declare_token(
+            id_token_key(self.vehicle_name, self.zenoh_id)))
         self._entities.append(s.liveliness().declare_token(self.keys["alive"]))
+
+    @property
+    def zenoh_id(self) -> str | None:
+        """This session's ZenohId (hex), the identity tools accept replies from; None closed."""
+        s = self._session
+        return None if s is None else str(s.info.zid())
 
     def close(self) -> None:
         """Undeclare everything and close the session; safe to call twice."""
@@ -377,7 +398,7 @@ class DisturbanceChannel:
                 self._outbox.clear()
             for msg in merge_events(batch):
                 try:
-                    self._pub.put(json.dumps(msg).encode())
+                    self._pub.put(dumps(msg).encode())
                 except Exception:
                     pass  # session closing; the vehicle must not stop for an event
 
@@ -466,7 +487,7 @@ class DisturbanceChannel:
         reply = {"vehicle": self.vehicle_name, "sim_time_s": t, "pending": pending,
                  "active": active.to_document(), "stats": dict(self.stats)}
         try:
-            query.reply(self.keys["disturbance"], json.dumps(reply).encode())
+            query.reply(self.keys["disturbance"], dumps(reply).encode())
         except Exception:
             pass
 
@@ -486,16 +507,3 @@ def merge_events(batch: list[dict], max_ids: int = 1000) -> list[dict]:
         out.append(msg)
     return out
 
-
-def wait_alive(session, vehicle_name: str, timeout_s: float) -> bool:
-    """True once the vehicle's liveliness token is visible from `session` (bounded in time)."""
-    key = keys(vehicle_name)["alive"]
-    deadline = time.monotonic() + timeout_s
-    while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return False
-        for reply in session.liveliness().get(key, timeout=min(left, 1.0)):
-            if reply.ok is not None:
-                return True
-        time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
