@@ -192,7 +192,7 @@ def write_mcap(tlog: str | Path, out: str | Path, sysid: int | None = None,
             ch = channels.get(rec.topic)
             if ch is None:
                 sid = w.register_schema(rec.schema_name, "jsonschema",
-                                        json.dumps(_schema_for(rec, cls)).encode())
+                                        jsonout.dumps(_schema_for(rec, cls)).encode())
                 ch = channels[rec.topic] = w.register_channel(rec.topic, "json", sid)
             w.add_message(ch, log_time=rec.log_time_ns, publish_time=rec.log_time_ns,
                           data=json.dumps(rec.data, allow_nan=False).encode(),

@@ -440,12 +440,8 @@ ALLOWED = {
         "the stderr file launch_vehicle made with mkstemp",
     ("vehicle/launch.py", 'os.fdopen(fd, "w")'): "the descriptor mkstemp just made",
     ("vehicle/zenoh_channel.py", 'open(out_fd, "w"'): "a duplicated stdout descriptor, no path",
-    # quadsto_sitl/sweep/* belongs to helper "bounds" (issue 20), who moves it onto
-    # safe_output in parallel; these go when that lands.
-    ("quadsto_sitl/sweep/report.py", "fig.savefig(path"): "sweep: helper bounds",
-    ("quadsto_sitl/sweep/report.py", ".write_text("): "sweep: helper bounds",
-    ("quadsto_sitl/sweep/store.py", "os.replace(tmp"): "sweep: helper bounds",
-    ("quadsto_sitl/sweep/store.py", ".write_text("): "sweep: helper bounds",
+    ("quadsto_sitl/sweep/report.py", "fig.savefig(tmp"):
+        "into safe_output.atomic_path's temporary",
 }
 DANGEROUS = re.compile(
     r"\.unlink\(|os\.unlink\(|os\.remove\(|rmtree\(|\.rmdir\(|os\.replace\(|\.rename\("

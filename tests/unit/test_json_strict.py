@@ -15,11 +15,9 @@ from quadsto_sitl.jsonout import dumps
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("quadsto_sitl", "vehicle", "gcs_tools")
-# Files whose JSON writers other issue-20 branches convert (export/report/demo/sitl: "safeio";
-# zenoh_channel/disturb/vehicles: "zenohpriv"). Once a file here is clean the test says so, so
-# this set only shrinks.
-OTHER_BRANCHES = {"gcs_tools/export.py", "gcs_tools/report.py", "gcs_tools/sitl.py",
-                  "quadsto_sitl/demo.py"}
+# Files whose JSON writers another branch still converts (none left: export, report, demo and
+# sitl came with "safeio"). Once a file here is clean the test says so, so this set only shrinks.
+OTHER_BRANCHES: set[str] = set()
 
 
 def strict_loads(text: str):
