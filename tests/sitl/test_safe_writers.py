@@ -417,7 +417,7 @@ def test_daemon_log_and_disturb_schema_out(tmp_path):
     r = _run("-m", "gcs_tools.cli", "disturb", "schema", "--out", str(schema))
     assert r.returncode == 2 and schema.read_text() == "mine"
     _one_line(r, "exists")
-    r = _run("-m", "gcs_tools.cli", "disturb", "schema", "--out", str(schema), "--overwrite")
+    r = _run("-m", "gcs_tools.cli", "disturb", "schema", "--out", str(schema), "--force")
     assert r.returncode == 0 and "$schema" in _strict_json(schema.read_text())
 
 
