@@ -16,7 +16,7 @@ from pathlib import Path
 from .cli_vocab import NoAbbrevParser
 from .errors import ConfigError, DisturbanceError, OutputError
 from .jsonout import dumps
-from .safe_output import atomic_path, check_target, write_text
+from .safe_output import atomic_dir, check_target, write_text
 
 EXIT_USAGE = 2
 
@@ -31,6 +31,7 @@ def _add_simulate(sub) -> None:
                    help="rms_settled covers t >= this (default 5 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write run.json, the logged trajectories and figures")
+    p.add_argument("--force", action="store_true", help="write into an existing --out")
     p.add_argument("--engine", choices=("paper", "cascade"), default="paper",
                    help="with --sweep-metrics: the sweep engine to run (default paper)")
     p.add_argument("--sweep-metrics", metavar="DIVERGE_ABS_ERROR", type=float,
@@ -45,6 +46,7 @@ def _add_paper(sub) -> None:
                    help="override every case, e.g. --set controller.compensation=eso (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write report.md and the PNG figures 2-16")
+    p.add_argument("--force", action="store_true", help="write into an existing --out")
     p.set_defaults(func=cmd_paper)
 
 
@@ -57,6 +59,9 @@ def cmd_simulate(args) -> int:
     from .scenario import load_scenario, run_scenario
 
     sc = load_scenario(args.scenario, args.overrides, args.disturbance)
+    inputs = [p for p in (args.scenario, args.disturbance) if p and Path(p).exists()]
+    if args.out:  # before the run: a refused --out costs nothing
+        check_target(args.out, kind="dir", inputs=inputs, force=args.force)
     release_gc()  # the start-up's imports are done (main held the collector)
     if args.sweep_metrics is not None and args.disturbance:
         raise ConfigError("--sweep-metrics takes the disturbance from the scenario, not --disturbance")
@@ -83,8 +88,7 @@ def cmd_simulate(args) -> int:
     if sweep_row is not None:
         doc["sweep_metrics"] = sweep_row
     if args.out:
-        inputs = [f for f in (args.scenario, args.disturbance) if f and Path(f).is_file()]
-        doc["out"] = str(_write_run(Path(args.out), sc, res, doc, inputs))
+        doc["out"] = str(_write_run(Path(args.out), sc, res, doc, inputs, args.force))
     if args.json:
         print(dumps(doc))
     else:
@@ -92,25 +96,19 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def _out_dir(out: Path, inputs) -> None:
-    """--out DIR: a folder (made if missing), not an input, its parents folders (OutputError);
-    the files written in it are each replaced whole (safe_output)."""
-    check_target(out, inputs=inputs, force=True, kind="dir")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"--out {out}: cannot create it ({exc.strerror})") from None
+def _write_run(final: Path, sc, res, doc, inputs, force: bool) -> Path:
+    with atomic_dir(final, inputs=inputs, force=force) as out:  # whole, or not at all
+        _write_run_files(out, sc, res, doc)
+    return final
 
 
-def _write_run(out: Path, sc, res, doc, inputs=()) -> Path:
+def _write_run_files(out: Path, sc, res, doc) -> None:
     import numpy as np
 
     from . import figures
 
-    _out_dir(out, inputs)
-    write_text(out / "run.json", dumps(doc, indent=2), force=True)
-    with atomic_path(out / "trajectories.npz", force=True) as tmp:
-        np.savez_compressed(tmp, t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
+    write_text(out / "run.json", dumps(doc, indent=2))
+    np.savez_compressed(out / "trajectories.npz", t=res.t, x=res.x, r=res.r, vhat=res.vhat, u=res.u)
     q, v = figures.split_state(res.x)
     figures.tracking(out / "tracking.png", res.t, q, res.r, f"Tracking: {sc.description or sc.name}")
     figures.path3d(out / "path3d.png", q[:, 3:], res.r[:, 3:], f"3-D path: {sc.name}")
@@ -123,7 +121,6 @@ def _write_run(out: Path, sc, res, doc, inputs=()) -> Path:
                                       applied_disturbance(sc.disturbance.table, res.t), res.dhat,
                                       f"Disturbance and its {sc.controller.compensation} estimate: "
                                       f"{sc.name}")
-    return out
 
 
 
@@ -148,6 +145,8 @@ def cmd_paper(args) -> int:
 
     from . import paper
     release_gc()
+    if args.out:  # before the runs: a refused --out costs nothing
+        check_target(args.out, kind="dir", force=args.force)
 
     results = paper.run_all(overrides=args.overrides)
     tables = {c: paper.comparison_rows(c, results[c][1]) for c in ("case1", "case2", "case3")}
@@ -159,11 +158,12 @@ def cmd_paper(args) -> int:
            "loop_wall_s": {c: r.loop_wall_s for c, (_, r) in results.items()}}
     if args.out:
         out = Path(args.out)
-        _out_dir(out, [])
-        write_text(out / "report.md", paper.markdown_report(results, comp_rows), force=True)
-        write_text(out / "paper.json", dumps(doc, indent=2), force=True)
-        doc["figures"] = [str(p) for p in paper.write_figures(results, out)]
-        doc["figures"].append(str(paper.write_compensation_figure(comp_results, out)))
+        with atomic_dir(out, force=args.force) as tmp:  # whole, or not at all
+            write_text(tmp / "report.md", paper.markdown_report(results, comp_rows))
+            write_text(tmp / "paper.json", dumps(doc, indent=2))
+            made = [*paper.write_figures(results, tmp),
+                    paper.write_compensation_figure(comp_results, tmp)]
+        doc["figures"] = [str(out / p.name) for p in made]
         doc["out"] = str(out)
     if args.json:
         print(dumps(doc))

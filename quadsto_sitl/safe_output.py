@@ -14,7 +14,11 @@ for each of them at once:
 - nothing this module did not create is unlinked: it removes only its own temporaries.
 
 Streamed logs (a tlog, the daemon's CSV, which must survive a killed process as far as they
-got) are opened with ``open_stream``: created new, or with ``force`` truncated, never silently.
+got) are opened with ``open_stream``: created new, or with ``force`` truncated, never silently
+(a device or a FIFO, which holds nothing to lose, is opened as it is). A command wraps its
+writing in ``sigterm_as_exit`` so that ``kill PID`` unwinds like Ctrl-C and removes the
+temporary; only SIGKILL can leave one (hidden, beside the target; never a partial target).
+Outputs get the mode a plain ``open`` would give them (the umask's), not mkstemp's 0600.
 """
 
 from __future__ import annotations
@@ -23,7 +27,10 @@ import contextlib
 import os
 import re
 import shutil
+import signal
+import stat
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO
@@ -31,7 +38,8 @@ from typing import IO
 from .errors import OutputError
 
 __all__ = ["OutputError", "atomic_dir", "atomic_file", "atomic_path", "check_target",
-           "open_stream", "remove_stale_temporaries", "write_bytes", "write_text"]
+           "open_stream", "remove_stale_temporaries", "sigterm_as_exit", "write_bytes",
+           "write_text"]
 
 PathLike = str | os.PathLike
 
@@ -84,6 +92,16 @@ def check_target(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bo
     return target
 
 
+def _umask() -> int:
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+# mkstemp/mkdtemp make 0600/0700; an output gets the mode a plain open() would have given it
+_FILE_MODE, _DIR_MODE = 0o666 & ~_umask(), 0o777 & ~_umask()
+
+
 def _tmp_name(target: Path) -> tuple[str, str]:
     # hidden, beside the target, keeping the suffix (matplotlib picks the format from it)
     return f".{target.stem}.", f".tmp{target.suffix}"
@@ -113,6 +131,7 @@ def atomic_path(target: PathLike, *, inputs: Iterable[PathLike] = (), force: boo
     target = check_target(target, inputs=inputs, force=force, kind="file", what=what)
     prefix, suffix = _tmp_name(target)
     fd, name = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=_resolved(target).parent)
+    os.fchmod(fd, _FILE_MODE)
     os.close(fd)
     tmp = Path(name)
     try:
@@ -133,6 +152,7 @@ def atomic_dir(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool
     target = check_target(target, inputs=inputs, force=force, kind="dir", what=what)
     prefix, _ = _tmp_name(target)
     tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=_resolved(target).parent))
+    os.chmod(tmp, _DIR_MODE)
     try:
         yield tmp
         if not target.exists():
@@ -194,7 +214,16 @@ def write_text(target: PathLike, text: str, **kw) -> Path:
 def open_stream(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
                 what: str = "--out", buffering: int = -1) -> IO[bytes]:
     """Open a log that is written as it goes (binary): a new file, or with `force` an existing
-    file truncated. Refuses an input, a folder and (without `force`) an existing file."""
+    file truncated. Refuses an input, a folder and (without `force`) an existing file. An
+    existing device or pipe (/dev/null, a FIFO a viewer reads) holds no data to lose: it is
+    opened as it is, not truncated."""
+    try:
+        st_mode = os.stat(target).st_mode
+    except OSError:
+        st_mode = None
+    if st_mode is not None and (stat.S_ISCHR(st_mode) or stat.S_ISFIFO(st_mode)):
+        check_target(target, inputs=inputs, force=True, kind="file", what=what)
+        return open(target, "wb", buffering=buffering)  # a device: nothing truncated
     target = check_target(target, inputs=inputs, force=force, kind="file", what=what)
     flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
     try:
@@ -202,3 +231,23 @@ def open_stream(target: PathLike, *, inputs: Iterable[PathLike] = (), force: boo
     except FileExistsError:
         raise OutputError(f"{what} {target}: exists (use --force to replace it)") from None
     return os.fdopen(fd, "wb", buffering=buffering)
+
+
+@contextlib.contextmanager
+def sigterm_as_exit(code: int = 128 + signal.SIGTERM) -> Iterator[None]:
+    """Within the block SIGTERM raises SystemExit(`code`) in the main thread, so a command
+    stopped by `kill PID` unwinds like Ctrl-C: its temporaries are removed and the target is
+    left as it was (SIGKILL cannot be caught: it leaves the hidden temporary beside the
+    target, never a partial target). Elsewhere than in the main thread, a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _exit(signum, frame):
+        raise SystemExit(code)
+
+    previous = signal.signal(signal.SIGTERM, _exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -1,6 +1,6 @@
 """`simulate --out` and `paper --out`: a path that cannot be a folder, or that is an input, is
-one line and exit 2 (safe_output.check_target), and nothing is written; the files are
-written whole (safe_output) into a folder that may already hold them."""
+one line and exit 2 (safe_output.check_target), and nothing is written; an existing folder is
+refused unless --force, then each file is replaced whole (safe_output)."""
 
 from __future__ import annotations
 
@@ -33,9 +33,12 @@ def test_simulate_out_under_a_file_or_over_an_input_is_one_line(tmp_path):
     assert afile.read_text() == "mine"
     assert sorted(x.name for x in tmp_path.iterdir()) == ["afile.txt", "s.toml"]
     out = tmp_path / "run"
-    for _ in range(2):  # again into the same folder: each file replaced whole
-        p = _cli("simulate", "--scenario", scen, "--out", out)
-        assert p.returncode == 0, p.stderr
+    p = _cli("simulate", "--scenario", scen, "--out", out)
+    assert p.returncode == 0, p.stderr
+    p = _cli("simulate", "--scenario", scen, "--out", out)  # an earlier run's: refused
+    assert p.returncode == 2 and "exists (use --force" in p.stderr, p.stderr
+    p = _cli("simulate", "--scenario", scen, "--out", out, "--force")  # each file replaced whole
+    assert p.returncode == 0, p.stderr
     names = sorted(x.name for x in out.iterdir())
     assert "run.json" in names and "trajectories.npz" in names
     assert not [n for n in names if n.startswith(".")]  # no temporary left
