@@ -92,6 +92,15 @@ def check_target(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bo
     return target
 
 
+def _is_device(target: PathLike) -> bool:
+    """An existing character device or FIFO (followed through symlinks): no data to lose."""
+    try:
+        mode = os.stat(target).st_mode
+    except OSError:
+        return False
+    return stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)
+
+
 def _umask() -> int:
     old = os.umask(0o022)
     os.umask(old)
@@ -120,15 +129,24 @@ def atomic_file(target: PathLike, *, inputs: Iterable[PathLike] = (), force: boo
         with open(tmp, mode, **kw) as fh:
             yield fh
             fh.flush()
-            os.fsync(fh.fileno())
+            if stat.S_ISREG(os.fstat(fh.fileno()).st_mode):  # a device cannot be synced
+                os.fsync(fh.fileno())
 
 
 @contextlib.contextmanager
 def atomic_path(target: PathLike, *, inputs: Iterable[PathLike] = (), force: bool = False,
                 what: str = "--out") -> Iterator[Path]:
     """A temporary path beside `target` (created, empty) for a library that wants a file name
-    (matplotlib, pyarrow); renamed onto `target` when the block ends without an exception."""
+    (matplotlib, pyarrow); renamed onto `target` when the block ends without an exception.
+    An existing character device or pipe (/dev/null) is written as it is: renaming a file
+    onto it would replace the device node itself (as root, the machine's /dev/null)."""
+    if _is_device(target):
+        check_target(target, inputs=inputs, force=True, kind="file", what=what)
+        yield Path(target)
+        return
     target = check_target(target, inputs=inputs, force=force, kind="file", what=what)
+    if os.path.lexists(target) and not os.path.islink(target) and not os.path.isfile(target):
+        raise OutputError(f"{what} {target}: not a regular file; refusing to replace it")
     prefix, suffix = _tmp_name(target)
     fd, name = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=_resolved(target).parent)
     os.fchmod(fd, _FILE_MODE)
@@ -217,11 +235,7 @@ def open_stream(target: PathLike, *, inputs: Iterable[PathLike] = (), force: boo
     file truncated. Refuses an input, a folder and (without `force`) an existing file. An
     existing device or pipe (/dev/null, a FIFO a viewer reads) holds no data to lose: it is
     opened as it is, not truncated."""
-    try:
-        st_mode = os.stat(target).st_mode
-    except OSError:
-        st_mode = None
-    if st_mode is not None and (stat.S_ISCHR(st_mode) or stat.S_ISFIFO(st_mode)):
+    if _is_device(target):
         check_target(target, inputs=inputs, force=True, kind="file", what=what)
         return open(target, "wb", buffering=buffering)  # a device: nothing truncated
     target = check_target(target, inputs=inputs, force=force, kind="file", what=what)

@@ -49,10 +49,14 @@ def _wait(proc: subprocess.Popen, timeout_s: float) -> int | None:
 class VehicleHandle:
     """A running vehicle process: its ready info, stdout lines, stderr text; stop() by PID."""
 
-    def __init__(self, proc: subprocess.Popen, err_path: str, instances: int = 1) -> None:
+    def __init__(self, proc: subprocess.Popen, err_path: str, instances: int = 1,
+                 owns_err_file: bool = False) -> None:
         self.proc = proc
         self.pid = proc.pid
         self.err_path = err_path
+        # only a stderr file launch_vehicle made is removed at stop(); a caller's (a test's
+        # os.devnull, a benchmark's file) is never touched
+        self.owns_err_file = owns_err_file
         self.err_kept: str | None = None  # the stderr file, when kept after a failure
         self._err_text: str | None = None  # its text once the file is released
         self.instances = instances  # vehicles hosted (--instances): ready once all have said so
@@ -137,8 +141,11 @@ class VehicleHandle:
             print(f"vehicle (pid {self.pid}) failed (exit {self.proc.returncode}); its stderr "
                   f"is kept in {self.err_path}", file=sys.stderr)
             return
+        if not self.owns_err_file:
+            return
         try:
-            os.unlink(self.err_path)  # ours: made by launch_vehicle's mkstemp
+            if os.path.isfile(self.err_path) and not os.path.islink(self.err_path):
+                os.unlink(self.err_path)  # ours: made by launch_vehicle's mkstemp
         except OSError:
             pass
 
@@ -180,7 +187,7 @@ def launch_vehicle(*args: str, gcs_target: int | None = None,
     with os.fdopen(fd, "w") as err:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
                                 text=True, bufsize=1, env=full_env)
-    handle = VehicleHandle(proc, err_path, instances or 1)
+    handle = VehicleHandle(proc, err_path, instances or 1, owns_err_file=True)
     return wait_or_stop(handle, handle.wait_ready, timeout_s)
 
 

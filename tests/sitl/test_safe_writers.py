@@ -16,6 +16,7 @@ import json
 import os
 import re
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -218,20 +219,27 @@ def _peak_rss_of(code: str) -> tuple[int, str, str]:
 
 def test_export_and_report_stream_a_huge_sparse_log(tmp_path):
     """Issue 20 item 10: an 8 GB sparse tlog was a MemoryError (read whole); 4 GB took 4.3 GB
-    resident. A few GB of zeros now pass at disk speed in a fixed few MB and end with the
-    plain "no MAVLink frame" error."""
-    big = tmp_path / "sparse.tlog"
-    with open(big, "wb") as f:
-        f.truncate(3 * GB)  # sparse: no disk used
+    resident. A few GB of zeros now pass at disk speed in the memory a 30 MB file takes and end
+    with the plain "no MAVLink frame" error. (Compared with the small file, run first, rather
+    than with a fixed figure: a first run may compile and cache a numba kernel, which costs a
+    few hundred MB once and says nothing about the reader.)"""
+    small, big = tmp_path / "small.tlog", tmp_path / "sparse.tlog"
+    for path, size in ((small, 30 << 20), (big, 3 * GB)):
+        with open(path, "wb") as f:
+            f.truncate(size)  # sparse: no disk used
     for tool in ("export", "report"):
         extra = ["--to", "mcap"] if tool == "export" else []
-        peak, out, err = _peak_rss_of(
-            "from gcs_tools.cli import main\n"
-            f"rc = main({[tool, str(big), *extra]!r})\nprint('RC', rc)\n")
-        assert "RC 2" in out, (out, err)
-        assert "no MAVLink frame" in err and "Traceback" not in err, err
-        assert peak < 400 * (1 << 20), f"{tool}: peak RSS {peak / 2**20:.0f} MB for a 3 GB log"
-    assert not list(tmp_path.glob("sparse.mcap")) and _leftovers(tmp_path) == []
+        peaks = {}
+        for path in (small, big, small):  # small twice: the second is after any compile
+            peak, out, err = _peak_rss_of(
+                "from gcs_tools.cli import main\n"
+                f"rc = main({[tool, str(path), *extra]!r})\nprint('RC', rc)\n")
+            assert "RC 2" in out, (out, err)
+            assert "no MAVLink frame" in err and "Traceback" not in err, err
+            peaks[path] = peak  # small: its second run
+        grown = peaks[big] - peaks[small]
+        assert grown < 64 << 20, f"{tool}: {grown / 2**20:.0f} MB more for 3 GB than for 30 MB"
+    assert not list(tmp_path.glob("*.mcap")) and _leftovers(tmp_path) == []
 
 
 def test_the_reader_is_an_iterator_holding_one_chunk(tmp_path):
@@ -356,7 +364,7 @@ def test_a_failed_vehicle_keeps_its_stderr_and_says_where(tmp_path, capsys):
         proc = subprocess.Popen([sys.executable, "-c", "import sys; print('boom', "
                                  "file=sys.stderr); sys.exit(3)"], stdout=subprocess.PIPE,
                                 stderr=err, text=True)
-    h = VehicleHandle(proc, err_path)
+    h = VehicleHandle(proc, err_path, owns_err_file=True)
     try:
         proc.wait(30)
         h.stop()
@@ -364,6 +372,22 @@ def test_a_failed_vehicle_keeps_its_stderr_and_says_where(tmp_path, capsys):
         assert f"kept in {err_path}" in capsys.readouterr().err
     finally:
         Path(err_path).unlink(missing_ok=True)  # the test's own
+
+
+def test_a_stderr_file_the_handle_did_not_make_is_never_removed(tmp_path):
+    """A caller's stderr path (a test passed os.devnull: as root, unlinking it removed the
+    machine's /dev/null) stays whatever happens: only launch_vehicle's own file is removed."""
+    from vehicle.launch import VehicleHandle
+    mine = tmp_path / "mine.err"
+    for path in (str(mine), os.devnull):
+        with open(path, "w") as err:
+            proc = subprocess.Popen([sys.executable, "-c", "pass"], stdout=subprocess.PIPE,
+                                    stderr=err, text=True)
+        h = VehicleHandle(proc, path)
+        proc.wait(30)
+        h.stop()
+        assert os.path.exists(path)
+    assert mine.is_file() and stat.S_ISCHR(os.stat(os.devnull).st_mode)
 
 
 # ------------------------------------------------- the commands' run folders and files

@@ -207,3 +207,26 @@ def test_a_killed_writer_leaves_a_temporary_the_cleaner_recognises(tmp_path):
     assert len(left) == 1 and not (tmp_path / "00007.parquet").exists()
     assert remove_stale_temporaries(tmp_path, r"\d+", ".parquet") == left
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_device_target_is_written_as_it_is_never_replaced(tmp_path):
+    import stat
+    before = os.stat(os.devnull)
+    with atomic_file(os.devnull) as fh:  # exists, a device: no --force needed, nothing renamed
+        fh.write(b"into the void")
+    write_text(os.devnull, "again", force=True)
+    after = os.stat(os.devnull)
+    assert stat.S_ISCHR(after.st_mode) and after.st_ino == before.st_ino
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    sock_like = tmp_path / "sock"
+    import socket
+    s = socket.socket(socket.AF_UNIX)
+    try:
+        s.bind(str(sock_like))
+        with pytest.raises(OutputError, match="not a regular file"):
+            write_text(sock_like, "x", force=True)
+        assert stat.S_ISSOCK(os.lstat(sock_like).st_mode)
+    finally:
+        s.close()
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
