@@ -145,7 +145,8 @@ def run_dask(tasks: Iterable[dict], client, retries: int = 3, window: int | None
             try:
                 res = f.result()
             except (OSError, CancelledError) as exc:
-                reason = str(exc).rsplit(": ", 1)[-1] or type(exc).__name__
+                # distributed's text may run over several lines: the error is one line
+                reason = " ".join(str(exc).rsplit(": ", 1)[-1].split()) or type(exc).__name__
                 raise ClusterError(f"lost the Dask scheduler ({reason}); the finished chunks are "
                                    f"kept: run again with --resume") from None
             f.release()
