@@ -44,6 +44,10 @@ DisturbanceError whose message says what is wrong and where.
 
 The compiled evaluation (the table the loops read and `evaluate`) is
 quadsto_sitl.disturbance_table; a DisturbanceSet carries its table, built when first read.
+
+Why one module, still: the schema, the per-type checks and the bounds are one table that issue
+21 turns into a disturbance-type registry (validator, compiled kinds, CLI and JSON Schema
+derived from it); splitting before that would move the same code twice.
 """
 
 from __future__ import annotations

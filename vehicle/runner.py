@@ -10,6 +10,10 @@ Real time: step when the clock says so, with the latest setpoint. Both: HEARTBEA
 streams by wall clock from each link's StreamScheduler; STATUSTEXT on both links.
 (About 470 lines: the process shell's lifecycle, loop pass and Result application stay
 together; the decisions live in core, modes, handlers, mission and the clocks.)
+
+Why one module, still: the loop, the message builders and the warm-up are the stream table issue
+21 derives from one place (ids, builders, warm-up, stream parameters); splitting before that
+would move the same code twice.
 """
 
 from __future__ import annotations

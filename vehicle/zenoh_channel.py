@@ -44,6 +44,10 @@ and "count"; "id" is then the first of them.
 
 poll() returns (severity, text) pairs for STATUSTEXT, severity a MAV_SEVERITY suffix
 ("INFO", "NOTICE", "WARNING", "ERROR"); texts may exceed 50 characters (chunk or truncate).
+
+Why one module, still: session set-up, the queryable, the event publisher and the document queue
+share one lock and one session's lifetime; issue 21's re-layout moves the session set-up beside
+vehicle/zenoh_identity.py, and splitting before that would move the same code twice.
 """
 
 from __future__ import annotations

@@ -26,6 +26,10 @@ segment's; the telemetry counters are totals over every segment.
 (About 590 lines: one phase machine, each transition next to what triggers it, and the
 flying phase's per-step fast decision (`step_datagram`); the counters, segments and summary
 live in record.py, the events and actions in events.py, the compiled step in lane.py.)
+
+Why one module, still: its phases (start, arm, fly, end, resync) share the supervisor's state;
+issue 21 gives each per-step component its own state buffer and the lane its eligibility from
+them, which is where this class splits; splitting first would move the same code twice.
 """
 
 from __future__ import annotations
