@@ -54,7 +54,8 @@ class Wrench(NamedTuple):
     n_clamped: int  # how many of controls[0..3] were out of range and clamped
 
 
-def _all_finite(values) -> bool:
+def all_finite(values) -> bool:
+    """Every value finite: the one check a setpoint is rejected whole by."""
     isfinite = math.isfinite
     for v in values:  # a loop: cheaper than all() over a generator for 4-8 values
         if not isfinite(v):
@@ -114,7 +115,7 @@ def wrench_floats(controls, scales: ActuationScales) -> tuple | None:
         c = [float(v) for v in controls]
     except (TypeError, ValueError):
         return None
-    if not _all_finite(c):
+    if not all_finite(c):
         return None
     m = scales.max_torque_nm
     r, n0 = _clamp(c[0], -1.0, 1.0)

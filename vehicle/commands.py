@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import math
 
+from quadsto_sitl.actuation import all_finite
+
 from . import field_ranges as fr
 from .core import SetpointStatus
 from .handlers import DENIED, Handler, Result, Vehicle
@@ -157,8 +159,8 @@ def _actuator(v: Vehicle, link: Link, msg) -> Result:
     if lockstep and msg.time_usec != core.time_us:
         c.note("setpoint_stale", f"time_usec {msg.time_usec} while waiting for {core.time_us}")
         return Result()
-    if not all(math.isfinite(x) for x in msg.controls):  # rejected whole, before it decides
-        c.note("setpoint_nonfinite", f"rejected whole: {list(msg.controls)}")  # anything:
+    if not all_finite(msg.controls):  # rejected whole, before it decides anything:
+        c.note("setpoint_nonfinite", f"rejected whole: {list(msg.controls)}")
         return Result(advance=lockstep)  # no mode switch (a lockstep tick), no stream noted
     obey, texts = v.onboard.actuator_setpoint()
     out = Result(advance=lockstep)
@@ -168,14 +170,12 @@ def _actuator(v: Vehicle, link: Link, msg) -> Result:
         mode = v.onboard.modes.mode.label
         ign = _ignored(v, "SET_ACTUATOR_CONTROL_TARGET", f"in {mode}")
         return out.say(ign.statustexts)
-    status, n_clamped = core.submit_setpoint(msg.controls, msg.time_usec)
-    if status is SetpointStatus.NONFINITE:
-        c.note("setpoint_nonfinite", f"rejected whole: {list(msg.controls)}")
-    elif n_clamped:
+    status, n_clamped = core.submit_setpoint(msg.controls, msg.time_usec)  # finite: above
+    if n_clamped:
         c.note("setpoint_clamped", f"{n_clamped} value(s) clamped", n=1)
     if status is SetpointStatus.IGNORED_DISARMED or status is SetpointStatus.IGNORED_FAILSAFE:
         c.count(f"setpoint_{status.value}")
-    elif status is not SetpointStatus.NONFINITE:
+    else:
         c.count("setpoint_accepted")
     return out
 
